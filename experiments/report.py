@@ -68,6 +68,14 @@ def load(paths: list[pathlib.Path]) -> tuple[pd.DataFrame, list[pathlib.Path]]:
             M.check_columns(t)
         except ValueError as e:
             raise ReportError(f"{f}: {e}") from e
+        if "hparams" in t.columns:
+            # The report compares variants at their default hyperparameters; --hparams grid points would mix
+            # different settings under one variant name, so they are left out (rdrl sweep's results.csv has them).
+            off_default = t["hparams"].fillna("").astype(str).str.strip() != ""
+            if off_default.any():
+                print(f"warning: {f}: {int(off_default.sum())} rows at non-default hyperparameters (--hparams) "
+                      "left out of the report")
+                t = t[~off_default]
         tables.append(t[list(M.COLUMNS)])
     df = pd.concat(tables, ignore_index=True)
     df["variant"] = df["variant"].astype(str).str.strip()

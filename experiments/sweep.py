@@ -4,10 +4,13 @@
       --settings PickCube-panda PushCube-panda --demos 'demos/{task}-{robot}.h5' --seeds 4 --steps 100000
 
 What is stacked: variants whose online programs are identical (``rdrl_jax.variants.program_key``: they differ
-only in the pretraining method or demos-vs-rollout) are concatenated along the seed axis and run as ONE
-vmapped (and device-sharded) program of variants x seeds lanes; their differences are data (the pretrained
-parameters, the offline ring). Variants whose programs differ in shape or in static hyperparameters (critic
-count, UTD, mixer) run one group after another. Hyperparameters are not yet traced values inside one program.
+only in the pretraining method, demos-vs-rollout, or traced hyperparameters) are concatenated along the seed
+axis and run as ONE vmapped (and device-sharded) program of entries x seeds lanes; their differences are data
+(the pretrained parameters, the offline ring, ``state.hparams``). Prefill variants with and without aux-BC
+share a program too (aux-BC weight 1 / 0, ``variants.harmonise``). ``--hparams critic_lr=3e-4,1e-3
+gamma=0.8,0.9`` adds the product of those values as further entries of every variant, in the same programs:
+the results table's ``hparams`` column names each entry's point. Variants whose programs differ in shape or
+in static settings (critic count, UTD, mixer) run one group after another.
 
 Layout: ``<out>/<task>-<robot>/<group>/`` is an ``rdrl train`` run directory per group (checkpoints, tb,
 curves.csv, summary.json); ``<out>/results.csv`` concatenates every group's table and ``<out>/sweep.json``
@@ -49,19 +52,21 @@ def parse_setting(s: str) -> tuple[str, str]:
     return task, robot
 
 
-def groups(names: list, args) -> list[list[str]]:
-    """Variants grouped by program (first-seen order), the unit that runs as one vmapped program."""
-    from experiments.train import variant_config
+def groups(names: list, args) -> list[list[tuple[str, dict]]]:
+    """(variant, hyperparameter point) entries grouped by shared program (first-seen order): the unit that
+    runs as one vmapped program."""
+    from experiments.train import hparam_points, variant_config
     from rdrl_jax import variants
 
-    by_key: dict = {}
-    for n in names:
-        by_key.setdefault(variants.program_key(variant_config(n, args)), []).append(n)
-    return list(by_key.values())
+    entries = [(n, p) for n in names for p in hparam_points(args)]
+    configs = [variants.with_hparams(variant_config(n, args), **p) for n, p in entries]
+    return [[entries[i] for i in g] for g in variants.stack_groups(configs)]
 
 
-def group_dir(names: list) -> str:
-    return "+".join(names) if len(names) <= 2 else f"{names[0]}+{len(names) - 1}-more"
+def group_dir(group: list) -> str:
+    names = list(dict.fromkeys(n for n, _ in group))
+    base = "+".join(names) if len(names) <= 2 else f"{names[0]}+{len(names) - 1}-more"
+    return base if len(group) == len(names) else f"{base}-x{len(group) // len(names)}"
 
 
 def run(args) -> int:
@@ -91,7 +96,8 @@ def run(args) -> int:
         demos = load_demos(a, env, c0.agent.gamma, c0.train.episode_length, needed=any(n != SAC for n in names))
         cache: dict = {}
         for g in grouped:
-            job = variants_job(a, out / f"{task}-{robot}" / group_dir(g), g, env=env, demos=demos, cache=cache)
+            job = variants_job(a, out / f"{task}-{robot}" / group_dir(g), [n for n, _ in g], env=env, demos=demos,
+                               cache=cache, points=[p for _, p in g])
             device_mesh(job.lanes)
             ja = copy.copy(a)
             done = (job.out / "summary.json").is_file()
@@ -113,8 +119,10 @@ def run(args) -> int:
     rows = concat_tables(tables, out / "results.csv")
     (out / "sweep.json").write_text(json.dumps(
         {"variants": names, "settings": [f"{t}-{r}" for t, r in settings], "seeds": args.seeds,
-         "groups": [{"dir": str(j.out), "variants": j.variants, "lanes": j.lanes} for j, _, _ in plan],
-         "stacking": "same-program variants concatenated on the seed axis; other groups in sequence"}, indent=2))
+         "hparams": args.hparams or [],
+         "groups": [{"dir": str(j.out), "variants": j.entries, "lanes": j.lanes} for j, _, _ in plan],
+         "stacking": "same-program entries (variant x hyperparameter point) concatenated on the seed axis; "
+                     "other groups in sequence"}, indent=2))
     print(f"wrote {rows} rows to {out / 'results.csv'}")
     return 0
 

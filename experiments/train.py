@@ -45,6 +45,10 @@ def add_train_args(p, *, variant=True) -> None:
         p.add_argument("--demo-filter", default="all", help="keep demo episodes by return: all | topX (top15)")
         p.add_argument("--pretrain-steps", type=int, default=None, help="offline gradient steps (default 50000)")
         p.add_argument("--prior-steps", type=int, default=None, help="BC prior gradient steps (default 50000)")
+        p.add_argument("--hparams", nargs="+", default=None, metavar="NAME=V1,V2",
+                       help="a grid of traced hyperparameters run as extra lanes of the same program, e.g. "
+                            "critic_lr=3e-4,1e-3 gamma=0.8,0.9 (the product: 4 points x seeds lanes per variant); "
+                            "names: gamma tau actor_lr critic_lr alpha_lr bc_alpha bc_weight")
     p.add_argument("--algo", default="sac", help="sac | td3 (without --variant; default sac)")
     p.add_argument("--utd", type=float, default=None, help="gradient steps per env step (default 1; prefill 5)")
     p.add_argument("--num-critics", type=int, default=None, help="critic ensemble (default 2; prefill 5)")
@@ -86,16 +90,26 @@ class Job:
     make_initial: Callable[[], Any] = lambda: None
     abstract: Callable[[], Any] | None = None
     after: Callable[[Any, dict], None] | None = None  # extra outputs from the final state (the expert's buffer)
+    hparams: list | None = None  # per entry of ``variants``: its traced-hyperparameter point as "k=v,..." or ""
 
     @property
     def lanes(self) -> int:
         return len(self.variants) * self.seeds
 
     @property
+    def points(self) -> list:
+        return self.hparams or [""] * len(self.variants)
+
+    @property
+    def entries(self) -> list:
+        """One label per stacked entry: the variant name, with its hyperparameter point in brackets if any."""
+        return [f"{v}[{h}]" if h else v for v, h in zip(self.variants, self.points)]
+
+    @property
     def labels(self) -> list:
         if len(self.variants) == 1:
             return [f"seed_{s}" for s in range(self.seeds)]
-        return [f"{v}/seed_{s}" for v in self.variants for s in range(self.seeds)]
+        return [f"{e}/seed_{s}" for e in self.entries for s in range(self.seeds)]
 
 
 def make_env(task, robot):
@@ -210,6 +224,51 @@ def variant_overrides(args) -> dict:
     return kw
 
 
+def hparam_points(args) -> list[dict]:
+    """The ``--hparams`` grid as a list of points ({name: value}); [{}] without the flag."""
+    import itertools
+
+    from rdrl_jax.strategies import HybridSAC
+
+    specs = getattr(args, "hparams", None) or []
+    axes = {}
+    for spec in specs:
+        name, sep, values = spec.partition("=")
+        if not sep or not values:
+            raise CliError(f"--hparams {spec!r}: write NAME=V1,V2,... (e.g. critic_lr=3e-4,1e-3)")
+        if name not in HybridSAC.TRACED:
+            raise CliError(f"--hparams: {name!r} is not a traced hyperparameter; valid: {', '.join(HybridSAC.TRACED)}")
+        if name in axes:
+            raise CliError(f"--hparams: {name} given twice")
+        try:
+            axes[name] = [float(v) for v in values.split(",")]
+        except ValueError:
+            raise CliError(f"--hparams {spec!r}: values must be numbers") from None
+        if len(set(axes[name])) != len(axes[name]):
+            raise CliError(f"--hparams {spec!r}: repeated value")
+    return [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())] or [{}]
+
+
+def point_label(point: dict) -> str:
+    return ",".join(f"{k}={v:g}" for k, v in point.items())
+
+
+def expanded_configs(names: list, args, points: list | None = None) -> tuple[list, list, list]:
+    """(names, point labels, configs) of the job's entries, harmonised to share one program.
+
+    ``points``: one hyperparameter point per name (paired); default: every name x the ``--hparams`` grid.
+    """
+    from rdrl_jax import variants
+
+    if points is None:
+        grid = hparam_points(args)
+        entries = [(n, p) for n in names for p in grid]
+    else:
+        entries = list(zip(names, points, strict=True))
+    configs = [variants.with_hparams(variant_config(n, args), **p) for n, p in entries]
+    return [n for n, _ in entries], [point_label(p) for _, p in entries], variants.harmonise(configs)
+
+
 def variant_config(name: str, args):
     from rdrl_jax import variants
 
@@ -253,15 +312,19 @@ def offline_abstract(config, trainer, env, dataset, n: int):
     return None
 
 
-def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cache=None) -> Job:
-    """A job of one or more variants with the same program (``variants.program_key``), stacked on the seed axis."""
+def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cache=None, points=None) -> Job:
+    """A job of variants (x hyperparameter points) sharing one program, stacked on the seed axis.
+
+    ``points``: one point per name (what ``rdrl sweep`` passes for its groups); default: each name x the
+    ``--hparams`` grid.
+    """
     import jax
 
     from rdrl_jax import variants
     from rdrl_jax.run import abstract_seeds
     from rdrl_jax.variant_names import SAC
 
-    configs = [variant_config(n, args) for n in names]
+    entry_names, labels, configs = expanded_configs(names, args, points)
     keys0 = {variants.program_key(c) for c in configs}
     if len(keys0) != 1:
         raise CliError(f"variants {names} do not share one program and cannot be stacked")
@@ -272,7 +335,7 @@ def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cac
     dataset, demo_info = demos
     trainer = variants.build(c0, env)
     keys = seed_keys(args.seed, args.seeds)
-    all_keys = seed_keys(args.seed, args.seeds, len(names))
+    all_keys = seed_keys(args.seed, args.seeds, len(configs))
     steps = args.steps or preset(args)["steps"]
     cache = {} if cache is None else cache
 
@@ -288,12 +351,13 @@ def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cac
         return one[0] if len(one) == 1 else jax.eval_shape(variants.concat_seeds, one)
 
     demo_fp = None if demo_info is None else {k: demo_info.get(k) for k in ("path", "filter", "episodes", "transitions")}
-    fp = {"kind": "variants", "variants": list(names), "task": args.task, "robot": args.robot, "seeds": args.seeds,
+    entries = [f"{n}[{h}]" if h else n for n, h in zip(entry_names, labels)]
+    fp = {"kind": "variants", "variants": entries, "task": args.task, "robot": args.robot, "seeds": args.seeds,
           "seed": args.seed, "steps": scheduled_steps(trainer, steps), "config": repr([c for c in configs]),
           "demos": demo_fp}
-    config = {"variants": {c.name: _config_dict(c) for c in configs}, "demos": demo_info}
-    return Job(out, args.task, args.robot, list(names), args.seeds, args.seed, steps, trainer, all_keys, fp, config,
-               make_initial=make_initial, abstract=abstract)
+    config = {"variants": {e: _config_dict(c) for e, c in zip(entries, configs)}, "demos": demo_info}
+    return Job(out, args.task, args.robot, entry_names, args.seeds, args.seed, steps, trainer, all_keys, fp, config,
+               make_initial=make_initial, abstract=abstract, hparams=labels)
 
 
 def _config_dict(c) -> dict:
@@ -363,7 +427,7 @@ def execute(job: Job, args, mesh=None) -> dict:
     if len(job.variants) == 1:
         summary.update(aggregate(curves, job.labels))
     else:
-        summary["per_variant"] = {v: aggregate(_lanes(curves, i, job.seeds)) for i, v in enumerate(job.variants)}
+        summary["per_variant"] = {v: aggregate(_lanes(curves, i, job.seeds)) for i, v in enumerate(job.entries)}
         summary["diverged_seeds"] = [job.labels[i] for i, d in enumerate(curves.diverged) if bool(d)]
     if summary.get("diverged_seeds"):
         print(f"warning: diverged and left out of the aggregates: {', '.join(summary['diverged_seeds'])}")
@@ -383,18 +447,22 @@ def _lanes(curves, i: int, seeds: int):
 
 
 def write_lanes(path: pathlib.Path, curves, job: Job) -> int:
-    """The tidy table; lane i is variant ``i // seeds``, seed ``i % seeds``."""
+    """The tidy table; lane i is entry ``i // seeds`` (variant + hyperparameter point), seed ``i % seeds``.
+
+    ``hparams`` is the entry's ``--hparams`` point ("critic_lr=0.001,gamma=0.9"), empty at the defaults.
+    """
     import csv
 
     rows = 0
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged"])
+        w.writerow(["variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged",
+                    "hparams"])
         for lane in range(curves.success.shape[0]):
-            v, s = job.variants[lane // job.seeds], lane % job.seeds
+            i, s = lane // job.seeds, lane % job.seeds
             for k, step in enumerate(curves.env_step):
-                w.writerow([v, job.task, job.robot, s, int(step), float(curves.success[lane, k]),
-                            float(curves.ret[lane, k]), bool(curves.diverged[lane])])
+                w.writerow([job.variants[i], job.task, job.robot, s, int(step), float(curves.success[lane, k]),
+                            float(curves.ret[lane, k]), bool(curves.diverged[lane]), job.points[i]])
                 rows += 1
     return rows
 
@@ -403,6 +471,8 @@ def run(args) -> int:
     check_args(args)
     out = pathlib.Path(args.out)
     if args.variant is None:
+        if getattr(args, "hparams", None):
+            raise CliError("--hparams needs --variant (e.g. --variant none-none-none-none for plain SAC)")
         job = algo_job(args, out)
     else:
         job = variants_job(args, out, [args.variant])

@@ -89,8 +89,9 @@ class HybridSACConfig(SACConfig):
     """SAC plus the strategy-A/C options of one variant (static, hashable)."""
 
     mixer: str = "none"  # none | ibrl | cheq | resrl
-    auxbc: bool = False
+    auxbc: bool = False  # the program computes the aux-BC term (its weight is the traced ``bc_weight``)
     bc_alpha: float = BC_ALPHA
+    bc_weight: float = 1.0  # 1: the aux-BC loss; 0: SAC's actor loss (only read when ``auxbc``)
     bc_lambda: str = "faithful"  # faithful | abs
     ibrl_subset: int = mixers.IBRL_SUBSET
     cheq_mask_p: float = mixers.CHEQ_MASK_P
@@ -126,6 +127,10 @@ class HybridSAC(SAC):
 
     prior_net: Any = None
 
+    # SAC's traced scalars plus aux-BC's: bc_weight in [0, 1] blends the aux-BC actor loss with SAC's, so
+    # prefill variants with and without aux-BC can share one program (weight 1 and 0).
+    TRACED = SAC.TRACED + ("bc_alpha", "bc_weight")
+
     @classmethod
     def build(cls, config: HybridSACConfig, obs_size: int, action_size: int, low, high) -> "HybridSAC":
         nets = ActorCriticNets(
@@ -133,8 +138,9 @@ class HybridSAC(SAC):
             critic=CriticEnsemble(tuple(config.hidden), config.num_critics),
             low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32))
         prior = DeterministicActor(action_size, tuple(config.prior_hidden or config.hidden))
-        return cls(config, nets, obs_size, action_size, optax.adam(config.actor_lr), optax.adam(config.critic_lr),
-                   optax.adam(config.alpha_lr), prior_net=prior)
+        # Unit step sizes: the learning rates are data in state.hparams (``SAC.TRACED``).
+        return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0),
+                   prior_net=prior)
 
     # --- input sizes: CHEQ appends lambda to the state; the residual actor also sees a_il ----------
     @property
@@ -161,7 +167,7 @@ class HybridSAC(SAC):
             actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
             log_alpha=log_alpha, actor_opt=self.actor_tx.init(actor_params),
             critic_opt=self.critic_tx.init(critic_params), alpha_opt=self.alpha_tx.init(log_alpha),
-            steps=jnp.zeros((), jnp.int32), prior_params=prior_params)
+            steps=jnp.zeros((), jnp.int32), hparams=self.init_hparams(), prior_params=prior_params)
 
     # --- policies ------------------------------------------------------------------------------
     def prior_action(self, prior_params, obs):
@@ -232,7 +238,7 @@ class HybridSAC(SAC):
         else:
             v = ensemble_min(q_next, k_sub, c.target_subset)
         bootstrap = v - jnp.exp(state.log_alpha) * logp_next
-        targets = jax.lax.stop_gradient(h_step_targets(rl.reward, bootstrap, c.gamma))
+        targets = jax.lax.stop_gradient(h_step_targets(rl.reward, bootstrap, state.hparams["gamma"]))
         q = slice_q(self.nets, critic_params, rl)
         loss = critic_regression_loss(q, targets, mask)
         return loss, {"critic_loss": loss, "q_mean": q.mean(), "target_mean": targets.mean()}
@@ -257,10 +263,15 @@ class HybridSAC(SAC):
             h = off.action.shape[1]
             obs_off = off.obs[:, :h].reshape(-1, off.obs.shape[-1])
             act_off = off.action.reshape(-1, off.action.shape[-1])
-            lam = bc_lambda(self.q_values(state.critic_params, obs_off, act_off), self.config.bc_alpha,
+            lam = bc_lambda(self.q_values(state.critic_params, obs_off, act_off), state.hparams["bc_alpha"],
                             self.config.bc_lambda)
+            w = state.hparams["bc_weight"]
+            # Weight 0: lam is zeroed first so that an inf/NaN lam cannot reach the gradient as 0 * inf.
+            lam = jnp.where(w > 0, lam, 0.0)
             pred, target = self.bc_prediction(actor_params, state.prior_params, obs_off, act_off)
             loss, extra = aux_bc_actor_loss(q_pi, logp, alpha, pred, target, lam)
+            # w = 1: the aux-BC loss, w = 0: SAC's loss, exactly (x + 0 * y == x for finite y).
+            loss = w * loss + (1.0 - w) * jnp.mean(alpha * logp - q_pi)
         else:
             loss, extra = jnp.mean(alpha * logp - q_pi), {}
         return loss, {"actor_loss": loss, "log_prob": logp.mean(), "entropy": -logp.mean(), **extra}

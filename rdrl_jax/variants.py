@@ -15,8 +15,10 @@ code, ``utils/common.py``):
   dataset; resrl freezes actor and alpha for its first 20,000 env steps.
 
 Programs are shared where shapes match: :func:`program_key` is equal for variants that differ only in the
-pretraining method or in demos-vs-rollout, so their initial states can be stacked along the seed axis and
-run as one vmapped program (the tests and sweeps do this).
+pretraining method, in demos-vs-rollout, or in traced hyperparameters (``HybridSAC.TRACED``: gamma, tau,
+the learning rates, aux-BC's alpha and weight, which live in each lane's state), so their initial states can
+be stacked along the seed axis and run as one vmapped program. :func:`harmonise` also lets prefill variants
+with and without aux-BC share a program (aux-BC weight 1 and 0); :func:`stack_groups` does the grouping.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from rdrl_jax import replay, strategies
+from rdrl_jax.agents import sac as sac_agent
 from rdrl_jax.mixers import RESRL_BURN_IN
 from rdrl_jax.strategies import HybridSAC, HybridSACConfig, HybridTrainer
 from rdrl_jax.train import TrainConfig, action_bounds, train
@@ -108,10 +111,55 @@ def build(config: VariantConfig, env) -> HybridTrainer:
     return HybridTrainer(env, agent, config.train, prefill=config.prefill, offline_batch=config.offline_batch)
 
 
+_AGENT_DEFAULTS = {f.name: f.default for f in dataclasses.fields(HybridSACConfig)}
+
+
+def traced_hparams(config: VariantConfig) -> dict:
+    """The values of the traced hyperparameters of ``config`` (what its lanes carry in ``state.hparams``)."""
+    return {k: float(getattr(config.agent, k)) for k in HybridSAC.TRACED}
+
+
+def with_hparams(config: VariantConfig, **values) -> VariantConfig:
+    """``config`` with some traced hyperparameters changed (``HybridSAC.TRACED``); other names raise."""
+    unknown = sorted(set(values) - set(HybridSAC.TRACED))
+    if unknown:
+        raise ValueError(f"not a traced hyperparameter: {', '.join(unknown)}; valid: {', '.join(HybridSAC.TRACED)}")
+    return dataclasses.replace(config, agent=dataclasses.replace(config.agent, **values))
+
+
 def program_key(config: VariantConfig) -> tuple:
-    """Equal for variants whose online programs are identical (only pretraining / demos-vs-rollout differ)."""
-    return (config.agent, config.train, config.prefill, config.offline_batch, config.offline_capacity,
+    """Equal for variants whose online programs are identical: only pretraining, demos-vs-rollout or traced
+    hyperparameters differ (those are reset to their defaults here: the program reads them from the state)."""
+    agent = dataclasses.replace(config.agent, **{k: _AGENT_DEFAULTS[k] for k in HybridSAC.TRACED})
+    return (agent, config.train, config.prefill, config.offline_batch, config.offline_capacity,
             config.variant.source != "none")
+
+
+def harmonise(configs: list[VariantConfig]) -> list[VariantConfig]:
+    """The configs, where prefill variants without aux-BC become aux-BC with ``bc_weight = 0`` if the list also
+    holds an aux-BC variant of their program otherwise, so that both run as one program.
+
+    Weight 0 gives SAC's actor loss exactly (``HybridSAC.actor_objective``); the price is the unused BC forward
+    pass in those lanes. Without a partner the config is left as it is.
+    """
+    def key_with_auxbc(c):
+        return program_key(dataclasses.replace(c, agent=dataclasses.replace(c.agent, auxbc=True)))
+
+    with_bc = {key_with_auxbc(c) for c in configs if c.agent.auxbc}
+    out = []
+    for c in configs:
+        if c.prefill and not c.agent.auxbc and key_with_auxbc(c) in with_bc:
+            c = dataclasses.replace(c, agent=dataclasses.replace(c.agent, auxbc=True, bc_weight=0.0))
+        out.append(c)
+    return out
+
+
+def stack_groups(configs: list[VariantConfig]) -> list[list[int]]:
+    """Indices of ``configs`` grouped by shared program (after :func:`harmonise`), in first-seen order."""
+    groups: dict = {}
+    for i, c in enumerate(harmonise(configs)):
+        groups.setdefault(program_key(c), []).append(i)
+    return list(groups.values())
 
 
 # --- initial state ------------------------------------------------------------------------------------
@@ -185,6 +233,8 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
         collect = _cached(("rollout", program_key(config), config.rollout_steps), lambda: jax.jit(jax.vmap(
             lambda s: strategies.collect_rollouts(trainer, s, config.rollout_steps, config.offline_capacity))))
         seeds = collect(seeds)
+    # This config's traced hyperparameters (the trainer may have been built from another config of the group).
+    seeds = seeds.replace(agent=sac_agent.with_hparams(seeds.agent, **traced_hparams(config)))
     return trainer, seeds
 
 

@@ -52,7 +52,22 @@ def test_expert_and_demos(pipeline):
     assert list((expert / "tb").glob("events.out.tfevents.*"))
     rows = read(expert / "curves.csv")
     assert len(rows) == 2 * 4 and set(rows[0]) == {"variant", "task", "robot", "seed", "env_step", "eval_success",
-                                                   "eval_return", "diverged"}
+                                                   "eval_return", "diverged", "hparams"}
+
+
+def test_train_hparams_grid_runs_as_lanes_of_one_program(tmp_path):
+    out = tmp_path / "grid"
+    assert main(["train", *tiny("768"), "--variant", "none-none-none-none", "--hparams", "critic_lr=1e-3,3e-3",
+                 "--out", str(out)]) == 0
+    rows = read(out / "curves.csv")
+    assert {(r["hparams"], r["seed"]) for r in rows} == {(h, s) for h in ("critic_lr=0.001", "critic_lr=0.003")
+                                                         for s in ("0", "1")}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["lanes"] == 4
+    assert set(summary["per_variant"]) == {"none-none-none-none[critic_lr=0.001]", "none-none-none-none[critic_lr=0.003]"}
+    # Same seeds, different critic step sizes: the curves of the two points are not all equal.
+    by = {h: [float(r["eval_return"]) for r in rows if r["hparams"] == h] for h in ("critic_lr=0.001", "critic_lr=0.003")}
+    assert by["critic_lr=0.001"] != by["critic_lr=0.003"]
 
 
 def test_variant_killed_and_resumed(pipeline, tmp_path, monkeypatch, capsys):
@@ -90,14 +105,38 @@ def test_variant_killed_and_resumed(pipeline, tmp_path, monkeypatch, capsys):
 
 
 def test_sweep_groups_variants_by_program():
-    from experiments.sweep import groups
+    from experiments.sweep import group_dir, groups
     from tests.pipeline_helpers import tiny_args
 
     names = ["demos-prefill-bc-none", "none-none-none-none", "demos-prefill-none-none", "demos-prefill-cql-h-none",
-             "demos-prefill-none-ibrl"]
-    assert groups(names, tiny_args()) == [["demos-prefill-bc-none", "demos-prefill-none-none",
-                                           "demos-prefill-cql-h-none"], ["none-none-none-none"],
-                                          ["demos-prefill-none-ibrl"]]
+             "demos-prefill-none-ibrl", "demos-prefill-auxbc-none-none"]
+    got = groups(names, tiny_args())
+    assert [[n for n, _ in g] for g in got] == [
+        ["demos-prefill-bc-none", "demos-prefill-none-none", "demos-prefill-cql-h-none",
+         "demos-prefill-auxbc-none-none"],  # aux-BC on/off is data (bc_weight), so the prefill pair shares
+        ["none-none-none-none"], ["demos-prefill-none-ibrl"]]
+    args = tiny_args()
+    args.hparams = ["critic_lr=1e-3,3e-3", "gamma=0.9"]
+    got = groups(["none-none-none-none", "none-none-bc-none"], args)
+    assert len(got) == 1 and [p for _, p in got[0]] == [{"critic_lr": 1e-3, "gamma": 0.9},
+                                                        {"critic_lr": 3e-3, "gamma": 0.9}] * 2
+    assert group_dir(got[0]) == "none-none-none-none+none-none-bc-none-x2"
+
+
+def test_hparams_grid_bad_input(capsys):
+    from experiments.common import CliError
+    from experiments.train import hparam_points
+    from tests.pipeline_helpers import tiny_args
+
+    args = tiny_args()
+    for bad, msg in [(["num_critics=3"], "not a traced hyperparameter"), (["gamma"], "NAME=V1,V2"),
+                     (["gamma=0.9,x"], "must be numbers"), (["gamma=0.9", "gamma=0.8"], "given twice"),
+                     (["tau=0.1,0.1"], "repeated value")]:
+        args.hparams = bad
+        with pytest.raises(CliError, match=msg):
+            hparam_points(args)
+    args.hparams = None
+    assert hparam_points(args) == [{}]
 
 
 @pytest.mark.slow

@@ -1,7 +1,5 @@
 """The grid: names -> configs -> runs. Variants sharing a program run together, stacked along the seed axis."""
 
-import collections
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -56,12 +54,10 @@ def dataset(env):
 def run_grouped(names, env, dataset, **overrides):
     """Runs every variant for STEPS env steps; variants with one program share one vmapped run."""
     keys = jax.random.split(jax.random.key(0), SEEDS)
-    groups = collections.defaultdict(list)
-    for name in names:
-        config = variants.make_config(name, **{**TINY, **overrides})
-        groups[variants.program_key(config)].append(config)
+    all_configs = variants.harmonise([variants.make_config(name, **{**TINY, **overrides}) for name in names])
+    groups = [[all_configs[i] for i in g] for g in variants.stack_groups(all_configs)]
     cache, results = {}, {}
-    for configs in groups.values():
+    for configs in groups:
         trainer = variants.build(configs[0], env)
         states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache)[1] for c in configs]
         seeds, _, curves = variants.train(trainer, jnp.concatenate([keys] * len(configs)), STEPS,
@@ -124,5 +120,5 @@ def test_representative_variants_run(env, dataset):
 def test_every_variant_runs(env, dataset):
     names = variants.list_variants()
     results, n_programs = run_grouped(names, env, dataset)
-    assert n_programs == 16
+    assert n_programs == 12  # 16 shape groups, the prefill pairs with/without aux-BC merged
     check_ran(results, names)

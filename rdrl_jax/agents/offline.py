@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import optax
 
 from rdrl_jax import losses
-from rdrl_jax.agents.sac import SAC, SACConfig, SACState
+from rdrl_jax.agents.sac import SAC, SACConfig, SACState, scaled_step
 from rdrl_jax.losses.sac import ActorCriticNets
 from rdrl_jax.networks import CriticEnsemble, DeterministicActor, scale_to_box
 
@@ -73,7 +73,7 @@ class CQLH(SAC):
         c = self.config
         return losses.cql_critic_loss(
             critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, gamma=c.gamma, variant=self.variant, weight=c.cql_weight,
+            actor_params=state.actor_params, gamma=state.hparams["gamma"], variant=self.variant, weight=c.cql_weight,
             num_actions=c.cql_num_actions)
 
 
@@ -92,7 +92,7 @@ class CalQL(SAC):
         c = self.config
         return losses.calql_critic_loss(
             critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, gamma=c.gamma, weight=c.cql_weight, num_actions=c.cql_num_actions)
+            actor_params=state.actor_params, gamma=state.hparams["gamma"], weight=c.cql_weight, num_actions=c.cql_num_actions)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +103,7 @@ class MCQ(SAC):
         c = self.config
         return losses.mcq_critic_loss(
             critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, gamma=c.gamma, bootstrap_prob=c.mcq_bootstrap_prob)
+            actor_params=state.actor_params, gamma=state.hparams["gamma"], bootstrap_prob=c.mcq_bootstrap_prob)
 
     def actor_objective(self, actor_params, state: SACState, batch, key):
         return losses.sac_actor_loss(actor_params, batch, key, nets=self.nets, critic_params=state.critic_params,
@@ -123,9 +123,9 @@ class BCGauss(SAC):
 
     def update(self, state: SACState, batch, key):
         grads, aux = jax.grad(self.actor_objective, has_aux=True)(state.actor_params, state, batch, key)
-        updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor_params)
-        return state.replace(actor_params=optax.apply_updates(state.actor_params, updates), actor_opt=actor_opt,
-                             steps=state.steps + 1), aux
+        params, actor_opt = scaled_step(self.actor_tx, grads, state.actor_opt, state.actor_params,
+                                        state.hparams["actor_lr"])
+        return state.replace(actor_params=params, actor_opt=actor_opt, steps=state.steps + 1), aux
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,8 +138,8 @@ class BC(BCGauss):
             actor=DeterministicActor(action_size, tuple(config.hidden)),
             critic=CriticEnsemble(tuple(config.hidden), config.num_critics),
             low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32))
-        return cls(config, nets, obs_size, action_size, optax.adam(config.actor_lr), optax.adam(config.critic_lr),
-                   optax.adam(config.alpha_lr))
+        # Unit step sizes, as SAC.build: the learning rates come from state.hparams.
+        return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0))
 
     def actor_objective(self, actor_params, state: SACState, batch, key):
         return losses.bc_mse_loss(actor_params, batch, key, nets=self.nets)

@@ -3,6 +3,12 @@
 ``update`` does one critic step, one actor step and one temperature step, then the Polyak update;
 ``update_many`` repeats it with ``lax.scan`` (the update-to-data ratio), sampling inside the scan so
 a burst of updates is one XLA loop.
+
+Hyperparameters as data: the scalars in :data:`SAC.TRACED` (gamma, tau, the three learning rates) are
+read from ``state.hparams``, not from the static config, so lanes of one vmapped program may differ in
+them (a learning-rate or discount sweep runs as one program). ``init`` fills ``hparams`` from the config;
+:func:`with_hparams` sets other values on (stacked) states. The optimisers are Adam with a unit step size
+whose direction is scaled by the state's learning rate: the same arithmetic as ``optax.adam(lr)``.
 """
 
 from __future__ import annotations
@@ -30,6 +36,21 @@ def every_k(step, k: int, fn: Callable, state):
     aux_shape = jax.eval_shape(fn, state)[1]
     skip = lambda s: (s, jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), aux_shape))  # noqa: E731
     return jax.lax.cond(step % k == 0, fn, skip, state)
+
+
+def with_hparams(state, **values):
+    """``state`` with some of its traced hyperparameters replaced (broadcast to the state's lanes, if any)."""
+    unknown = set(values) - set(state.hparams)
+    if unknown:
+        raise ValueError(f"unknown traced hyperparameters {sorted(unknown)}; this agent traces {sorted(state.hparams)}")
+    new = {k: jnp.full(jnp.shape(v), values[k], jnp.float32) if k in values else v for k, v in state.hparams.items()}
+    return state.replace(hparams=new)
+
+
+def scaled_step(tx: optax.GradientTransformation, grads, opt_state, params, lr):
+    """One optimiser step whose step size ``lr`` is data (``tx`` is a unit-step transformation, e.g. adam(1))."""
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return optax.apply_updates(params, jax.tree.map(lambda u: lr * u, updates)), opt_state
 
 
 def scan_updates(update: Callable, state, sample_fn: Callable, key, num_steps: int):
@@ -72,6 +93,7 @@ class SACState:
     critic_opt: optax.OptState
     alpha_opt: optax.OptState
     steps: jax.Array  # gradient steps taken
+    hparams: dict = struct.field(default_factory=dict)  # traced hyperparameters (SAC.TRACED), f32 scalars
 
 
 def make_nets(config: SACConfig, action_size: int, low, high) -> ActorCriticNets:
@@ -95,10 +117,18 @@ class SAC:
     critic_tx: optax.GradientTransformation
     alpha_tx: optax.GradientTransformation
 
+    # Config fields read from ``state.hparams`` (data) rather than from the static config.
+    TRACED = ("gamma", "tau", "actor_lr", "critic_lr", "alpha_lr")
+
     @classmethod
     def build(cls, config: SACConfig, obs_size: int, action_size: int, low, high) -> "SAC":
+        # Unit step sizes: the learning rates are applied from state.hparams (see ``scaled_step``).
         return cls(config, make_nets(config, action_size, low, high), obs_size, action_size,
-                   optax.adam(config.actor_lr), optax.adam(config.critic_lr), optax.adam(config.alpha_lr))
+                   optax.adam(1.0), optax.adam(1.0), optax.adam(1.0))
+
+    def init_hparams(self) -> dict:
+        """The traced hyperparameters of ``config``, as the f32 scalars ``init`` puts in the state."""
+        return {k: jnp.asarray(getattr(self.config, k), jnp.float32) for k in self.TRACED}
 
     @property
     def target_entropy(self) -> float:
@@ -115,7 +145,7 @@ class SAC:
             actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
             log_alpha=log_alpha, actor_opt=self.actor_tx.init(actor_params),
             critic_opt=self.critic_tx.init(critic_params), alpha_opt=self.alpha_tx.init(log_alpha),
-            steps=jnp.zeros((), jnp.int32),
+            steps=jnp.zeros((), jnp.int32), hparams=self.init_hparams(),
         )
 
     # --- policies: policy(params, obs, key) -> action --------------------------------------
@@ -131,7 +161,7 @@ class SAC:
     def critic_objective(self, critic_params, state: SACState, batch, key):
         return losses.sac_critic_loss(
             critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, log_alpha=state.log_alpha, gamma=self.config.gamma,
+            actor_params=state.actor_params, log_alpha=state.log_alpha, gamma=state.hparams["gamma"],
             target_subset=self.config.target_subset)
 
     def actor_objective(self, actor_params, state: SACState, batch, key):
@@ -141,27 +171,27 @@ class SAC:
     # --- one gradient step ---------------------------------------------------------------
     def critic_step(self, state: SACState, batch, key):
         grads, aux = jax.grad(self.critic_objective, has_aux=True)(state.critic_params, state, batch, key)
-        updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic_params)
-        return state.replace(critic_params=optax.apply_updates(state.critic_params, updates),
-                             critic_opt=critic_opt), aux
+        params, critic_opt = scaled_step(self.critic_tx, grads, state.critic_opt, state.critic_params,
+                                         state.hparams["critic_lr"])
+        return state.replace(critic_params=params, critic_opt=critic_opt), aux
 
     def actor_step(self, state: SACState, batch, key):
         grads, aux = jax.grad(self.actor_objective, has_aux=True)(state.actor_params, state, batch, key)
-        updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor_params)
+        actor_params, actor_opt = scaled_step(self.actor_tx, grads, state.actor_opt, state.actor_params,
+                                              state.hparams["actor_lr"])
         g_alpha, alpha_aux = jax.grad(losses.temperature_loss, has_aux=True)(
             state.log_alpha, aux["log_prob"], target_entropy=self.target_entropy)
-        a_updates, alpha_opt = self.alpha_tx.update(g_alpha, state.alpha_opt, state.log_alpha)
-        return state.replace(
-            actor_params=optax.apply_updates(state.actor_params, updates), actor_opt=actor_opt,
-            log_alpha=optax.apply_updates(state.log_alpha, a_updates), alpha_opt=alpha_opt,
-        ), {**aux, **alpha_aux}
+        log_alpha, alpha_opt = scaled_step(self.alpha_tx, g_alpha, state.alpha_opt, state.log_alpha,
+                                           state.hparams["alpha_lr"])
+        return state.replace(actor_params=actor_params, actor_opt=actor_opt, log_alpha=log_alpha,
+                             alpha_opt=alpha_opt), {**aux, **alpha_aux}
 
     def update(self, state: SACState, batch, key):
         """One critic step, the (possibly delayed) actor + alpha step, then the target update."""
         k_c, k_a = jax.random.split(key)
         state, c_aux = self.critic_step(state, batch, k_c)
         state, a_aux = every_k(state.steps, self.config.actor_delay, lambda s: self.actor_step(s, batch, k_a), state)
-        target = losses.polyak(state.target_critic_params, state.critic_params, self.config.tau)
+        target = losses.polyak(state.target_critic_params, state.critic_params, state.hparams["tau"])
         state = state.replace(target_critic_params=target, steps=state.steps + 1)
         return state, {**c_aux, **a_aux}
 
