@@ -56,10 +56,9 @@ def test_identical_state_obs_reward_success(runners, task, record_property):
     assert e["success_mismatch"] == 0
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "measured 4.7% (4.9 mrad, joint 1 of sweep episode 1; episode 0: 0.28%): PhysX's coupled drive solve "
-    "lets the base joint lag a little more than our exact implicit solve; open in issue 3"))
 def test_free_space_joint_sweeps_track_maniskill(pick, record_property):
+    # measured 0.18 % (0.19 mrad) with the emulated 15-iteration TGS drive solve; 4.7 % (joint 1) with the
+    # exact implicit solve (robot spec drive_solver_iterations=None)
     r = pick.joint_tracking("sweep")
     record_property("sweep", r)
     assert r["max_rel"] < 0.02

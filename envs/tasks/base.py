@@ -128,6 +128,9 @@ class CubeTaskEnv(Env):
         self._data0 = mjx.make_data(self.sys)
         if robot.drive_scheme not in ("resolve", "armature"):
             raise ValueError(f"unknown drive_scheme {robot.drive_scheme!r}; valid: resolve, armature")
+        if robot.drive_solver_iterations is not None and robot.drive_scheme != "armature":
+            raise ValueError("drive_solver_iterations needs drive_scheme='armature'")
+        self._arm_mask = jnp.arange(robot.nq) < robot.arm_dofs
         self.fk = ChainFK(m, [self.tcp_body, *self.finger_body])
         self._tcp_offset = np.array(m.site_pos[self.tcp_site])
         if np.any(m.site_quat[self.tcp_site] != np.array([1.0, 0, 0, 0])) or m.site_bodyid[self.tcp_site] != self.tcp_body:
@@ -233,8 +236,8 @@ class CubeTaskEnv(Env):
         M = d._impl.M
         mdiag = jnp.diagonal(M)[:nr]
 
-        def solve(sat):
-            f = jnp.where(sat, jnp.sign(f_exp) * self._flim, f_exp)
+        def solve(sat, f_extra=0.0):
+            f = jnp.where(sat, jnp.sign(f_exp) * self._flim, f_exp) + f_extra
             extra = jnp.zeros(sys.nv).at[:nr].set(jnp.where(sat, 0.0, dt * D))
             dd = d.tree_replace({"_impl.M": M + jnp.diag(extra)})
             dd = mjx_smooth.factor_m(sys, dd)
@@ -244,11 +247,70 @@ class CubeTaskEnv(Env):
             return dd
 
         sat1 = jnp.abs(f_exp * mdiag / (mdiag + dt * D + 1e-12)) > self._flim
+        tgs = self.robot.drive_solver_iterations is not None
+        if tgs:
+            Mr = M[:nr, :nr]
+            v_tgs, dq_tgs = self._tgs_free_velocity(d, Mr, q, v, q_t, v_t)
+            free = (d.qfrc_passive - d.qfrc_bias)[:nr]
+            solve_exact = solve
+
+            def solve(sat):
+                # an extra arm force that moves the free-space solution of this solve onto PhysX's:
+                # f = (M + dt D)(v_tgs - v_exact) / dt on the arm joints, so contacts see it as a force
+                A = Mr + jnp.diag(jnp.where(sat, 0.0, dt * D))
+                f = jnp.where(sat, jnp.sign(f_exp) * self._flim, f_exp)
+                v_exact = v + dt * jnp.linalg.solve(A, f + free)
+                dv = jnp.where(self._arm_mask, v_tgs - v_exact, 0.0)
+                return solve_exact(sat, A @ dv / dt)
+
         d1 = solve(sat1)
         f_real = f_exp - dt * D * d1.qacc[:nr]
         sat2 = sat1 | (jnp.abs(f_real) > self._flim)
-        d2 = solve(sat2)
-        return mjx.euler(sys, d2)
+        d2 = mjx.euler(sys, solve(sat2))
+        if tgs:
+            # PhysX integrates positions every substep (q += h v_k): shift the arm joints by the difference
+            # between that and Euler's dt * v' (free-space emulation, ~1e-4 rad)
+            d2 = d2.replace(qpos=d2.qpos.at[:nr].add(jnp.where(self._arm_mask, dq_tgs, 0.0)))
+        return d2
+
+    def _tgs_free_velocity(self, d, Mr, q, v, q_t, v_t):
+        """Robot velocity after one physics step in free space as PhysX's unconverged TGS solve gives it,
+        and its position correction relative to Euler's ``q + dt v'``.
+
+        PhysX (TGS, ``solver_position_iterations`` N = 15 in ManiSkill) does not solve the coupled implicit
+        drives exactly: it takes N substeps of h = dt / N, and in each one visits every joint drive once
+        (Gauss-Seidel, root to leaf), giving joint j the implicit spring-damper impulse
+        ``(kp h (q_t - q_j - h v_j) + kd h (v_t - v_j)) / (1 + r_j (kd h + kp h^2))`` with r_j = [M^-1]_jj
+        (the joint's response with every other joint free), after which the whole chain responds through
+        M^-1, and it integrates positions every substep.  A drive's impulse over the step is clamped to
+        force_limit * dt.  On the Panda the light wrist joints snap to their targets while the heavy base
+        joint (~3-5 kg m^2 about joint 1, kd = 100) lags: the recorded sweep episode 1 lags our exact
+        solve by up to 4.9 mrad on joint 1 (4.7 % of its motion).  Measured in ManiSkill itself: raising
+        the articulation's position iterations 15 -> 50 -> 255 moves joint 1 by 3.3 % / 4.4 % of its motion,
+        towards our exact answer (255: 0.33 % from it).  This emulation (numpy first) reproduces the
+        recorded sweeps to 0.18 % and the two contact-free random-action episodes to 0.3 % (clamping the
+        accumulated impulse matched better than clamping each substep's, 0.7 %).  Coriolis forces act first,
+        as in PhysX's unconstrained velocity (gravity is compensated by gravcomp).
+        """
+        nr, dt = self.nr, self.sys.opt.timestep
+        n_it = int(self.robot.drive_solver_iterations)
+        h = dt / n_it
+        kp, kd, cap = self._kp, self._kd, self._flim * dt
+        Minv = jnp.linalg.inv(Mr)
+        denom = 1.0 + jnp.diagonal(Minv) * (h * kd + h * h * kp)
+
+        def substep(carry, _):
+            qs, vs, acc = carry
+            for j in range(nr):
+                dp = (kp[j] * h * (q_t[j] - qs[j] - h * vs[j]) + kd[j] * h * (v_t[j] - vs[j])) / denom[j]
+                new = jnp.clip(acc[j] + dp, -cap[j], cap[j])
+                vs = vs + Minv[:, j] * (new - acc[j])
+                acc = acc.at[j].set(new)
+            return (qs + h * vs, vs, acc), None
+
+        v0 = v + dt * (Minv @ (d.qfrc_passive - d.qfrc_bias)[:nr])
+        (q_tgs, v_tgs, _), _ = jax.lax.scan(substep, (q, v0, jnp.zeros(nr)), None, length=n_it)
+        return v_tgs, (q_tgs - q) - dt * v_tgs
 
     def _substep_resolve(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array) -> mjx.Data:
         """One 0.01 s substep with PhysX-style joint drives.
