@@ -7,8 +7,7 @@ Gates (each a number that can fail):
   * identical states: observations and dense reward within 1e-4, success flags equal;
   * free-space tracking (sinusoidal joint-velocity sweeps): arm joint trajectories within 2 % of the motion;
   * open-loop replay of ManiSkill's motion-planned xArm6 demos (converted to pd_joint_vel; fixtures):
-    >= 80 % succeed in MJX (PickCube, 12/12; PushCube / StackCube are ``slow`` and at 9/12, below the
-    gate -- see ``test_demo_replay_slow``);
+    >= 80 % succeed in MJX (PickCube, 12/12; PushCube / StackCube, ``slow``: 10/12 each);
   * the gripper opens and closes over [0, 0.81] under the controller in MJX with the loops closed.
 
 CPU budget: the shared ``parity.Runner`` (one jitted vmapped step over 12 envs per task) serves every stepped
@@ -304,11 +303,11 @@ def test_demo_replay_pickcube(pick, record_property):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["PushCube", "StackCube"])
 def test_demo_replay_slow(runners, task, record_property):
-    """NOT yet at the issue's 80 % gate: measured 9/12 (0.75) for both tasks.  PushCube's motion-planned demos (ManiSkill's xarm6 planner) drive
-    the closed gripper onto the cube and 3 cm into the table, where the fingers are forced open (a regime
-    that depends on PhysX's knuckle joint friction and the finger meshes); StackCube loses 3 demos: one
-    placement 2 cm off cube B, two long (343/359-step) demos drop the cube mid-transport.  This floor only
-    catches regressions."""
+    """Measured 10/12 for both tasks (9/12 before the gripper's joint limits and four-bar loops were made
+    stiff, see ``xarm6.GRIPPER_SOLIMP_HARD``).  These replays are chaotic: PushCube's planner drives the
+    closed gripper onto the cube and into the table, and in ManiSkill itself changing the knuckle joint
+    friction by +-10 % moves the cube up to 24 cm and the final success to 9/12 and 7/12 (any-step success
+    11/12 and 12/12)."""
     r = runners(task).demo_replay()
     record_property("demo_replay", r)
-    assert r["success_any"] >= 0.7, r
+    assert r["success_any"] >= 0.8, r

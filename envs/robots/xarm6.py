@@ -106,6 +106,14 @@ INNER_FINGER_RANGE = (-0.8757, 0.0)
 # SAPIEN drive anchors closing the loop (agent._after_loading_articulation), inner_knuckle / inner_finger frames
 LOOP_ANCHOR_KNUCKLE = (0.0, 0.0376, 0.043)
 LOOP_ANCHOR_FINGER = (0.0, -0.017901, 0.0065160)
+# Gripper joint limits and four-bar loops as (nearly) rigid as PhysX's.  MuJoCo's regulariser uses the
+# compile-time inverse weight of the bare 13-27 g Robotiq links, so with the default solimp (dmax 0.95) the
+# contact loads of the demos (fingers pressed on a cube / the table with up to ~100 N) bent the loops by
+# 0.07-0.14 rad (pads no longer parallel: grasped cubes slid out, StackCube grasp flags 0.68-0.73 agreement on
+# the failing demos) and, without limits on the passive joints, flipped an inner finger to +2.5 rad (PhysX
+# limits it to [-0.8757, 0]), which let the closed gripper splay open under a push (PushCube).
+# dmax 0.9999 (as the Panda's finger limits) makes these constraints stiff without changing their solref.
+GRIPPER_SOLIMP_HARD = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 
 # density-1000 inertials of the collision hulls (see module docstring): com, mass, (ixx iyy izz ixy ixz iyz)
 _HULL_INERTIALS = {
@@ -209,12 +217,14 @@ def _side(side: str) -> str:
     dark = "0.1 0.1 0.1 1"
     return (
         f'<body name="{p}outer_knuckle" pos="{fmt(ok_pos)}" quat="{q}" gravcomp="1">{_inertial(*ok)}'
-        f'<joint name="{p}outer_knuckle_joint" axis="1 0 0" range="{fmt(OUTER_KNUCKLE_RANGE)}" limited="true"/>'
+        f'<joint name="{p}outer_knuckle_joint" axis="1 0 0" range="{fmt(OUTER_KNUCKLE_RANGE)}" limited="true" '
+        f'solimplimit="{fmt(GRIPPER_SOLIMP_HARD)}"/>'
         + _geom(f"{p}outer_knuckle_col", "capsule", fromto="0 0.002 0.002 0 0.029 -0.003", size="0.009")
         + f'<body name="{p}outer_finger" pos="{fmt(OUTER_FINGER_ORIGIN)}" gravcomp="1">{_inertial(*of)}'
         + _geom(f"{p}outer_finger_col", "capsule", fromto="0 0.003 0.004 0 0.006 0.040", size="0.008", rgba=dark)
         + f'<body name="{p}inner_finger" pos="{fmt(INNER_FINGER_ORIGIN)}" gravcomp="1">{_inertial(*inf)}'
-        f'<joint name="{p}inner_finger_joint" axis="1 0 0" range="{fmt(INNER_FINGER_RANGE)}" limited="false"/>'
+        f'<joint name="{p}inner_finger_joint" axis="1 0 0" range="{fmt(INNER_FINGER_RANGE)}" limited="true" '
+        f'solimplimit="{fmt(GRIPPER_SOLIMP_HARD)}"/>'
         + _geom(f"{p}inner_finger_col", "capsule", fromto="0 -0.010 0.002 0 -0.012 0.038", size="0.0075", rgba=dark)
         + f'<body name="{p}inner_finger_pad" pos="{fmt(PAD_ORIGIN)}" gravcomp="1">'
         + _inertial((0, 0, 0), _PAD_MASS, _PAD_INERTIA)
@@ -222,7 +232,8 @@ def _side(side: str) -> str:
         + f'<site name="{p}inner_finger_pad" size="0.002"/>'
         + "</body></body></body></body>"
         f'<body name="{p}inner_knuckle" pos="{fmt(ik_pos)}" quat="{q}" gravcomp="1">{_inertial(*ik)}'
-        f'<joint name="{p}inner_knuckle_joint" axis="1 0 0" range="{fmt(INNER_KNUCKLE_RANGE)}" limited="false"/>'
+        f'<joint name="{p}inner_knuckle_joint" axis="1 0 0" range="{fmt(INNER_KNUCKLE_RANGE)}" limited="true" '
+        f'solimplimit="{fmt(GRIPPER_SOLIMP_HARD)}"/>'
         + _geom(f"{p}inner_knuckle_col", "capsule", fromto="0 0.004 0.005 0 0.034 0.039", size="0.008", rgba=dark)
         + "</body>"
     )
@@ -263,7 +274,7 @@ def mjcf_equality() -> str:
     """``connect`` equalities closing both four-bar loops (children of the scene's ``<equality>``)."""
     return "".join(
         f'<connect name="{s}_four_bar" body1="{s}_inner_knuckle" body2="{s}_inner_finger" '
-        f'anchor="{fmt(LOOP_ANCHOR_KNUCKLE)}" solref="0.02 1"/>'
+        f'anchor="{fmt(LOOP_ANCHOR_KNUCKLE)}" solref="0.02 1" solimp="{fmt(GRIPPER_SOLIMP_HARD)}"/>'
         for s in ("left", "right")
     )
 
