@@ -28,13 +28,18 @@ import jax.numpy as jnp
 RESULTS = pathlib.Path(__file__).parent / "results" / "env_throughput.json"
 
 
-def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: int = 0, physics=None) -> dict:
+def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: int = 0, physics=None,
+          cpu_fusion: bool = False) -> dict:
     import envs
     from envs.tasks.wrappers import AutoReset
+    from rdrl_jax.train import compiler_options
 
     base = envs.make(task, robot, **({"physics": physics} if physics else {}))
     env = AutoReset(base)
-    reset = jax.jit(jax.vmap(env.reset))
+    # The options the training programs use (XLA:CPU without its fusion pass for MJX); --cpu-fusion keeps
+    # XLA's defaults, to measure what that choice is worth.
+    opts = None if cpu_fusion else compiler_options(base)
+    reset = jax.jit(jax.vmap(env.reset), compiler_options=opts)
     step = jax.vmap(env.step)
 
     def rollout(state, key):
@@ -50,7 +55,7 @@ def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: 
     key = jax.random.PRNGKey(seed)
     state = reset(jax.random.split(key, num_envs))
     jax.block_until_ready(state.obs)
-    run = jax.jit(rollout, donate_argnums=0)
+    run = jax.jit(rollout, donate_argnums=0, compiler_options=opts)
     t0 = time.perf_counter()
     compiled = run.lower(state, key).compile()
     compile_s = time.perf_counter() - t0
@@ -78,6 +83,7 @@ def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: 
         "jax": jax.__version__,
         "mujoco_mjx": _version("mujoco-mjx"),
         "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        "xla_options": opts or {},
         "mjx_options": {**base.physics.as_dict(), "substeps": base.substeps, "timestep": float(base.sys.opt.timestep),
                         "ncon": int(base._data0._impl.ncon), "nefc": int(base._data0._impl.nefc)},
         "mean_reward": float(r),
@@ -103,6 +109,9 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--iterations", type=int, default=None, help="override MJX solver iterations")
     p.add_argument("--ls-iterations", type=int, default=None, help="override MJX line-search iterations")
+    p.add_argument("--cpu-fusion", choices=["off", "on", "both"], default="off",
+                   help="XLA:CPU fusion pass for the env program: off (what training uses), on (XLA's default) or "
+                        "both (one record each); ignored on GPU")
     p.add_argument("--no-save", action="store_true")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS)
     a = p.parse_args(argv)
@@ -115,13 +124,17 @@ def main(argv=None):
     for robot in a.robots:
         for task in a.tasks:
             for n in a.num_envs:
-                rec = bench(task, robot, n, a.steps, a.repeats, physics=physics or None)
-                print(json.dumps(rec), flush=True)
-                records.append(rec)
-                if not a.no_save:
-                    a.out.parent.mkdir(parents=True, exist_ok=True)
-                    old = json.loads(a.out.read_text()) if a.out.exists() else []
-                    a.out.write_text(json.dumps(old + [rec], indent=1) + "\n")
+                fusions = {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion]
+                if jax.default_backend() != "cpu":
+                    fusions = [False]
+                for fusion in fusions:
+                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics or None, cpu_fusion=fusion)
+                    print(json.dumps(rec), flush=True)
+                    records.append(rec)
+                    if not a.no_save:
+                        a.out.parent.mkdir(parents=True, exist_ok=True)
+                        old = json.loads(a.out.read_text()) if a.out.exists() else []
+                        a.out.write_text(json.dumps(old + [rec], indent=1) + "\n")
     return records
 
 

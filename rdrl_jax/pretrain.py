@@ -32,7 +32,7 @@ from flax import struct
 
 from rdrl_jax import checkpoint, replay
 from rdrl_jax.agents.offline import METHODS, OfflineConfig, make_offline_agent
-from rdrl_jax.train import action_bounds, all_finite
+from rdrl_jax.train import action_bounds, all_finite, compiler_options
 
 SELECT_FINAL = ("mcq",)  # methods whose final state is used; the others use the best evaluation
 EVAL_EVERY = 5_000
@@ -122,7 +122,7 @@ def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: 
 
     init = jax.jit(jax.vmap(agent.init))
     chunk_fn = jax.jit(jax.vmap(run_chunk, in_axes=(0, 0, 0, None)))
-    eval_fn = jax.jit(jax.vmap(run_eval))
+    eval_fn = jax.jit(jax.vmap(run_eval), compiler_options=compiler_options(env))  # steps the env; the updates don't
     select_fn = jax.jit(jax.vmap(keep_best))
 
     state = init(init_keys)

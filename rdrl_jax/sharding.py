@@ -88,9 +88,10 @@ class ShardedPrograms:
 
 def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
     """Wraps ``rdrl_jax.train.make_programs(trainer)`` so each device runs it on its own seeds."""
-    from rdrl_jax.train import make_programs
+    from rdrl_jax.train import compiler_options, make_programs
 
     init, chunk, evaluate = make_programs(trainer)
+    opts = compiler_options(trainer.env)
     seed, rep = P(AXIS), P()
 
     def smap(f, in_specs, out_specs):
@@ -103,7 +104,7 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
     def chunk_n(seeds, clock, n: int):
         if n not in chunk_cache:
             chunk_cache[n] = jax.jit(smap(lambda s, c: chunk(s, c, n), (seed, rep), (seed, rep, seed)),
-                                     donate_argnums=donate)
+                                     donate_argnums=donate, compiler_options=opts)
         return chunk_cache[n](seeds, clock)
 
     eval_cache: dict[int, Any] = {}
@@ -113,12 +114,12 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
         if "f" not in eval_cache:
             def body(s, i):
                 return evaluate(s, jax.vmap(lambda k: jax.random.fold_in(k, 1_000_003 + i))(s.key))
-            eval_cache["f"] = jax.jit(smap(body, (seed, rep), (seed, seed)))
+            eval_cache["f"] = jax.jit(smap(body, (seed, rep), (seed, seed)), compiler_options=opts)
         return eval_cache["f"](seeds, np.int32(index))
 
     def init_fn(keys, offline=None):
         if offline is None:
-            return jax.jit(smap(lambda k: init(k), (seed,), seed))(keys)
-        return jax.jit(smap(lambda k, o: init(k, o), (seed, seed), seed))(keys, offline)
+            return jax.jit(smap(lambda k: init(k), (seed,), seed), compiler_options=opts)(keys)
+        return jax.jit(smap(lambda k, o: init(k, o), (seed, seed), seed), compiler_options=opts)(keys, offline)
 
     return ShardedPrograms(mesh, init_fn, chunk_n, evaluate_i)

@@ -87,6 +87,17 @@ def action_bounds(env):
     return jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32)
 
 
+def compiler_options(env) -> dict | None:
+    """XLA options for programs that step ``env``: the env's ``xla_cpu_options`` on the CPU backend, else None.
+
+    MJX envs turn XLA:CPU's fusion pass off (``envs.tasks.base.CubeTaskEnv.xla_cpu_options`` says why);
+    toy envs and every GPU program compile with XLA's defaults.
+    """
+    if jax.default_backend() != "cpu":
+        return None
+    return dict(getattr(env, "xla_cpu_options", None) or {}) or None
+
+
 def all_finite(tree) -> jax.Array:
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
@@ -251,8 +262,10 @@ def make_programs(trainer: Trainer):
         (seeds, clock), metrics = jax.lax.scan(body, (seeds, clock), None, length=n)
         return seeds, clock, jax.tree.map(lambda m: m[-1], metrics)
 
-    init = jax.jit(jax.vmap(trainer.init_seed))
-    return init, jax.jit(chunk, static_argnums=2), jax.jit(jax.vmap(trainer.evaluate))
+    opts = compiler_options(trainer.env)
+    init = jax.jit(jax.vmap(trainer.init_seed), compiler_options=opts)
+    return (init, jax.jit(chunk, static_argnums=2, compiler_options=opts),
+            jax.jit(jax.vmap(trainer.evaluate), compiler_options=opts))
 
 
 @struct.dataclass

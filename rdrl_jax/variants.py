@@ -33,7 +33,7 @@ from rdrl_jax import replay, strategies
 from rdrl_jax.agents import sac as sac_agent
 from rdrl_jax.mixers import RESRL_BURN_IN
 from rdrl_jax.strategies import HybridSAC, HybridSACConfig, HybridTrainer
-from rdrl_jax.train import TrainConfig, action_bounds, train
+from rdrl_jax.train import TrainConfig, action_bounds, compiler_options, train
 from rdrl_jax.variant_names import SAC, Variant, all_variants, parse
 
 # Variant pretrain token -> rdrl_jax.pretrain method, and whether the critics are loaded too.
@@ -216,7 +216,8 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
         empty = replay.init_buffer(config.offline_capacity, config.train.episode_length, trainer.obs_size,
                                    env.action_size)
         offline = strategies.stack_seeds(empty, n)
-    init = _cached(("init", program_key(config)), lambda: jax.jit(jax.vmap(trainer.init_seed)))
+    opts = compiler_options(env)
+    init = _cached(("init", program_key(config)), lambda: jax.jit(jax.vmap(trainer.init_seed), compiler_options=opts))
     seeds = init(seed_keys, offline)
 
     if v.pretrain != "none":
@@ -231,7 +232,8 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
         seeds = seeds.replace(agent=seeds.agent.replace(prior_params=prior.selected.actor_params))
     if v.source == "rollout":
         collect = _cached(("rollout", program_key(config), config.rollout_steps), lambda: jax.jit(jax.vmap(
-            lambda s: strategies.collect_rollouts(trainer, s, config.rollout_steps, config.offline_capacity))))
+            lambda s: strategies.collect_rollouts(trainer, s, config.rollout_steps, config.offline_capacity)),
+            compiler_options=opts))
         seeds = collect(seeds)
     # This config's traced hyperparameters (the trainer may have been built from another config of the group).
     seeds = seeds.replace(agent=sac_agent.with_hparams(seeds.agent, **traced_hparams(config)))

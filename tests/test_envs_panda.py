@@ -97,6 +97,29 @@ def test_api_jit_vmap_shapes(pick):
     assert goal[:, 2].min() >= 0.02 and goal[:, 2].max() <= 0.32
 
 
+def test_cpu_programs_turn_fusion_off_and_match_the_single_env_step(pick):
+    """XLA:CPU's fusion pass makes the vmapped MJX step ~100x slower (envs.tasks.base.CubeTaskEnv.xla_cpu_options);
+    the training programs compile without it on CPU. Same physics either way: the batched step with the
+    options equals the single-env steps."""
+    from rdrl_jax.train import compiler_options
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the option is for the CPU backend only")
+    assert compiler_options(pick.env) == {"xla_disable_hlo_passes": "fusion"}
+    assert compiler_options(envs.make("PointReach")) is None
+    n = 3
+    s = pick.reset(jax.random.split(jax.random.PRNGKey(5), parity.BATCH))
+    s = jax.tree.map(lambda x: x[:n], s)
+    a = jax.random.uniform(jax.random.PRNGKey(6), (n, 8), minval=-1, maxval=1)
+    batched = jax.jit(jax.vmap(pick.env.step), compiler_options=compiler_options(pick.env))
+    b = batched(batched(s, a), a)
+    for i in range(n):
+        one = jax.tree.map(lambda x: x[i], s)
+        one = pick._step_one(pick._step_one(one, a[i]), a[i])
+        np.testing.assert_allclose(np.asarray(b.obs[i]), np.asarray(one.obs), atol=2e-5)
+        np.testing.assert_allclose(float(b.reward[i]), float(one.reward), atol=2e-5)
+
+
 def test_determinism(pick):
     keys = jax.random.split(jax.random.PRNGKey(3), parity.BATCH)
     a = jax.random.uniform(jax.random.PRNGKey(4), (parity.BATCH, 8), minval=-1, maxval=1)
@@ -145,12 +168,14 @@ def test_maniskill_state_roundtrip(pick):
     np.testing.assert_allclose(back["actors"]["goal_site"][:3], sd["actors"]["goal_site"][:3], atol=1e-6)
 
 
-@pytest.mark.slow
 def test_autoreset_wrapper_resets_after_episode(pick):
     from envs.tasks.wrappers import AutoReset
+    from rdrl_jax.train import compiler_options
 
     env = AutoReset(envs.make("PickCube", "panda", episode_length=2))
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    opts = compiler_options(env)  # through the wrapper
+    reset = jax.jit(jax.vmap(env.reset), compiler_options=opts)
+    step = jax.jit(jax.vmap(env.step), compiler_options=opts)
     s = reset(jax.random.split(jax.random.PRNGKey(0), 2))
     obs0 = np.asarray(s.obs)
     s = step(s, jnp.zeros((2, 8)))
@@ -160,7 +185,7 @@ def test_autoreset_wrapper_resets_after_episode(pick):
     assert not np.allclose(np.asarray(s.obs)[:, 29:32], obs0[:, 29:32])  # new cube positions
 
 
-@pytest.mark.slow  # 227 s on 2 loaded cores: brax vmaps the env, and XLA:CPU's batched MJX step is ~100x slower per env
+@pytest.mark.slow  # 227 s on 2 loaded cores: brax jits the vmapped env with XLA's default CPU fusion (~100x slower per env)
 def test_brax_sac_trains_a_few_steps(monkeypatch):
     from brax.training.agents.sac import train as sac
 

@@ -78,6 +78,13 @@ class CubeTaskEnv(Env):
     has_goal: bool = True
     max_reward: float = 1.0
     task_name: str = ""
+    # XLA options for programs that step this env on the CPU backend (read by ``rdrl_jax.train.compiler_options``).
+    # Why: under vmap, XLA:CPU's fusion pass fuses MJX's kinematic chain (quaternion products down the body
+    # tree, shapes [B, 1, 4]) into single loop fusions that recompute every parent per element, so one vmapped
+    # step costs ~100x a single-env step even at B = 1. Without the fusion pass a 16-env PickCube step runs at
+    # ~300 env steps/s instead of ~3 on this project's 2-core CPU (benchmarks/env_throughput.py --cpu-fusion
+    # both); network updates get ~1.4-2.6x slower, far less than the env gains. GPUs are not affected.
+    xla_cpu_options = {"xla_disable_hlo_passes": "fusion"}
 
     def __init__(
         self,
