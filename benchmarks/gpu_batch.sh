@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Every GPU benchmark of the open issues in one deadline-guarded batch, for a device machine that is held
+# for minutes at a time: each step runs only if enough of DEADLINE is left and is cut off before it, so
+# whatever finished is kept. Records go to OUT (default benchmarks/results), appended as JSON.
+#
+#   DEADLINE=570 OUT=/some/dir bash benchmarks/gpu_batch.sh [WHEELS_DIR]
+#
+# WHEELS_DIR (optional): cp312 wheels to install first with --no-deps (mujoco-core, mujoco, mujoco-mjx,
+# brax, trimesh, ...) on a machine that has jax but not the physics stack.
+set -o pipefail
+export PYTHONUNBUFFERED=1
+DEADLINE=${DEADLINE:-570}
+OUT=${OUT:-benchmarks/results}
+START=$(date +%s)
+mkdir -p "$OUT"
+if [ -n "$1" ]; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site "$1"/*.whl \
+    || { echo "wheel install failed"; exit 1; }
+  export PYTHONPATH=/tmp/site:$PWD
+fi
+nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,driver_version --format=csv | tee "$OUT/gpu.txt"
+python3 -c "import jax, mujoco, mujoco.mjx, brax; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" \
+  | tee -a "$OUT/gpu.txt"
+
+# run_for SECONDS cmd...: cmd under a timeout, if at least SECONDS of DEADLINE remain.
+run_for() {
+  local need=$1; shift
+  local left=$(( DEADLINE - ($(date +%s) - START) ))
+  if [ "$left" -lt "$need" ]; then echo "SKIP ($left s left): $*"; return; fi
+  echo "== $(date +%T) [$left s left] $*"
+  timeout $(( left - 5 )) "$@" 2>&1 | tee -a "$OUT/log.txt"
+}
+envb() {  # MJX physics with full float32 matmuls (contact-solve accuracy), said explicitly
+  JAX_DEFAULT_MATMUL_PRECISION=float32 run_for 70 python3 -m benchmarks.env_throughput --tasks "$1" --robots "$2" \
+    --num-envs "$3" --out "$OUT/env_throughput.json"
+}
+
+# Issue 2: the SAC update in the paper's shapes, TF32 (speed) then float32 at 32 seeds (the price of exactness).
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 120 python3 -m benchmarks.update_throughput --out "$OUT/update_throughput.json"
+# Issues 3 and 4: the targets first (PickCube at 4096 envs), then the rest of the grid as time allows.
+envb PickCube panda 4096
+envb PickCube xarm6 4096
+JAX_DEFAULT_MATMUL_PRECISION=float32 run_for 60 python3 -m benchmarks.update_throughput --seeds 32 --out "$OUT/update_throughput.json"
+for cfg in "PushCube panda 4096" "StackCube panda 4096" "PushCube xarm6 4096" "StackCube xarm6 4096" \
+           "PickCube panda 1024" "PickCube panda 8192" "PickCube xarm6 1024" "PickCube xarm6 8192" \
+           "PushCube panda 1024" "PushCube panda 8192" "StackCube panda 1024" "StackCube panda 8192"; do
+  envb $cfg
+done
+echo "total $(( $(date +%s) - START )) s"
