@@ -31,6 +31,7 @@ different architecture, leaf by leaf (leaves matched by their path in the parame
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -70,6 +71,26 @@ def _abstract(target):
     return jax.tree.map(leaf, target)
 
 
+# --- zero-size arrays ---------------------------------------------------------------------------------
+# Orbax refuses to save arrays with no elements, and an MJX Data holds some (``act`` of a model without
+# actuator state is (0,), stacked (S, E, 0)). They are stored as a one-element placeholder and rebuilt from
+# the target's shape on restore (a restore without a target gives the placeholder back).
+
+
+def _placeholder(dtype):
+    return np.zeros((1,), dtype)
+
+
+def stored_abstract(target):
+    """The shapes a tree is stored with: ``target``'s (abstract) leaves, zero-size ones as their placeholder."""
+    return jax.tree.map(lambda a: jax.ShapeDtypeStruct((1,), a.dtype) if math.prod(a.shape) == 0 else a,
+                        _abstract(target))
+
+
+def _storable(tree):
+    return jax.tree.map(lambda x: _placeholder(np.asarray(x).dtype) if np.size(x) == 0 else x, tree)
+
+
 # --- single pytree save / restore ----------------------------------------------------------------
 
 
@@ -77,7 +98,7 @@ def save_tree(path, tree) -> None:
     """Saves a pytree to a new directory ``path`` (orbax; atomic rename when complete). ``path`` must not exist."""
     path = os.path.abspath(os.fspath(path))
     ckpt = ocp.StandardCheckpointer()
-    ckpt.save(path, _unkey(jax.device_get(tree)))
+    ckpt.save(path, _storable(_unkey(jax.device_get(tree))))
     ckpt.wait_until_finished()
     ckpt.close()
 
@@ -92,7 +113,10 @@ def restore_tree(path, target=None):
     try:
         if target is None:
             return ckpt.restore(path)
-        restored = ckpt.restore(path, _abstract(target))
+        abstract = _abstract(target)
+        restored = ckpt.restore(path, stored_abstract(target))
+        restored = jax.tree.map(lambda r, a: np.zeros(a.shape, a.dtype) if math.prod(a.shape) == 0 else r,
+                                restored, abstract)
         return _rekey(restored, target)
     finally:
         ckpt.close()

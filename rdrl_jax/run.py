@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rdrl_jax import sharding
-from rdrl_jax.checkpoint import CheckpointDir
+from rdrl_jax.checkpoint import CheckpointDir, stored_abstract
 from rdrl_jax.train import Curves, Trainer
 
 
@@ -127,7 +127,7 @@ def restore(root, trainer: Trainer, abstract, total_steps: int, key_impl=None) -
               "success": jax.ShapeDtypeStruct((s, k + 1), jnp.float32),
               "ret": jax.ShapeDtypeStruct((s, k + 1), jnp.float32)}
     problems = []
-    want = _signature(target)
+    want = _signature(stored_abstract(target))  # as saved: zero-size leaves as their placeholder
     for name in names:
         try:
             have = _signature(_saved_shapes(ckpt.path(name)))

@@ -90,8 +90,8 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
     """Wraps ``rdrl_jax.train.make_programs(trainer)`` so each device runs it on its own seeds."""
     from rdrl_jax.train import compiler_options, make_programs
 
-    init, chunk, evaluate = make_programs(trainer)
-    opts = compiler_options(trainer.env)
+    init, chunk, evaluate = make_programs(trainer, top_level=False)
+    opts = compiler_options(trainer.env)  # on the outer jits: nested ones may not carry compiler options
     seed, rep = P(AXIS), P()
 
     def smap(f, in_specs, out_specs):

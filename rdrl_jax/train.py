@@ -245,11 +245,12 @@ class Trainer:
 # --- programs over many seeds -----------------------------------------------------------------
 
 
-def make_programs(trainer: Trainer):
+def make_programs(trainer: Trainer, *, top_level: bool = True):
     """Jitted, seed-vmapped programs: ``init(keys)``, ``chunk(seeds, clock, n)``, ``evaluate(seeds, keys)``.
 
     ``chunk`` runs n iterations as one ``lax.scan`` over ``vmap(iteration)``; n is static, so a run with a
-    fixed evaluation interval compiles it once.
+    fixed evaluation interval compiles it once. ``top_level=False`` leaves out :func:`compiler_options`, for
+    callers that wrap these programs in their own ``jax.jit`` (JAX accepts compiler options only there).
     """
     vm_iteration = jax.vmap(trainer.iteration, in_axes=(0, None))
 
@@ -262,7 +263,7 @@ def make_programs(trainer: Trainer):
         (seeds, clock), metrics = jax.lax.scan(body, (seeds, clock), None, length=n)
         return seeds, clock, jax.tree.map(lambda m: m[-1], metrics)
 
-    opts = compiler_options(trainer.env)
+    opts = compiler_options(trainer.env) if top_level else None
     init = jax.jit(jax.vmap(trainer.init_seed), compiler_options=opts)
     return (init, jax.jit(chunk, static_argnums=2, compiler_options=opts),
             jax.jit(jax.vmap(trainer.evaluate), compiler_options=opts))

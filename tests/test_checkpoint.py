@@ -158,3 +158,16 @@ def test_finetune_state_from_offline_into_online_sac_and_td3(tmp_path):
     one = jax.tree.map(lambda x: x[0], off_states)
     b_states = finetune_state(sac, fake(jax.vmap(sac.init), jax.random.split(seeds[0], 3)), one, load_critics=False)
     assert b_states.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == 3
+
+
+def test_zero_size_leaves_round_trip(tmp_path):
+    """Orbax refuses empty arrays; an MJX Data holds some (``act`` is (S, E, 0) without actuator state)."""
+    tree = {"act": np.zeros((2, 4, 0), np.float32), "qpos": np.arange(6, dtype=np.float32).reshape(2, 3),
+            "key": jax.random.split(jax.random.key(0), 2)}
+    checkpoint.save_tree(tmp_path / "c", tree)
+    back = checkpoint.restore_tree(tmp_path / "c", tree)
+    assert back["act"].shape == (2, 4, 0) and back["act"].dtype == np.float32
+    np.testing.assert_array_equal(back["qpos"], tree["qpos"])
+    np.testing.assert_array_equal(jax.random.key_data(back["key"]), jax.random.key_data(tree["key"]))
+    stored = checkpoint.stored_abstract(tree)
+    assert stored["act"].shape == (1,) and stored["qpos"].shape == (2, 3)

@@ -70,6 +70,32 @@ def test_train_hparams_grid_runs_as_lanes_of_one_program(tmp_path):
     assert by["critic_lr=0.001"] != by["critic_lr=0.003"]
 
 
+@pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="needs mujoco")
+def test_train_runs_on_a_cube_task_and_its_checkpoint_restores(tmp_path):
+    """The MJX env through the whole trainer on CPU (compiled without XLA:CPU fusion, see
+    rdrl_jax.train.compiler_options), and a checkpoint of its state (the MJX Data holds empty arrays) restores."""
+    import jax
+
+    from experiments.train import algo_job
+    from rdrl_jax import run as driver
+    from tests.pipeline_helpers import tiny_args
+
+    flags = ["--task", "PickCube", "--robot", "panda", "--seeds", "2", "--steps", "256", "--num-envs", "4",
+             "--hidden", "16", "16", "--batch-size", "16", "--learning-starts", "128", "--eval-every", "128",
+             "--eval-envs", "2", "--eval-steps", "10", "--buffer-capacity", "2000"]
+    out = tmp_path / "pick"
+    assert main(["train", *flags, "--no-tensorboard", "--out", str(out)]) == 0
+    rows = read(out / "curves.csv")
+    assert len(rows) == 2 * 3 and {r["task"] for r in rows} == {"PickCube"}
+    assert all(np.isfinite(float(r["eval_return"])) and r["diverged"] == "False" for r in rows)
+    args = tiny_args(*flags)
+    job = algo_job(args, out)
+    state, name = driver.restore(out / common.CKPT_DIR, job.trainer, job.abstract(), job.steps,
+                                 key_impl=jax.random.key_impl(job.seed_keys))
+    assert int(state.env_step[state.evals - 1]) == 256
+    assert state.seeds.env_state.pipeline_state.act.shape[:2] == (2, 4)
+
+
 def test_variant_killed_and_resumed(pipeline, tmp_path, monkeypatch, capsys):
     """(Bit-exactness of resume is tests/test_pipeline.py's; here the CLI path: kill, --resume, checks.)"""
     demos = ["--demos", str(pipeline / "expert" / "demos_top100.h5")]
