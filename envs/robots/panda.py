@@ -171,6 +171,6 @@ PANDA = RobotSpec(
     # fingers sank ~2 cm into the cube (replayed grasps failed 12/12); with it they stop at 0.0183 m like PhysX
     drive_scheme="armature",
     # PhysX's TGS drive solve is not converged at ManiSkill's 15 position iterations (constants_panda.json
-    # sim_config); emulating it takes the recorded free-space sweep from 4.7 % to <1 % of the joint motion
+    # sim_config); emulating it takes the recorded free-space sweep from 4.7 % to 0.18 % of the joint motion
     drive_solver_iterations=15,
 )
