@@ -69,9 +69,10 @@ class Runner:
         self.from_ms = jax.jit(jax.vmap(from_ms))
 
     def _cpu_step(self, s, a):
-        """Batched step on XLA:CPU as one single-env call per env: there the batched MJX step (``vmap`` and
-        ``lax.map`` alike) runs 40-150x slower per env than the single-env step (measured on 2 cores,
-        12 envs: 5.6 s per batched step vs 12 x 3.6 ms), which made the demo replays take ~15 min a task."""
+        """Batched step on XLA:CPU as one single-env call per env. With XLA's default fusion the batched MJX
+        step is ~100x slower per env (``envs.tasks.base.CubeTaskEnv.xla_cpu_options`` gives the cause and the
+        fix the training programs use); the parity tables were measured with these single-env calls and keep
+        them, so the fixtures' numbers stay comparable across sessions."""
         s, a = jax.tree.map(np.asarray, s), np.asarray(a)
         outs = [self._step_one(jax.tree.map(lambda x: x[i], s), a[i]) for i in range(a.shape[0])]
         return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *outs)
