@@ -55,11 +55,10 @@ def parse_setting(s: str) -> tuple[str, str]:
 def groups(names: list, args) -> list[list[tuple[str, dict]]]:
     """(variant, hyperparameter point) entries grouped by shared program (first-seen order): the unit that
     runs as one vmapped program."""
-    from experiments.train import hparam_points, variant_config
+    from experiments.train import entry_configs
     from rdrl_jax import variants
 
-    entries = [(n, p) for n in names for p in hparam_points(args)]
-    configs = [variants.with_hparams(variant_config(n, args), **p) for n, p in entries]
+    entries, configs = entry_configs(names, args)
     return [[entries[i] for i in g] for g in variants.stack_groups(configs)]
 
 

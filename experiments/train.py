@@ -103,7 +103,7 @@ class Job:
     @property
     def entries(self) -> list:
         """One label per stacked entry: the variant name, with its hyperparameter point in brackets if any."""
-        return [f"{v}[{h}]" if h else v for v, h in zip(self.variants, self.points)]
+        return [entry_label(v, h) for v, h in zip(self.variants, self.points)]
 
     @property
     def labels(self) -> list:
@@ -253,20 +253,31 @@ def point_label(point: dict) -> str:
     return ",".join(f"{k}={v:g}" for k, v in point.items())
 
 
-def expanded_configs(names: list, args, points: list | None = None) -> tuple[list, list, list]:
-    """(names, point labels, configs) of the job's entries, harmonised to share one program.
+def entry_configs(names: list, args, points: list | None = None) -> tuple[list, list]:
+    """(entries, configs): the job's (variant, hyperparameter point) pairs and their configs, not harmonised.
 
     ``points``: one hyperparameter point per name (paired); default: every name x the ``--hparams`` grid.
     """
     from rdrl_jax import variants
 
     if points is None:
-        grid = hparam_points(args)
-        entries = [(n, p) for n in names for p in grid]
+        entries = [(n, p) for n in names for p in hparam_points(args)]
     else:
         entries = list(zip(names, points, strict=True))
-    configs = [variants.with_hparams(variant_config(n, args), **p) for n, p in entries]
+    return entries, [variants.with_hparams(variant_config(n, args), **p) for n, p in entries]
+
+
+def expanded_configs(names: list, args, points: list | None = None) -> tuple[list, list, list]:
+    """(names, point labels, configs) of the job's entries (``entry_configs``), harmonised to share one program."""
+    from rdrl_jax import variants
+
+    entries, configs = entry_configs(names, args, points)
     return [n for n, _ in entries], [point_label(p) for _, p in entries], variants.harmonise(configs)
+
+
+def entry_label(name: str, point: str) -> str:
+    """A stacked entry's name in tables and fingerprints: the variant, with its hyperparameter point if any."""
+    return f"{name}[{point}]" if point else name
 
 
 def variant_config(name: str, args):
@@ -351,7 +362,7 @@ def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cac
         return one[0] if len(one) == 1 else jax.eval_shape(variants.concat_seeds, one)
 
     demo_fp = None if demo_info is None else {k: demo_info.get(k) for k in ("path", "filter", "episodes", "transitions")}
-    entries = [f"{n}[{h}]" if h else n for n, h in zip(entry_names, labels)]
+    entries = [entry_label(n, h) for n, h in zip(entry_names, labels)]
     fp = {"kind": "variants", "variants": entries, "task": args.task, "robot": args.robot, "seeds": args.seeds,
           "seed": args.seed, "steps": scheduled_steps(trainer, steps), "config": repr([c for c in configs]),
           "demos": demo_fp}

@@ -243,9 +243,14 @@ class CubeTaskEnv(Env):
         M = d._impl.M
         mdiag = jnp.diagonal(M)[:nr]
 
+        def drive(sat):
+            # (robot joint force, added inertia) of the drives, given which of them saturate
+            return jnp.where(sat, jnp.sign(f_exp) * self._flim, f_exp), jnp.where(sat, 0.0, dt * D)
+
         def solve(sat, f_extra=0.0):
-            f = jnp.where(sat, jnp.sign(f_exp) * self._flim, f_exp) + f_extra
-            extra = jnp.zeros(sys.nv).at[:nr].set(jnp.where(sat, 0.0, dt * D))
+            f, added = drive(sat)
+            f = f + f_extra
+            extra = jnp.zeros(sys.nv).at[:nr].set(added)
             dd = d.tree_replace({"_impl.M": M + jnp.diag(extra)})
             dd = mjx_smooth.factor_m(sys, dd)
             dd = dd.replace(qfrc_applied=jnp.zeros(sys.nv).at[:nr].set(f))
@@ -257,15 +262,15 @@ class CubeTaskEnv(Env):
         tgs = self.robot.drive_solver_iterations is not None
         if tgs:
             Mr = M[:nr, :nr]
-            v_tgs, dq_tgs = self._tgs_free_velocity(d, Mr, q, v, q_t, v_t)
             free = (d.qfrc_passive - d.qfrc_bias)[:nr]
+            v_tgs, dq_tgs = self._tgs_free_velocity(Mr, free, q, v, q_t, v_t)
             solve_exact = solve
 
             def solve(sat):
                 # an extra arm force that moves the free-space solution of this solve onto PhysX's:
                 # f = (M + dt D)(v_tgs - v_exact) / dt on the arm joints, so contacts see it as a force
-                A = Mr + jnp.diag(jnp.where(sat, 0.0, dt * D))
-                f = jnp.where(sat, jnp.sign(f_exp) * self._flim, f_exp)
+                f, added = drive(sat)
+                A = Mr + jnp.diag(added)
                 v_exact = v + dt * jnp.linalg.solve(A, f + free)
                 dv = jnp.where(self._arm_mask, v_tgs - v_exact, 0.0)
                 return solve_exact(sat, A @ dv / dt)
@@ -280,7 +285,7 @@ class CubeTaskEnv(Env):
             d2 = d2.replace(qpos=d2.qpos.at[:nr].add(jnp.where(self._arm_mask, dq_tgs, 0.0)))
         return d2
 
-    def _tgs_free_velocity(self, d, Mr, q, v, q_t, v_t):
+    def _tgs_free_velocity(self, Mr, free, q, v, q_t, v_t):
         """Robot velocity after one physics step in free space as PhysX's unconverged TGS solve gives it,
         and its position correction relative to Euler's ``q + dt v'``.
 
@@ -315,7 +320,7 @@ class CubeTaskEnv(Env):
                 acc = acc.at[j].set(new)
             return (qs + h * vs, vs, acc), None
 
-        v0 = v + dt * (Minv @ (d.qfrc_passive - d.qfrc_bias)[:nr])
+        v0 = v + dt * (Minv @ free)  # free: the robot's passive minus bias forces
         (q_tgs, v_tgs, _), _ = jax.lax.scan(substep, (q, v0, jnp.zeros(nr)), None, length=n_it)
         return v_tgs, (q_tgs - q) - dt * v_tgs
 
