@@ -4,8 +4,11 @@ Shapes: obs 42, action 8 (Panda PickCube), MLP 256x3 with LayerNorm + Mish, slic
   * ``sac``:     batch 1024 slices, 2 critics (UTD 1 schedule)
   * ``prefill``: batch 1024 online + 1024 offline slices, 5 critics (RLPD-style prefill)
 One "update" is a full SAC gradient step: critic, actor and temperature steps plus the Polyak update.
-FLOPs per update come from XLA's cost analysis of the compiled single-update program (divided by the
-number of seeds); achieved TFLOP/s = FLOPs x updates/s. Appends one JSON record per configuration to
+FLOPs per update are the matmul FLOPs of one seed's update, counted exactly from its jaxpr
+(``matmul_flops``: 2 M N K per ``dot_general``, what the TF32 peak is about); achieved TFLOP/s = FLOPs x
+seed-updates/s.  XLA's own cost analysis is recorded beside it (``xla_flops_per_update``) but not used: on
+the H100 (jax 0.11.2) it fell from 12.9 to 4.7 GFLOP per seed between 1 and 32 vmapped seeds, although the
+per-seed work is the same (on the CPU it stays at 13.0). Appends one JSON record per configuration to
 ``benchmarks/results/update_throughput.json``.
 
 Usage:
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import pathlib
 import statistics
@@ -30,6 +34,7 @@ from rdrl_jax.types import Slices
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "update_throughput.json"
 SHAPES = {"sac": dict(batch=1024, critics=2), "prefill": dict(batch=2048, critics=5)}
+FLOPS_BASIS = "matmul FLOPs of one seed's update from its jaxpr (benchmarks.update_throughput.matmul_flops)"
 # Dense (no sparsity) TF32 tensor-core peaks, for the fraction-of-peak column.
 TF32_PEAK_TFLOPS = {"H100 SXM": 494.7, "H100 PCIe": 378.0, "H100": 494.7, "H200": 494.7}
 
@@ -40,6 +45,45 @@ def peak_for(device) -> float | None:
         if name.replace(" ", "").lower() in kind.replace(" ", "").lower():
             return peak
     return None
+
+
+def matmul_flops(fn, *args) -> int:
+    """Matmul FLOPs of ``fn(*args)``: 2 x (output size) x (contracted size) summed over every ``dot_general``
+    of its jaxpr, nested calls included, ``scan`` bodies times their length (``while`` bodies and ``cond``
+    branches count once, the largest branch)."""
+    return _jaxpr_flops(jax.make_jaxpr(fn)(*args).jaxpr)
+
+
+def _jaxpr_flops(jaxpr) -> int:
+    from jax.extend import core
+
+    def sub(p):
+        if isinstance(p, core.ClosedJaxpr):
+            return [p.jaxpr]
+        if isinstance(p, core.Jaxpr):
+            return [p]
+        if isinstance(p, (tuple, list)):
+            return [j for q in p for j in sub(q)]
+        return []
+
+    total = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            (contract, _), _ = eqn.params["dimension_numbers"]
+            lhs = eqn.invars[0].aval.shape
+            k = math.prod(lhs[i] for i in contract)
+            total += 2 * math.prod(eqn.outvars[0].aval.shape) * k
+            continue
+        inner = [_jaxpr_flops(j) for p in eqn.params.values() for j in sub(p)]
+        if not inner:
+            continue
+        if eqn.primitive.name == "cond":
+            total += max(inner)
+        elif eqn.primitive.name == "scan":
+            total += eqn.params["length"] * sum(inner)
+        else:
+            total += sum(inner)
+    return total
 
 
 def random_batch(key, batch, horizon=3, obs=42, act=8) -> Slices:
@@ -58,9 +102,11 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
     batches = jax.jit(jax.vmap(lambda k: random_batch(k, spec["batch"])))(keys)
 
     one = jax.jit(jax.vmap(agent.update))
-    flops_all = one.lower(states, batches, keys).compile().cost_analysis()
-    flops_all = flops_all[0] if isinstance(flops_all, (list, tuple)) else flops_all
-    flops = float(flops_all.get("flops", float("nan"))) / seeds
+    xla = one.lower(states, batches, keys).compile().cost_analysis()
+    xla = xla[0] if isinstance(xla, (list, tuple)) else xla
+    xla_flops = float(xla.get("flops", float("nan"))) / seeds
+    first = jax.tree.map(lambda x: x[0], (states, batches, keys))
+    flops = float(matmul_flops(agent.update, *first))
 
     def many(states, batches, key):
         # The same batch each step: this measures the update, not the sampler.
@@ -89,7 +135,8 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
     return {
         "benchmark": "update_throughput", "shape": shape, "seeds": seeds, "batch_slices": spec["batch"],
         "horizon": 3, "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
-        "seed_updates_per_s": round(updates_per_s, 1), "flops_per_update": flops,
+        "seed_updates_per_s": round(updates_per_s, 1), "flops_per_update": flops, "flops_basis": FLOPS_BASIS,
+        "xla_flops_per_update": xla_flops,
         "achieved_tflops": round(tflops, 2),
         "fraction_of_tf32_peak": round(tflops / peak, 4) if peak else None, "tf32_peak_tflops": peak,
         "median_s_per_call": dt, "updates_per_call": steps_per_call, "repeats": repeats,
