@@ -28,13 +28,24 @@ import jax.numpy as jnp
 RESULTS = pathlib.Path(__file__).parent / "results" / "env_throughput.json"
 
 
+# --drive: the validated robot drives, or cheaper ones that show what the PhysX emulation costs (speed probes
+# only: "exact" drops the TGS emulation, which the Panda's sweep tracking needs; "resolve" also drops the
+# second constraint solve, which the xArm6's four-bar loops need).
+DRIVES = {"validated": {}, "exact": {"drive_solver_iterations": None},
+          "resolve": {"drive_scheme": "resolve", "drive_solver_iterations": None}}
+
+
 def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: int = 0, physics=None,
-          cpu_fusion: bool = False) -> dict:
-    import envs
+          cpu_fusion: bool = False, drive: str = "validated") -> dict:
+    import dataclasses
+
+    from envs.robots import get_robot
+    from envs.tasks import make_task
     from envs.tasks.wrappers import AutoReset
     from rdrl_jax.train import compiler_options
 
-    base = envs.make(task, robot, **({"physics": physics} if physics else {}))
+    spec = dataclasses.replace(get_robot(robot), **DRIVES[drive])
+    base = make_task(task, spec, **({"physics": physics} if physics else {}))
     env = AutoReset(base)
     # The options the training programs use (XLA:CPU without its fusion pass for MJX); --cpu-fusion keeps
     # XLA's defaults, to measure what that choice is worth.
@@ -84,6 +95,7 @@ def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: 
         "mujoco_mjx": _version("mujoco-mjx"),
         "matmul_precision": str(jax.config.jax_default_matmul_precision),
         "xla_options": opts or {},
+        "drive": {"option": drive, "scheme": spec.drive_scheme, "solver_iterations": spec.drive_solver_iterations},
         "mjx_options": {**base.physics.as_dict(), "substeps": base.substeps, "timestep": float(base.sys.opt.timestep),
                         "ncon": int(base._data0._impl.ncon), "nefc": int(base._data0._impl.nefc)},
         "mean_reward": float(r),
@@ -112,6 +124,9 @@ def main(argv=None):
     p.add_argument("--cpu-fusion", choices=["off", "on", "both"], default="off",
                    help="XLA:CPU fusion pass for the env program: off (what training uses), on (XLA's default) or "
                         "both (one record each); ignored on GPU")
+    p.add_argument("--drive", nargs="+", choices=list(DRIVES), default=["validated"],
+                   help="robot drive model: validated (default), or speed probes without the PhysX TGS emulation "
+                        "(exact) or without the second constraint solve too (resolve); one record each")
     p.add_argument("--no-save", action="store_true")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS)
     a = p.parse_args(argv)
@@ -127,8 +142,9 @@ def main(argv=None):
                 fusions = {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion]
                 if jax.default_backend() != "cpu":
                     fusions = [False]
-                for fusion in fusions:
-                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics or None, cpu_fusion=fusion)
+                for fusion, drive in [(f, d) for f in fusions for d in a.drive]:
+                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics or None, cpu_fusion=fusion,
+                                drive=drive)
                     print(json.dumps(rec), flush=True)
                     records.append(rec)
                     if not a.no_save:

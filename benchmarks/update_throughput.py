@@ -23,6 +23,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import statistics
 import time
 
@@ -86,6 +87,12 @@ def _jaxpr_flops(jaxpr) -> int:
     return total
 
 
+def launches(hlo_text: str) -> int:
+    """Kernels one call of an optimised HLO module launches, roughly: its fusion and custom-call (cuBLAS,
+    cuDNN) instructions.  Hundreds of small launches per update bound the speed long before the matmuls."""
+    return len(re.findall(r"= [^=]*? (?:fusion|custom-call)\(", hlo_text))
+
+
 def random_batch(key, batch, horizon=3, obs=42, act=8) -> Slices:
     k = jax.random.split(key, 4)
     return Slices(jax.random.normal(k[0], (batch, horizon + 1, obs)),
@@ -102,7 +109,9 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
     batches = jax.jit(jax.vmap(lambda k: random_batch(k, spec["batch"])))(keys)
 
     one = jax.jit(jax.vmap(agent.update))
-    xla = one.lower(states, batches, keys).compile().cost_analysis()
+    compiled_one = one.lower(states, batches, keys).compile()
+    kernels = launches(compiled_one.as_text())
+    xla = compiled_one.cost_analysis()
     xla = xla[0] if isinstance(xla, (list, tuple)) else xla
     xla_flops = float(xla.get("flops", float("nan"))) / seeds
     first = jax.tree.map(lambda x: x[0], (states, batches, keys))
@@ -136,7 +145,7 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
         "benchmark": "update_throughput", "shape": shape, "seeds": seeds, "batch_slices": spec["batch"],
         "horizon": 3, "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
         "seed_updates_per_s": round(updates_per_s, 1), "flops_per_update": flops, "flops_basis": FLOPS_BASIS,
-        "xla_flops_per_update": xla_flops,
+        "xla_flops_per_update": xla_flops, "kernels_per_update": kernels,
         "achieved_tflops": round(tflops, 2),
         "fraction_of_tf32_peak": round(tflops / peak, 4) if peak else None, "tf32_peak_tflops": peak,
         "median_s_per_call": dt, "updates_per_call": steps_per_call, "repeats": repeats,
@@ -168,7 +177,7 @@ def main(argv=None):
             records.append(rec)
             print(f"{shape:8s} seeds={s:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
                   f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
-                  f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update", flush=True)
+                  f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels", flush=True)
     append(records, args.out)
     return records
 

@@ -37,3 +37,16 @@ def test_sac_update_flops_agree_with_xla_on_cpu_and_do_not_depend_on_seeds():
     xla_flops = (xla_flops[0] if isinstance(xla_flops, (list, tuple)) else xla_flops)["flops"]
     # XLA:CPU also counts the elementwise work (LayerNorm, Mish, Adam), so it is somewhat larger
     assert 0.5 * xla_flops < one <= xla_flops
+
+
+def test_launches_counts_the_kernels_of_a_compiled_program():
+    from benchmarks.update_throughput import launches
+
+    x, w = jnp.ones((8, 16)), jnp.ones((16, 16))
+
+    def hlo(f):
+        return jax.jit(f).lower(x, w).compile().as_text()
+
+    one = launches(hlo(lambda x, w: x @ w))
+    three = launches(hlo(lambda x, w: jnp.tanh(jnp.tanh(x @ w) @ w) @ w))
+    assert one >= 1 and three >= one + 2
