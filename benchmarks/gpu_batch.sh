@@ -35,15 +35,21 @@ envb() {  # MJX physics with full float32 matmuls (contact-solve accuracy), said
     --num-envs "$3" --out "$OUT/env_throughput.json"
 }
 
-# Issue 2: the SAC update in the paper's shapes, TF32 (speed) then float32 at 32 seeds (the price of exactness).
-JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 120 python3 -m benchmarks.update_throughput --out "$OUT/update_throughput.json"
-# Issues 3 and 4: the targets first (PickCube at 4096 envs), then the rest of the grid as time allows.
-envb PickCube panda 4096
-envb PickCube xarm6 4096
-JAX_DEFAULT_MATMUL_PRECISION=float32 run_for 60 python3 -m benchmarks.update_throughput --seeds 32 --out "$OUT/update_throughput.json"
-for cfg in "PushCube panda 4096" "StackCube panda 4096" "PushCube xarm6 4096" "StackCube xarm6 4096" \
-           "PickCube panda 1024" "PickCube panda 8192" "PickCube xarm6 1024" "PickCube xarm6 8192" \
-           "PushCube panda 1024" "PushCube panda 8192" "StackCube panda 1024" "StackCube panda 8192"; do
+envd() {  # the drive-model probes: what the PhysX drive emulation costs (one record per drive model)
+  JAX_DEFAULT_MATMUL_PRECISION=float32 run_for 150 python3 -m benchmarks.env_throughput --tasks "$1" --robots "$2" \
+    --num-envs "$3" --drive validated exact resolve --out "$OUT/env_throughput.json"
+}
+
+# Measured on the H100 on 2026-12-15 (records in benchmarks/results): the update at TF32 1/8/32 seeds and float32
+# at 32, every task-robot pair at 4096 envs. Open questions first, then the rest of the grid.
+# Issue 2: the GPU's kernels per update (new field) at the 32-seed target shape.
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 python3 -m benchmarks.update_throughput --seeds 32 --out "$OUT/update_throughput.json"
+# Issues 3 and 4: what the drive emulation costs at the target size, then 1024 and 8192 envs.
+envd PickCube panda 4096
+envd PickCube xarm6 4096
+for cfg in "PickCube panda 1024" "PickCube panda 8192" "PickCube xarm6 1024" "PickCube xarm6 8192" \
+           "PushCube panda 1024" "PushCube panda 8192" "StackCube panda 1024" "StackCube panda 8192" \
+           "PushCube xarm6 1024" "PushCube xarm6 8192" "StackCube xarm6 1024" "StackCube xarm6 8192"; do
   envb $cfg
 done
 echo "total $(( $(date +%s) - START )) s"

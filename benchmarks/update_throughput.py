@@ -89,7 +89,7 @@ def _jaxpr_flops(jaxpr) -> int:
 
 def launches(hlo_text: str) -> int:
     """Kernels one call of an optimised HLO module launches, roughly: its fusion and custom-call (cuBLAS,
-    cuDNN) instructions.  Hundreds of small launches per update bound the speed long before the matmuls."""
+    cuDNN) instructions.  At small batches hundreds of launches per update can cost more than the matmuls."""
     return len(re.findall(r"= [^=]*? (?:fusion|custom-call)\(", hlo_text))
 
 
