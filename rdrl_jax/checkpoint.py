@@ -77,18 +77,24 @@ def _abstract(target):
 # the target's shape on restore (a restore without a target gives the placeholder back).
 
 
-def _placeholder(dtype):
-    return np.zeros((1,), dtype)
+PLACEHOLDER_SHAPE = (1,)
+
+
+def _empty(x) -> bool:
+    return math.prod(np.shape(x)) == 0
+
+
+def _as_stored(abstract):
+    return jax.tree.map(lambda a: jax.ShapeDtypeStruct(PLACEHOLDER_SHAPE, a.dtype) if _empty(a) else a, abstract)
 
 
 def stored_abstract(target):
     """The shapes a tree is stored with: ``target``'s (abstract) leaves, zero-size ones as their placeholder."""
-    return jax.tree.map(lambda a: jax.ShapeDtypeStruct((1,), a.dtype) if math.prod(a.shape) == 0 else a,
-                        _abstract(target))
+    return _as_stored(_abstract(target))
 
 
 def _storable(tree):
-    return jax.tree.map(lambda x: _placeholder(np.asarray(x).dtype) if np.size(x) == 0 else x, tree)
+    return jax.tree.map(lambda x: np.zeros(PLACEHOLDER_SHAPE, np.asarray(x).dtype) if _empty(x) else x, tree)
 
 
 # --- single pytree save / restore ----------------------------------------------------------------
@@ -114,9 +120,8 @@ def restore_tree(path, target=None):
         if target is None:
             return ckpt.restore(path)
         abstract = _abstract(target)
-        restored = ckpt.restore(path, stored_abstract(target))
-        restored = jax.tree.map(lambda r, a: np.zeros(a.shape, a.dtype) if math.prod(a.shape) == 0 else r,
-                                restored, abstract)
+        restored = ckpt.restore(path, _as_stored(abstract))
+        restored = jax.tree.map(lambda r, a: np.zeros(a.shape, a.dtype) if _empty(a) else r, restored, abstract)
         return _rekey(restored, target)
     finally:
         ckpt.close()
