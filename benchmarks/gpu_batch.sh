@@ -30,15 +30,11 @@ run_for() {
   echo "== $(date +%T) [$left s left] $*"
   timeout $(( left - 5 )) "$@" 2>&1 | tee -a "$OUT/log.txt"
 }
-envb() {  # MJX physics with full float32 matmuls (contact-solve accuracy), said explicitly
-  JAX_DEFAULT_MATMUL_PRECISION=float32 run_for 70 python3 -m benchmarks.env_throughput --tasks "$1" --robots "$2" \
-    --num-envs "$3" --out "$OUT/env_throughput.json"
+envb() {  # TASK ROBOT NUM_ENVS [NEED_S [more env_throughput args]]: MJX physics with full float32 matmuls
+  JAX_DEFAULT_MATMUL_PRECISION=float32 run_for "${4:-70}" python3 -m benchmarks.env_throughput --tasks "$1" --robots "$2" \
+    --num-envs "$3" "${@:5}" --out "$OUT/env_throughput.json"
 }
-
-envd() {  # the drive-model probes: what the PhysX drive emulation costs (one record per drive model)
-  JAX_DEFAULT_MATMUL_PRECISION=float32 run_for 150 python3 -m benchmarks.env_throughput --tasks "$1" --robots "$2" \
-    --num-envs "$3" --drive validated exact resolve --out "$OUT/env_throughput.json"
-}
+envd() { envb "$1" "$2" "$3" 150 --drive validated exact resolve; }  # what the PhysX drive emulation costs
 
 # Measured on the H100 on 2026-12-15 (records in benchmarks/results): the update at TF32 1/8/32 seeds and float32
 # at 32, every task-robot pair at 4096 envs. Open questions first, then the rest of the grid.

@@ -15,12 +15,12 @@ RDRL=${RDRL:-rdrl}
 E=$RUNS/expert/$TASK-$ROBOT; D=$RUNS/demos/$TASK-$ROBOT.h5
 mkdir -p "$RUNS/demos"
 
-if [ -f "$E/buffer.h5" ]; then echo "expert: done ($E)"
-elif [ -f "$E/run.json" ]; then $RDRL expert --task "$TASK" --robot "$ROBOT" --steps "$EXPERT_STEPS" --seeds "$EXPERT_SEEDS" --out "$E" --resume
-else $RDRL expert --task "$TASK" --robot "$ROBOT" --steps "$EXPERT_STEPS" --seeds "$EXPERT_SEEDS" --out "$E"
+if [ -f "$E/buffer.h5" ]; then echo "expert: done ($E)"; else
+  resume=(); [ -f "$E/run.json" ] && resume=(--resume)
+  $RDRL expert --task "$TASK" --robot "$ROBOT" --steps "$EXPERT_STEPS" --seeds "$EXPERT_SEEDS" --out "$E" "${resume[@]}"
 fi
 [ -f "$D" ] || $RDRL demos --from "$E" --top 15 --out "$D"
-resume=(); [ -f "$RUNS/sweep/sweep.json" ] || [ -d "$RUNS/sweep/$TASK-$ROBOT" ] && resume=(--resume)
+resume=(); [ -d "$RUNS/sweep/$TASK-$ROBOT" ] && resume=(--resume)
 $RDRL sweep --variants none-none-none-none demos-prefill-bc-none --settings "$TASK-$ROBOT" --demos "$D" \
     --seeds "$SEEDS" --steps "$STEPS" --out "$RUNS/sweep" "${resume[@]}"
 echo "results: $RUNS/sweep/results.csv; figures and AUC tables: $RDRL report $RUNS/sweep/results.csv --out $RUNS/report"
