@@ -112,6 +112,17 @@ def _version(pkg: str) -> str:
         return "unknown"
 
 
+def solver_setting(text: str) -> dict:
+    """``ITER:LS`` -> {"iterations": ITER, "ls_iterations": LS} (both at least 1)."""
+    try:
+        it, ls = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad solver setting {text!r}: want ITER:LS, e.g. 2:4") from None
+    if it < 1 or ls < 1:
+        raise argparse.ArgumentTypeError(f"bad solver setting {text!r}: both counts must be at least 1")
+    return {"iterations": it, "ls_iterations": ls}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", nargs="+", default=["PickCube", "PushCube", "StackCube"])
@@ -119,8 +130,9 @@ def main(argv=None):
     p.add_argument("--num-envs", nargs="+", type=int, default=[1024, 4096, 8192])
     p.add_argument("--steps", type=int, default=100, help="env steps per timed run (one lax.scan)")
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--iterations", type=int, default=None, help="override MJX solver iterations")
-    p.add_argument("--ls-iterations", type=int, default=None, help="override MJX line-search iterations")
+    p.add_argument("--solver", nargs="+", type=solver_setting, default=[None], metavar="ITER:LS",
+                   help="MJX solver iterations and line-search iterations, e.g. 4:8 2:2 (one record each; "
+                        "default: the task's PhysicsOptions)")
     p.add_argument("--cpu-fusion", choices=["off", "on", "both"], default="off",
                    help="XLA:CPU fusion pass for the env program: off (what training uses), on (XLA's default) or "
                         "both (one record each); ignored on GPU")
@@ -130,11 +142,6 @@ def main(argv=None):
     p.add_argument("--no-save", action="store_true")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS)
     a = p.parse_args(argv)
-    physics = {}
-    if a.iterations is not None:
-        physics["iterations"] = a.iterations
-    if a.ls_iterations is not None:
-        physics["ls_iterations"] = a.ls_iterations
     records = []
     for robot in a.robots:
         for task in a.tasks:
@@ -142,9 +149,8 @@ def main(argv=None):
                 fusions = {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion]
                 if jax.default_backend() != "cpu":
                     fusions = [False]
-                for fusion, drive in [(f, d) for f in fusions for d in a.drive]:
-                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics or None, cpu_fusion=fusion,
-                                drive=drive)
+                for fusion, drive, physics in [(f, d, s) for f in fusions for d in a.drive for s in a.solver]:
+                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive)
                     print(json.dumps(rec), flush=True)
                     records.append(rec)
                     if not a.no_save:

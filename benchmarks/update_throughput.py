@@ -11,8 +11,15 @@ the H100 (jax 0.11.2) it fell from 12.9 to 4.7 GFLOP per seed between 1 and 32 v
 per-seed work is the same (on the CPU it stays at 13.0). Appends one JSON record per configuration to
 ``benchmarks/results/update_throughput.json``.
 
+Hidden-layer variants (``--bodies``) measure what each piece of the paper's layer costs: ``mish`` (the
+default: Linear -> LayerNorm -> Mish in float32), ``relu``, ``mish-noln`` (no LayerNorm), ``relu-noln``,
+``mish-bf16`` (hidden layers computed in bfloat16, parameters and outputs float32), ``mish-unfused``
+(flax's LayerNorm and autodiff instead of ``rdrl_jax.layers``' recomputing op). ``--profile`` adds a
+per-kernel breakdown of one traced call (``benchmarks.kernel_profile``) to each record.
+
 Usage:
   JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 python -m benchmarks.update_throughput [--seeds 1 8 32]
+      [--bodies mish relu mish-bf16] [--profile]
 """
 
 from __future__ import annotations
@@ -30,7 +37,9 @@ import time
 import jax
 import jax.numpy as jnp
 
+from benchmarks import kernel_profile
 from rdrl_jax.agents import SAC, SACConfig
+from rdrl_jax.networks import ACTIVATIONS, Body
 from rdrl_jax.types import Slices
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "update_throughput.json"
@@ -38,6 +47,15 @@ SHAPES = {"sac": dict(batch=1024, critics=2), "prefill": dict(batch=2048, critic
 FLOPS_BASIS = "matmul FLOPs of one seed's update from its jaxpr (benchmarks.update_throughput.matmul_flops)"
 # Dense (no sparsity) TF32 tensor-core peaks, for the fraction-of-peak column.
 TF32_PEAK_TFLOPS = {"H100 SXM": 494.7, "H100 PCIe": 378.0, "H100": 494.7, "H200": 494.7}
+
+
+def parse_body(spec: str) -> Body:
+    """``activation[-noln][-bf16][-unfused]`` -> Body, e.g. ``relu-noln`` or ``mish-bf16``."""
+    act, *flags = spec.split("-")
+    if act not in ACTIVATIONS or not set(flags) <= {"noln", "bf16", "unfused"}:
+        raise argparse.ArgumentTypeError(f"bad body {spec!r}: want ACTIVATION[-noln][-bf16][-unfused] with "
+                                         f"ACTIVATION one of {', '.join(ACTIVATIONS)}")
+    return Body(act, "noln" not in flags, "bfloat16" if "bf16" in flags else "float32", "unfused" not in flags)
 
 
 def peak_for(device) -> float | None:
@@ -52,10 +70,19 @@ def matmul_flops(fn, *args) -> int:
     """Matmul FLOPs of ``fn(*args)``: 2 x (output size) x (contracted size) summed over every ``dot_general``
     of its jaxpr, nested calls included, ``scan`` bodies times their length (``while`` bodies and ``cond``
     branches count once, the largest branch)."""
-    return _jaxpr_flops(jax.make_jaxpr(fn)(*args).jaxpr)
+    return _jaxpr_matmuls(jax.make_jaxpr(fn)(*args).jaxpr)[0]
 
 
-def _jaxpr_flops(jaxpr) -> int:
+def matmul_io_bytes(fn, *args) -> int:
+    """Bytes the matmuls of ``fn(*args)`` read and write if each reads its two operands once and writes its
+    output once (same counting rules as ``matmul_flops``).  A memory floor: an implementation that keeps
+    every activation between matmuls in device memory, with all the elementwise work (LayerNorm, Mish,
+    their gradients, the losses) fused into the matmuls' prologues and epilogues, moves at least this."""
+    return _jaxpr_matmuls(jax.make_jaxpr(fn)(*args).jaxpr)[1]
+
+
+def _jaxpr_matmuls(jaxpr) -> tuple[int, int]:
+    """(FLOPs, operand + output bytes) of the ``dot_general``s of ``jaxpr``."""
     from jax.extend import core
 
     def sub(p):
@@ -67,24 +94,28 @@ def _jaxpr_flops(jaxpr) -> int:
             return [j for q in p for j in sub(q)]
         return []
 
-    total = 0
+    def nbytes(aval):
+        return math.prod(aval.shape) * aval.dtype.itemsize
+
+    flops = io = 0
     for eqn in jaxpr.eqns:
         if eqn.primitive.name == "dot_general":
             (contract, _), _ = eqn.params["dimension_numbers"]
-            lhs = eqn.invars[0].aval.shape
-            k = math.prod(lhs[i] for i in contract)
-            total += 2 * math.prod(eqn.outvars[0].aval.shape) * k
+            lhs, rhs, out = eqn.invars[0].aval, eqn.invars[1].aval, eqn.outvars[0].aval
+            flops += 2 * math.prod(out.shape) * math.prod(lhs.shape[i] for i in contract)
+            io += nbytes(lhs) + nbytes(rhs) + nbytes(out)
             continue
-        inner = [_jaxpr_flops(j) for p in eqn.params.values() for j in sub(p)]
+        inner = [_jaxpr_matmuls(j) for p in eqn.params.values() for j in sub(p)]
         if not inner:
             continue
         if eqn.primitive.name == "cond":
-            total += max(inner)
+            f, b = max(inner)
         elif eqn.primitive.name == "scan":
-            total += eqn.params["length"] * sum(inner)
+            f, b = (eqn.params["length"] * sum(x[i] for x in inner) for i in (0, 1))
         else:
-            total += sum(inner)
-    return total
+            f, b = (sum(x[i] for x in inner) for i in (0, 1))
+        flops, io = flops + f, io + b
+    return flops, io
 
 
 def launches(hlo_text: str) -> int:
@@ -100,10 +131,12 @@ def random_batch(key, batch, horizon=3, obs=42, act=8) -> Slices:
                   jax.random.normal(k[2], (batch, horizon)), jax.random.normal(k[3], (batch, horizon)))
 
 
-def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
+def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Body = Body(),
+            profile: bool = False, dump_hlo: pathlib.Path | None = None) -> dict:
     spec = SHAPES[shape]
-    agent = SAC.build(SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=3), 42, 8,
-                      -jnp.ones(8), jnp.ones(8))
+    config = SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=3, activation=body.activation,
+                       layer_norm=body.layer_norm, compute_dtype=body.dtype, fused_layer_norm=body.fused)
+    agent = SAC.build(config, 42, 8, -jnp.ones(8), jnp.ones(8))
     keys = jax.random.split(jax.random.key(0), seeds)
     states = jax.jit(jax.vmap(agent.init))(keys)
     batches = jax.jit(jax.vmap(lambda k: random_batch(k, spec["batch"])))(keys)
@@ -111,11 +144,15 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
     one = jax.jit(jax.vmap(agent.update))
     compiled_one = one.lower(states, batches, keys).compile()
     kernels = launches(compiled_one.as_text())
+    if dump_hlo is not None:  # the optimised HLO of one update, to read the fusions offline
+        dump_hlo.mkdir(parents=True, exist_ok=True)
+        (dump_hlo / f"{shape}-{body_label(body)}-{seeds}.hlo.txt").write_text(compiled_one.as_text())
     xla = compiled_one.cost_analysis()
     xla = xla[0] if isinstance(xla, (list, tuple)) else xla
     xla_flops = float(xla.get("flops", float("nan"))) / seeds
     first = jax.tree.map(lambda x: x[0], (states, batches, keys))
     flops = float(matmul_flops(agent.update, *first))
+    io_bytes = float(matmul_io_bytes(agent.update, *first))
 
     def many(states, batches, key):
         # The same batch each step: this measures the update, not the sampler.
@@ -125,8 +162,8 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
 
         return jax.lax.scan(body, states, jax.random.split(key, steps_per_call))
 
-    many = jax.jit(many, donate_argnums=0)
     t0 = time.perf_counter()
+    many = jax.jit(many, donate_argnums=0).lower(states, batches, jax.random.key(1)).compile()
     states, loss = many(states, batches, jax.random.key(1))
     jax.block_until_ready(loss)
     compile_s = time.perf_counter() - t0
@@ -141,11 +178,15 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
     device = jax.devices()[0]
     peak = peak_for(device)
     tflops = flops * updates_per_s / 1e12
+    breakdown = kernel_profile.profile(many, (states, batches, jax.random.key(99)), 2, steps_per_call) if profile else None
     return {
         "benchmark": "update_throughput", "shape": shape, "seeds": seeds, "batch_slices": spec["batch"],
         "horizon": 3, "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
+        "activation": body.activation, "layer_norm": body.layer_norm, "compute_dtype": body.dtype,
+        "fused_layer_norm": body.fused,
         "seed_updates_per_s": round(updates_per_s, 1), "flops_per_update": flops, "flops_basis": FLOPS_BASIS,
         "xla_flops_per_update": xla_flops, "kernels_per_update": kernels,
+        "matmul_io_bytes_per_update": io_bytes, "achieved_matmul_io_tb_per_s": round(io_bytes * updates_per_s / 1e12, 3),
         "achieved_tflops": round(tflops, 2),
         "fraction_of_tf32_peak": round(tflops / peak, 4) if peak else None, "tf32_peak_tflops": peak,
         "median_s_per_call": dt, "updates_per_call": steps_per_call, "repeats": repeats,
@@ -153,6 +194,7 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int) -> dict:
         "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", str(jax.config.jax_default_matmul_precision)),
         "jax": jax.__version__, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "final_loss_finite": bool(jnp.all(jnp.isfinite(loss))),
+        **({"profile": breakdown} if breakdown is not None else {}),
     }
 
 
@@ -168,18 +210,42 @@ def main(argv=None):
     p.add_argument("--shapes", nargs="+", default=list(SHAPES), choices=list(SHAPES))
     p.add_argument("--steps-per-call", type=int, default=50)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--bodies", type=parse_body, nargs="+", default=[Body()], metavar="BODY",
+                   help="hidden-layer variants: ACTIVATION[-noln][-bf16] (default: mish)")
+    p.add_argument("--profile", action="store_true", help="add a per-kernel breakdown of one traced call")
+    p.add_argument("--dump-hlo", type=pathlib.Path, metavar="DIR", help="write each update's optimised HLO here")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS)
     args = p.parse_args(argv)
     records = []
     for shape in args.shapes:
-        for s in args.seeds:
-            rec = measure(shape, s, args.steps_per_call, args.repeats)
-            records.append(rec)
-            print(f"{shape:8s} seeds={s:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
-                  f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
-                  f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels", flush=True)
+        for body in args.bodies:
+            for s in args.seeds:
+                records.append(report(measure(shape, s, args.steps_per_call, args.repeats, body, args.profile,
+                                              args.dump_hlo)))
     append(records, args.out)
     return records
+
+
+def body_label(body: Body) -> str:
+    """The ``--bodies`` spelling of ``body`` (inverse of ``parse_body``)."""
+    return (body.activation + ("" if body.layer_norm else "-noln") + ("-bf16" if body.dtype == "bfloat16" else "")
+            + ("" if body.fused else "-unfused"))
+
+
+def report(rec: dict) -> dict:
+    body = body_label(Body(rec["activation"], rec["layer_norm"], rec["compute_dtype"], rec["fused_layer_norm"]))
+    print(f"{rec['shape']:8s} {body:14s} seeds={rec['seeds']:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
+          f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
+          f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels", flush=True)
+    prof = rec.get("profile")
+    if prof and "us_per_update_by_category" in prof:
+        cats = "  ".join(f"{c} {v:,.0f}" for c, v in prof["us_per_update_by_category"].items())
+        print(f"    us/update: wall {prof['wall_us_per_update']:,.0f}  busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
+        for op in prof["top_ops"][:6]:
+            print(f"      {op['us_per_update']:8,.1f} us {op['category']:11s} {op['op'][:40]:40s} {op['source'][-70:]}")
+    elif prof:
+        print(f"    profile: {prof['note']}")
+    return rec
 
 
 if __name__ == "__main__":

@@ -1,52 +1,98 @@
 """Networks of the paper's reference agents, as flax.linen modules.
 
-Every hidden layer is Linear -> LayerNorm -> Mish (the paper's appendix: 256x3 with LayerNorm and Mish).
+Every hidden layer is Linear -> LayerNorm -> Mish (the paper's appendix: 256x3 with LayerNorm and Mish);
+LayerNorm and the activation run as one op with a recomputing backward pass (``rdrl_jax.layers``).
 Kernels use a truncated normal with std 0.02 and zero bias, which keeps the initial Q values and
 action means close to zero; outputs are a plain Linear layer.
 
 A critic ensemble is N independent MLPs whose parameters are stacked on a leading axis and applied with
 one ``nn.vmap``: N critics cost one batched matmul per layer instead of N small ones.
+
+``Body`` names the hidden layers' make-up (activation, LayerNorm, compute dtype). The default is the paper's;
+the others exist to measure what each piece costs (``benchmarks/update_throughput.py --body``) and for
+mixed precision: with ``dtype="bfloat16"`` the hidden layers compute in bfloat16 (parameters, LayerNorm
+statistics and the output layer stay float32, so Q values and log-densities keep float32 resolution).
 """
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import chex
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rdrl_jax import layers
+
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = -5.0 + 3.5 * 2.0  # = 2.0: the reference squashes log_std into [-5, 2]
 
 kernel_init = nn.initializers.truncated_normal(stddev=0.02)
 
+ACTIVATIONS = {"mish": layers.mish, "relu": jax.nn.relu, "silu": jax.nn.silu}
+COMPUTE_DTYPES = ("float32", "bfloat16")
+
+
+class Body(NamedTuple):
+    """What a hidden layer is: Linear -> [LayerNorm] -> activation, computed in ``dtype``."""
+
+    activation: str = "mish"
+    layer_norm: bool = True
+    dtype: str = "float32"
+    fused: bool = True  # LayerNorm + activation as rdrl_jax.layers' op; False: flax + autodiff (to compare)
+
+    def check(self) -> "Body":
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {self.activation!r}; valid: {', '.join(ACTIVATIONS)}")
+        if self.dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"unknown compute dtype {self.dtype!r}; valid: {', '.join(COMPUTE_DTYPES)}")
+        return self
+
+
+def body_of(config) -> Body:
+    """The ``Body`` an agent config asks for (configs without the fields get the paper's)."""
+    default = Body()
+    return Body(getattr(config, "activation", default.activation), getattr(config, "layer_norm", default.layer_norm),
+                getattr(config, "compute_dtype", default.dtype), getattr(config, "fused_layer_norm", default.fused)).check()
+
 
 class MLP(nn.Module):
-    """Hidden layers Linear -> LayerNorm -> Mish, then a plain Linear output."""
+    """Hidden layers Linear -> LayerNorm -> Mish (or as ``body`` says), then a plain float32 Linear output."""
 
     hidden: Sequence[int]
     out: int
     out_kernel_init: Callable = kernel_init
+    body: Body = Body()
 
     @nn.compact
     def __call__(self, x):
-        for width in self.hidden:
-            x = nn.Dense(width, kernel_init=kernel_init, bias_init=nn.initializers.zeros)(x)
-            x = nn.LayerNorm()(x)
-            x = jax.nn.mish(x)
-        return nn.Dense(self.out, kernel_init=self.out_kernel_init, bias_init=nn.initializers.zeros)(x)
+        dtype = jnp.dtype(self.body.dtype)
+        act = ACTIVATIONS[self.body.activation]
+        for i, width in enumerate(self.hidden):
+            x = nn.Dense(width, kernel_init=kernel_init, bias_init=nn.initializers.zeros, dtype=dtype)(x)
+            # LayerNorm and activation as one recomputing op (rdrl_jax.layers: less memory traffic); the
+            # name keeps the parameter tree of flax's nn.LayerNorm, so older checkpoints restore.
+            if not self.body.layer_norm:
+                x = act(x)
+            elif self.body.fused:
+                x = layers.LayerNormAct(act, name=f"LayerNorm_{i}")(x)
+            else:
+                x = (jax.nn.mish if self.body.activation == "mish" else act)(nn.LayerNorm(dtype=dtype)(x))
+        # The output layer is tiny; float32 there keeps Q targets and log-densities at full resolution.
+        return nn.Dense(self.out, kernel_init=self.out_kernel_init, bias_init=nn.initializers.zeros,
+                        dtype=jnp.float32)(x.astype(jnp.float32))
 
 
 class Critic(nn.Module):
     """Q(s, a) -> scalar; one member of the ensemble."""
 
     hidden: Sequence[int]
+    body: Body = Body()
 
     @nn.compact
     def __call__(self, obs, action):
-        return MLP(self.hidden, 1)(jnp.concatenate([obs, action], axis=-1))[..., 0]
+        return MLP(self.hidden, 1, body=self.body)(jnp.concatenate([obs, action], axis=-1))[..., 0]
 
 
 class CriticEnsemble(nn.Module):
@@ -54,6 +100,7 @@ class CriticEnsemble(nn.Module):
 
     hidden: Sequence[int]
     num_critics: int = 2
+    body: Body = Body()
 
     @nn.compact
     def __call__(self, obs, action):
@@ -65,7 +112,7 @@ class CriticEnsemble(nn.Module):
             out_axes=0,
             axis_size=self.num_critics,
         )
-        return ensemble(self.hidden)(obs, action)
+        return ensemble(self.hidden, self.body)(obs, action)
 
 
 class TanhGaussianActor(nn.Module):
@@ -78,11 +125,12 @@ class TanhGaussianActor(nn.Module):
     action_size: int
     hidden: Sequence[int]
     zero_init_output: bool = False
+    body: Body = Body()
 
     @nn.compact
     def __call__(self, obs):
         init = nn.initializers.zeros if self.zero_init_output else kernel_init
-        out = MLP(self.hidden, 2 * self.action_size, out_kernel_init=init)(obs)
+        out = MLP(self.hidden, 2 * self.action_size, out_kernel_init=init, body=self.body)(obs)
         mean, raw_log_std = jnp.split(out, 2, axis=-1)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw_log_std) + 1.0)
         return mean, log_std
@@ -94,11 +142,12 @@ class DeterministicActor(nn.Module):
     action_size: int
     hidden: Sequence[int]
     zero_init_output: bool = False
+    body: Body = Body()
 
     @nn.compact
     def __call__(self, obs):
         init = nn.initializers.zeros if self.zero_init_output else kernel_init
-        return jnp.tanh(MLP(self.hidden, self.action_size, out_kernel_init=init)(obs))
+        return jnp.tanh(MLP(self.hidden, self.action_size, out_kernel_init=init, body=self.body)(obs))
 
 
 # ---------------------------------------------------------------------------------------------

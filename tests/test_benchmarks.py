@@ -50,3 +50,58 @@ def test_launches_counts_the_kernels_of_a_compiled_program():
     one = launches(hlo(lambda x, w: x @ w))
     three = launches(hlo(lambda x, w: jnp.tanh(jnp.tanh(x @ w) @ w) @ w))
     assert one >= 1 and three >= one + 2
+
+
+def test_kernel_profile_classifies_hlo_and_sums_per_update():
+    from benchmarks.kernel_profile import classify_hlo, summarize
+
+    hlo = "\n".join([
+        '  %cublas-gemm.3 = (f32[64,256]{1,0}, s8[0]{0}) custom-call(%p0, %p1), custom_call_target="__cublas$gemm",'
+        ' metadata={op_name="jit(many)/MLP/Dense_1/dot_general"}',
+        '  %input_reduce_fusion.7 = f32[64]{0} fusion(%x), kind=kInput, calls=%fused_r,'
+        ' metadata={op_name="jit(many)/MLP/LayerNorm_1/reduce_sum"}',
+        '  ROOT %loop_tanh_fusion = f32[64,256]{1,0} fusion(%y), kind=kLoop, calls=%fused_t,'
+        ' metadata={op_name="jit(many)/MLP/mish/tanh"}',
+        '  %gemm_fusion_dot.2 = f32[64,64]{1,0} fusion(%a, %b), kind=kCustom, calls=%g,'
+        ' backend_config={"fusion_backend_config":{"kind":"__triton_gemm"}}',
+        '  %copy.1 = f32[64,256]{0,1} copy(%z)',
+    ])
+    kinds = classify_hlo(hlo)
+    assert kinds["cublas-gemm.3"][0] == "matmul" and kinds["gemm_fusion_dot.2"][0] == "matmul"
+    assert kinds["input_reduce_fusion.7"] == ("reduction", "jit(many)/MLP/LayerNorm_1/reduce_sum")
+    assert kinds["loop_tanh_fusion"][0] == "elementwise" and kinds["copy.1"][0] == "other"
+    # two updates traced: 4 gemm calls of 10 us, 2 reductions of 5 us, one unknown op of 2 us
+    events = [("cublas-gemm.3", 10_000)] * 4 + [("input_reduce_fusion.7", 5_000)] * 2 + [("mystery", 2_000)]
+    rec = summarize(events, hlo, wall_s=100e-6, updates=2)
+    assert rec["us_per_update_by_category"] == {"matmul": 20.0, "reduction": 5.0, "elementwise": 0.0, "other": 1.0}
+    assert rec["device_busy_us_per_update"] == 26.0 and rec["wall_us_per_update"] == 50.0
+    assert rec["device_busy_fraction"] == 0.52 and rec["kernels_per_update"] == 3.5
+    assert rec["top_ops"][0]["op"] == "cublas-gemm.3" and rec["top_ops"][0]["calls_per_update"] == 2
+
+
+def test_parse_body_round_trips_and_rejects_bad_specs():
+    import argparse
+
+    import pytest
+
+    from benchmarks.update_throughput import body_label, parse_body
+    from rdrl_jax.networks import Body
+
+    assert parse_body("mish") == Body()
+    assert parse_body("relu-noln-bf16") == Body("relu", False, "bfloat16")
+    assert parse_body("mish-unfused") == Body(fused=False)
+    for spec in ("mish", "relu-noln", "mish-bf16", "silu-noln-bf16", "mish-bf16-unfused"):
+        assert body_label(parse_body(spec)) == spec
+    with pytest.raises(argparse.ArgumentTypeError, match="bad body"):
+        parse_body("mish-fp8")
+
+
+def test_matmul_io_bytes_counts_operands_and_outputs_once_per_matmul():
+    from benchmarks.update_throughput import matmul_io_bytes
+
+    x, w = jnp.ones((32, 50)), jnp.ones((50, 256))
+    assert matmul_io_bytes(lambda x, w: jnp.tanh(x @ w), x, w) == 4 * (32 * 50 + 50 * 256 + 32 * 256)
+    xb = x.astype(jnp.bfloat16)
+    assert matmul_io_bytes(lambda x, w: x @ w, xb, w.astype(jnp.bfloat16)) == 2 * (32 * 50 + 50 * 256 + 32 * 256)
+    scanned = lambda x, w: jax.lax.scan(lambda c, _: (c @ w[:, :50], None), x, None, length=3)[0]  # noqa: E731
+    assert matmul_io_bytes(scanned, x, w) == 3 * 4 * (32 * 50 + 50 * 50 + 32 * 50)

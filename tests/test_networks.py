@@ -81,3 +81,35 @@ def test_actor_apply_under_jit_and_vmap(jit):
     mean = fn(params, obs)
     assert mean.shape == (3, 6, 2)
     np.testing.assert_allclose(mean[1], actor.apply(jax.tree.map(lambda x: x[1], params), obs[1])[0], rtol=1e-5)
+
+
+def test_body_variants_same_parameters_and_bf16_stays_close_to_float32():
+    obs, act = jax.random.normal(jax.random.key(3), (64, 6)), jax.random.uniform(jax.random.key(4), (64, 2))
+    f32 = nw.CriticEnsemble((64, 64), 2)
+    bf16 = nw.CriticEnsemble((64, 64), 2, body=nw.Body(dtype="bfloat16"))
+    params = f32.init(jax.random.key(0), obs, act)
+    # Mixed precision changes no parameter: the same tree (names, shapes, float32) serves both.
+    p16 = bf16.init(jax.random.key(0), obs, act)
+    assert jax.tree.structure(p16) == jax.tree.structure(params)
+    assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(p16))
+    params = jax.tree.map(lambda x: x * 20.0, params)  # weights large enough that Q is not ~0
+    q32, q16 = f32.apply(params, obs, act), bf16.apply(params, obs, act)
+    assert q16.dtype == jnp.float32  # the output layer is float32
+    rel = float(jnp.linalg.norm(q16 - q32) / jnp.linalg.norm(q32))
+    assert 1e-5 < rel < 3e-2  # bfloat16 hidden layers: visibly rounded, but the same function
+    # flax's LayerNorm + autodiff (the unfused comparison body): the same parameters and function
+    unfused = nw.CriticEnsemble((64, 64), 2, body=nw.Body(fused=False))
+    assert jax.tree.structure(unfused.init(jax.random.key(0), obs, act)) == jax.tree.structure(params)
+    np.testing.assert_allclose(unfused.apply(params, obs, act), q32, rtol=1e-4, atol=1e-5)
+    # no LayerNorm: its parameters are gone, the Dense ones stay
+    bare = nw.CriticEnsemble((64, 64), 2, body=nw.Body("relu", layer_norm=False)).init(jax.random.key(0), obs, act)
+    names = set(bare["params"]["VmapCritic_0"]["MLP_0"])
+    assert names == {"Dense_0", "Dense_1", "Dense_2"}
+
+
+@pytest.mark.parametrize("kw", [dict(activation="gelu"), dict(compute_dtype="float16")])
+def test_body_of_rejects_unknown_settings(kw):
+    from rdrl_jax.agents import SAC, SACConfig
+
+    with pytest.raises(ValueError, match="valid:"):
+        SAC.build(SACConfig(**kw), 4, 2, -jnp.ones(2), jnp.ones(2))

@@ -1,7 +1,8 @@
 """``python -m envs.validation [--tasks ...] [--robot panda]``: parity of the MJX ports with ManiSkill.
 
 Prints a per-task table and writes ``envs/validation/parity_{robot}.json``.  Uses only the committed
-fixtures (no ManiSkill needed).
+fixtures (no ManiSkill needed).  ``--iterations`` / ``--ls-iterations`` check other MJX solver settings
+(speed tuning is allowed only where these gates still pass); write those reports elsewhere with ``--out``.
 """
 
 from __future__ import annotations
@@ -21,8 +22,13 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--tasks", nargs="+", default=["PickCube", "PushCube", "StackCube"])
     p.add_argument("--robot", default="panda")
+    p.add_argument("--iterations", type=int, help="MJX Newton iterations (default: PhysicsOptions')")
+    p.add_argument("--ls-iterations", type=int, help="MJX line-search iterations (default: PhysicsOptions')")
     p.add_argument("--out", type=pathlib.Path, default=None)
     a = p.parse_args(argv)
+    physics = {k: v for k, v in (("iterations", a.iterations), ("ls_iterations", a.ls_iterations)) if v is not None}
+    if any(v < 1 for v in physics.values()):
+        p.error("--iterations and --ls-iterations must be at least 1")
     t0 = time.time()
     report = {"robot": a.robot, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "jax": jax.__version__, "device": str(jax.devices()[0]), "fk": parity.fk_errors(a.robot), "tasks": {}}
@@ -30,7 +36,7 @@ def main(argv=None):
     print(f"FK ({fk['configs']} configs): max pos err {fk['max_pos_err_m']:.2e} m, max rot err {fk['max_rot_err_rad']:.2e} rad, "
           f"TCP quat (signed) {fk['tcp_quat_err_signed']:.2e}", flush=True)
     for task in a.tasks:
-        r = parity.Runner(task, a.robot)
+        r = parity.Runner(task, a.robot, **({"physics": physics} if physics else {}))
         row = {"physics": r.env.physics.as_dict()}
         row["identical_state"] = r.identical_state_errors()
         row["sweep_tracking"] = r.joint_tracking("sweep")

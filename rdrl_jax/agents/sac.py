@@ -22,7 +22,7 @@ import optax
 from flax import struct
 
 from rdrl_jax import losses
-from rdrl_jax.networks import CriticEnsemble, TanhGaussianActor, deterministic_tanh_gaussian
+from rdrl_jax.networks import CriticEnsemble, TanhGaussianActor, body_of, deterministic_tanh_gaussian
 from rdrl_jax.losses.sac import ActorCriticNets, sample_action
 
 
@@ -81,6 +81,11 @@ class SACConfig:
     batch_size: int = 1024
     horizon: int = 3
     actor_delay: int = 1  # actor/alpha step every k critic steps
+    # Hidden layers (networks.Body): the paper's Mish + LayerNorm in float32 unless asked otherwise.
+    activation: str = "mish"
+    layer_norm: bool = True
+    compute_dtype: str = "float32"  # "bfloat16": mixed precision, parameters and outputs stay float32
+    fused_layer_norm: bool = True  # rdrl_jax.layers' recomputing LayerNorm + activation (False: flax + autodiff)
 
 
 @struct.dataclass
@@ -98,8 +103,8 @@ class SACState:
 
 def make_nets(config: SACConfig, action_size: int, low, high) -> ActorCriticNets:
     return ActorCriticNets(
-        actor=TanhGaussianActor(action_size, tuple(config.hidden)),
-        critic=CriticEnsemble(tuple(config.hidden), config.num_critics),
+        actor=TanhGaussianActor(action_size, tuple(config.hidden), body=body_of(config)),
+        critic=CriticEnsemble(tuple(config.hidden), config.num_critics, body=body_of(config)),
         low=jnp.asarray(low, jnp.float32),
         high=jnp.asarray(high, jnp.float32),
     )

@@ -14,7 +14,7 @@ from rdrl_jax import losses
 from rdrl_jax.agents.sac import every_k, scan_updates
 from rdrl_jax.losses.sac import ActorCriticNets
 from rdrl_jax.losses.td3 import deterministic_action, exploration_action
-from rdrl_jax.networks import CriticEnsemble, DeterministicActor
+from rdrl_jax.networks import CriticEnsemble, DeterministicActor, body_of
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +32,10 @@ class TD3Config:
     target_subset: int | None = None
     batch_size: int = 1024
     horizon: int = 3
+    activation: str = "mish"  # hidden layers, as SACConfig
+    layer_norm: bool = True
+    compute_dtype: str = "float32"
+    fused_layer_norm: bool = True
 
 
 @struct.dataclass
@@ -57,8 +61,8 @@ class TD3:
     @classmethod
     def build(cls, config: TD3Config, obs_size: int, action_size: int, low, high) -> "TD3":
         nets = ActorCriticNets(
-            actor=DeterministicActor(action_size, tuple(config.hidden)),
-            critic=CriticEnsemble(tuple(config.hidden), config.num_critics),
+            actor=DeterministicActor(action_size, tuple(config.hidden), body=body_of(config)),
+            critic=CriticEnsemble(tuple(config.hidden), config.num_critics, body=body_of(config)),
             low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32))
         return cls(config, nets, obs_size, action_size, optax.adam(config.actor_lr), optax.adam(config.critic_lr))
 

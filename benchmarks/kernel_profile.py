@@ -1,0 +1,119 @@
+"""Where a jitted program's device time goes: per-kernel times from a JAX profiler trace, grouped by kind.
+
+``profile(compiled, args, calls)`` runs ``compiled`` under ``jax.profiler.trace``, reads the trace back with
+``jax.profiler.ProfileData`` (no TensorBoard needed) and sums the device's per-op times ("XLA Ops" line of
+each ``/device:`` plane). Each op is classified from the optimised HLO text:
+
+  * ``matmul``      cuBLAS / cuBLASLt custom calls and gemm fusions (Triton or cuBLAS), the FLOP-doing kernels
+  * ``reduction``   input fusions (LayerNorm statistics, loss means, gradient sums over the batch)
+  * ``elementwise`` loop fusions (activations, their derivatives, Adam, Polyak)
+  * ``other``       copies, transposes, RNG, dynamic slices, ...
+
+The record says how much of the wall time the device was busy (the rest is launch gaps and host time) and
+which ops cost most, with the JAX source ops (``op_name`` metadata) they came from. On a CPU backend the
+trace holds no device plane; the record then says so instead of inventing numbers.
+"""
+
+from __future__ import annotations
+
+import collections
+import glob
+import re
+import tempfile
+import time
+
+import jax
+
+CATEGORIES = ("matmul", "reduction", "elementwise", "other")
+_INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+) = .*?\b([a-z][\w\-]*)\(", re.M)
+
+
+def classify_hlo(hlo_text: str) -> dict[str, tuple[str, str]]:
+    """{instruction name: (category, op_name metadata)} for the fusions and custom calls of an HLO module."""
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _INSTR.match(line)
+        if not m:
+            continue
+        name, opcode = m.groups()
+        meta = re.search(r'op_name="([^"]*)"', line)
+        op_name = meta.group(1) if meta else ""
+        lower = line.lower()
+        if opcode == "custom-call":
+            target = re.search(r'custom_call_target="([^"]*)"', line)
+            t = target.group(1).lower() if target else ""
+            cat = "matmul" if ("gemm" in t or "matmul" in t) else "other"
+        elif opcode == "fusion":
+            if "gemm" in lower or "__triton_gemm" in lower or "kind=kcustom" in lower and "dot" in lower:
+                cat = "matmul"
+            elif "kind=kinput" in lower:
+                cat = "reduction"
+            elif "kind=kloop" in lower:
+                cat = "elementwise"
+            else:
+                cat = "other"
+        else:
+            cat = "other"
+        out[name] = (cat, op_name)
+    return out
+
+
+def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12) -> dict:
+    """Aggregate ``events`` = [(op name, duration ns)] of ``updates`` updates into a per-update breakdown."""
+    kinds = classify_hlo(hlo_text)
+    per_op = collections.defaultdict(float)
+    counts = collections.Counter()
+    for name, ns in events:
+        per_op[name] += ns
+        counts[name] += 1
+    by_cat = dict.fromkeys(CATEGORIES, 0.0)
+    for name, ns in per_op.items():
+        by_cat[kinds.get(name, ("other", ""))[0]] += ns
+    busy = sum(per_op.values())
+    us = lambda ns: round(ns / 1e3 / updates, 2)  # noqa: E731  per-update microseconds
+    ranked = sorted(per_op.items(), key=lambda kv: -kv[1])[:top]
+    return {
+        "updates_traced": updates,
+        "wall_us_per_update": round(wall_s * 1e6 / updates, 2),
+        "device_busy_us_per_update": us(busy),
+        "device_busy_fraction": round(busy / 1e9 / wall_s, 4) if wall_s > 0 else None,
+        "kernels_per_update": round(sum(counts.values()) / updates, 1),
+        "us_per_update_by_category": {c: us(v) for c, v in by_cat.items()},
+        "share_by_category": {c: round(v / busy, 4) if busy else None for c, v in by_cat.items()},
+        "top_ops": [{"op": n, "category": kinds.get(n, ("other", ""))[0], "us_per_update": us(ns),
+                     "calls_per_update": round(counts[n] / updates, 2), "source": kinds.get(n, ("", ""))[1][-160:]}
+                    for n, ns in ranked],
+    }
+
+
+def device_op_events(xplane_path: str):
+    """[(op name, duration ns)] from the "XLA Ops" lines of every device plane of a trace file."""
+    from jax.profiler import ProfileData
+
+    data = ProfileData.from_file(xplane_path)
+    events = []
+    for plane in data.planes:
+        if not plane.name.startswith("/device:"):
+            continue
+        for line in plane.lines:
+            if line.name == "XLA Ops":
+                events += [(e.name, e.duration_ns) for e in line.events]
+    return events
+
+
+def profile(compiled, args, calls: int, updates_per_call: int) -> dict:
+    """Trace ``calls`` calls of ``compiled(*args)`` (which must return its first argument's successor as
+    its first output, e.g. a train state) and summarise the device time per update."""
+    state, rest = args[0], args[1:]
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                state, *out = compiled(state, *rest)
+            jax.block_until_ready((state, out))
+            wall = time.perf_counter() - t0
+        files = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)
+        events = device_op_events(files[0]) if files else []
+    if not events:
+        return {"note": f"no device op events in the trace (backend {jax.default_backend()}): nothing to break down"}
+    return summarize(events, compiled.as_text(), wall, calls * updates_per_call)
