@@ -25,6 +25,8 @@ import time
 import jax
 import jax.numpy as jnp
 
+from envs.tasks.scene import parse_physics
+
 RESULTS = pathlib.Path(__file__).parent / "results" / "env_throughput.json"
 
 
@@ -112,15 +114,12 @@ def _version(pkg: str) -> str:
         return "unknown"
 
 
-def solver_setting(text: str) -> dict:
-    """``ITER:LS`` -> {"iterations": ITER, "ls_iterations": LS} (both at least 1)."""
+def physics_setting(text: str) -> dict:
+    """``NAME=VALUE,...`` -> PhysicsOptions overrides (``envs.tasks.scene.parse_physics``)."""
     try:
-        it, ls = (int(x) for x in text.split(":"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"bad solver setting {text!r}: want ITER:LS, e.g. 2:4") from None
-    if it < 1 or ls < 1:
-        raise argparse.ArgumentTypeError(f"bad solver setting {text!r}: both counts must be at least 1")
-    return {"iterations": it, "ls_iterations": ls}
+        return parse_physics(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def main(argv=None):
@@ -130,9 +129,9 @@ def main(argv=None):
     p.add_argument("--num-envs", nargs="+", type=int, default=[1024, 4096, 8192])
     p.add_argument("--steps", type=int, default=100, help="env steps per timed run (one lax.scan)")
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--solver", nargs="+", type=solver_setting, default=[None], metavar="ITER:LS",
-                   help="MJX solver iterations and line-search iterations, e.g. 4:8 2:2 (one record each; "
-                        "default: the task's PhysicsOptions)")
+    p.add_argument("--physics", nargs="+", type=physics_setting, default=[{}], metavar="NAME=VALUE,...",
+                   help="PhysicsOptions overrides, one record per setting, e.g. iterations=2,ls_iterations=2 "
+                        "max_contact_points=24 (default: the task's PhysicsOptions)")
     p.add_argument("--cpu-fusion", choices=["off", "on", "both"], default="off",
                    help="XLA:CPU fusion pass for the env program: off (what training uses), on (XLA's default) or "
                         "both (one record each); ignored on GPU")
@@ -149,8 +148,8 @@ def main(argv=None):
                 fusions = {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion]
                 if jax.default_backend() != "cpu":
                     fusions = [False]
-                for fusion, drive, physics in [(f, d, s) for f in fusions for d in a.drive for s in a.solver]:
-                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive)
+                for fusion, drive, physics in [(f, d, s) for f in fusions for d in a.drive for s in a.physics]:
+                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics or None, cpu_fusion=fusion, drive=drive)
                     print(json.dumps(rec), flush=True)
                     records.append(rec)
                     if not a.no_save:

@@ -47,6 +47,10 @@ class PhysicsOptions:
       solref / solimp: contact softness (MuJoCo soft contacts; PhysX contacts are rigid, so we keep them
         stiff: time constant 2 dt, the smallest MuJoCo allows).
       table_contacts_for_gripper: also collide finger tips and palm with the table.
+      max_contact_points: keep only this many contacts per step, the deepest (MJX's
+        ``max_contact_points`` numeric; -1 keeps all). Fewer contacts mean fewer constraint rows to solve;
+        contacts beyond the ones touching are inactive anyway, so a limit above the number that can
+        touch at once changes nothing.
     """
 
     iterations: int = 4
@@ -58,9 +62,34 @@ class PhysicsOptions:
     solref: tuple = (0.02, 1.0)
     solimp: tuple = (0.95, 0.99, 0.001, 0.5, 2.0)
     table_contacts_for_gripper: bool = True
+    max_contact_points: int = -1
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def parse_physics(text: str) -> dict:
+    """``"iterations=2,ls_iterations=2"`` -> {"iterations": 2, "ls_iterations": 2}: PhysicsOptions overrides
+    for command lines (tuples as ``solref=0.02:1.0``); unknown names or values of the wrong type raise
+    ``ValueError``."""
+    fields = {f.name: f for f in dataclasses.fields(PhysicsOptions)}
+    out = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"bad physics setting {item!r}: want NAME=VALUE with NAME one of {', '.join(fields)}")
+        kind = type(getattr(PhysicsOptions(), key))
+        try:
+            if kind is bool:
+                out[key] = value.lower() in ("1", "true", "yes")
+            elif kind is tuple:  # solref=0.02:1.0
+                out[key] = tuple(float(x) for x in value.split(":"))
+            else:
+                out[key] = kind(value)
+        except ValueError:
+            raise ValueError(f"bad physics setting {item!r}: {key} takes a {kind.__name__}") from None
+    PhysicsOptions(**out)  # and whatever PhysicsOptions itself rejects
+    return out
 
 
 def _pair(g1: str, g2: str, friction: float, condim: int, opts: PhysicsOptions, torsional: float = 0.005) -> str:
@@ -112,6 +141,8 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
     {goal_body}
   </worldbody>
   {f"<equality>{robot.mjcf_equality()}</equality>" if robot.mjcf_equality else ""}
+  {f'<custom><numeric name="max_contact_points" data="{opts.max_contact_points}"/></custom>'
+   if opts.max_contact_points > 0 else ""}
   <contact>
     {chr(10).join('    ' + p for p in pairs)}
   </contact>

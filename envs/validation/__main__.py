@@ -1,7 +1,7 @@
 """``python -m envs.validation [--tasks ...] [--robot panda]``: parity of the MJX ports with ManiSkill.
 
 Prints a per-task table and writes ``envs/validation/parity_{robot}.json``.  Uses only the committed
-fixtures (no ManiSkill needed).  ``--iterations`` / ``--ls-iterations`` check other MJX solver settings
+fixtures (no ManiSkill needed).  ``--physics`` checks other MJX settings
 (speed tuning is allowed only where these gates still pass); write those reports elsewhere with ``--out``.
 """
 
@@ -15,6 +15,7 @@ import time
 
 import jax
 
+from envs.tasks import scene
 from envs.validation import parity
 
 
@@ -22,13 +23,14 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--tasks", nargs="+", default=["PickCube", "PushCube", "StackCube"])
     p.add_argument("--robot", default="panda")
-    p.add_argument("--iterations", type=int, help="MJX Newton iterations (default: PhysicsOptions')")
-    p.add_argument("--ls-iterations", type=int, help="MJX line-search iterations (default: PhysicsOptions')")
+    p.add_argument("--physics", default="", metavar="NAME=VALUE,...",
+                   help="PhysicsOptions overrides, e.g. iterations=2,ls_iterations=2 (default: none)")
     p.add_argument("--out", type=pathlib.Path, default=None)
     a = p.parse_args(argv)
-    physics = {k: v for k, v in (("iterations", a.iterations), ("ls_iterations", a.ls_iterations)) if v is not None}
-    if any(v < 1 for v in physics.values()):
-        p.error("--iterations and --ls-iterations must be at least 1")
+    try:
+        physics = scene.parse_physics(a.physics)
+    except ValueError as e:
+        p.error(str(e))
     t0 = time.time()
     report = {"robot": a.robot, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "jax": jax.__version__, "device": str(jax.devices()[0]), "fk": parity.fk_errors(a.robot), "tasks": {}}

@@ -1,0 +1,40 @@
+"""Scene options from the command line, and the contact limit reaching MJX."""
+
+import argparse
+
+import pytest
+
+import envs
+from envs.tasks.scene import PhysicsOptions, parse_physics
+
+
+def test_parse_physics_reads_each_field_type():
+    got = parse_physics("iterations=2, ls_iterations=3,max_contact_points=24,cone=elliptic,"
+                        "table_contacts_for_gripper=false,solref=0.02:1.0,torsional=0.01")
+    assert got == {"iterations": 2, "ls_iterations": 3, "max_contact_points": 24, "cone": "elliptic",
+                   "table_contacts_for_gripper": False, "solref": (0.02, 1.0), "torsional": 0.01}
+    assert parse_physics("") == {}
+    PhysicsOptions(**got)
+
+
+@pytest.mark.parametrize("text, match", [("iterations", "NAME=VALUE"), ("speed=3", "NAME one of"),
+                                         ("iterations=two", "takes a int")])
+def test_parse_physics_rejects_bad_settings_with_the_valid_names(text, match):
+    with pytest.raises(ValueError, match=match):
+        parse_physics(text)
+
+
+def test_env_throughput_turns_bad_physics_into_an_argument_error():
+    from benchmarks.env_throughput import physics_setting
+
+    assert physics_setting("iterations=2,ls_iterations=2") == {"iterations": 2, "ls_iterations": 2}
+    with pytest.raises(argparse.ArgumentTypeError, match="bad physics setting"):
+        physics_setting("iterations=0.5")
+
+
+def test_max_contact_points_limits_the_contacts_mjx_allocates():
+    full = envs.make("StackCube", "panda")
+    limited = envs.make("StackCube", "panda", physics={"max_contact_points": 24})
+    n_full, n_limited = int(full._data0._impl.ncon), int(limited._data0._impl.ncon)
+    assert n_full > 24 and n_limited == 24
+    assert int(limited._data0._impl.nefc) < int(full._data0._impl.nefc)
