@@ -35,14 +35,19 @@ envb() {  # TASK ROBOT NUM_ENVS [NEED_S [more env_throughput args]]: MJX physics
     --num-envs "$3" "${@:5}" --out "$OUT/env_throughput.json"
 }
 envd() { envb "$1" "$2" "$3" 150 --drive validated exact resolve; }  # what the PhysX drive emulation costs
+P22=iterations=2,ls_iterations=2  # solver settings that pass every validation gate on CPU (README, Status)
 
 # Measured on the H100 on 2026-12-15 (records in benchmarks/results): the update at TF32 1/8/32 seeds and float32
 # at 32, every task-robot pair at 4096 envs. Open questions first, then the rest of the grid.
-# Issue 2: the GPU's kernels per update (new field) at the 32-seed target shape.
-JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 python3 -m benchmarks.update_throughput --seeds 32 --out "$OUT/update_throughput.json"
-# Issues 3 and 4: what the drive emulation costs at the target size, then 1024 and 8192 envs.
+# Issue 2: where the update's time goes (per-kernel profile), and what the fused LayerNorm op, bfloat16 and the
+# paper's layer pieces cost, at the 32-seed target shape.
+U="python3 -m benchmarks.update_throughput --out $OUT/update_throughput.json --seeds 32 --steps-per-call 20 --repeats 3 --profile"
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --shapes sac prefill --bodies mish mish-unfused
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --shapes sac --bodies mish-bf16 relu-noln
+# Issues 3 and 4: cheaper solver and contact settings, the drive emulation's cost, then 1024 and 8192 envs.
+envb PickCube panda 4096 130 --physics iterations=4,ls_iterations=8 $P22 $P22,max_contact_points=24
+envb PickCube xarm6 4096 130 --physics iterations=4,ls_iterations=8 $P22 $P22,max_contact_points=24
 envd PickCube panda 4096
-envd PickCube xarm6 4096
 for cfg in "PickCube panda 1024" "PickCube panda 8192" "PickCube xarm6 1024" "PickCube xarm6 8192" \
            "PushCube panda 1024" "PushCube panda 8192" "StackCube panda 1024" "StackCube panda 8192" \
            "PushCube xarm6 1024" "PushCube xarm6 8192" "StackCube xarm6 1024" "StackCube xarm6 8192"; do

@@ -11,6 +11,12 @@ the H100 (jax 0.11.2) it fell from 12.9 to 4.7 GFLOP per seed between 1 and 32 v
 per-seed work is the same (on the CPU it stays at 13.0). Appends one JSON record per configuration to
 ``benchmarks/results/update_throughput.json``.
 
+The memory floor: ``matmul_io_bytes`` counts the bytes the update's matmuls read and write, each operand
+once. Any implementation that keeps activations in device memory between layers moves at least that, so
+FLOPs / (those bytes / HBM bandwidth) bounds its TFLOP/s (``matmul_io_floor_tflops``, with the datasheet
+bandwidth). For the paper's shapes in float32 that bound is ~31 % of the H100's TF32 peak: above it lies
+only cross-layer fusion (activations kept on chip) or narrower activations (``mish-bf16``).
+
 Hidden-layer variants (``--bodies``) measure what each piece of the paper's layer costs: ``mish`` (the
 default: Linear -> LayerNorm -> Mish in float32), ``relu``, ``mish-noln`` (no LayerNorm), ``relu-noln``,
 ``mish-bf16`` (hidden layers computed in bfloat16, parameters and outputs float32), ``mish-unfused``
@@ -58,12 +64,22 @@ def parse_body(spec: str) -> Body:
     return Body(act, "noln" not in flags, "bfloat16" if "bf16" in flags else "float32", "unfused" not in flags)
 
 
-def peak_for(device) -> float | None:
+# Datasheet HBM bandwidths (TB/s), for the matmul-I/O memory floor.
+HBM_TB_PER_S = {"H100 SXM": 3.35, "H100 PCIe": 2.0, "H100": 3.35, "H200": 4.8}
+
+
+def peak_for(device, table=TF32_PEAK_TFLOPS) -> float | None:
     kind = getattr(device, "device_kind", "")
-    for name, peak in TF32_PEAK_TFLOPS.items():
+    for name, peak in table.items():
         if name.replace(" ", "").lower() in kind.replace(" ", "").lower():
             return peak
     return None
+
+
+def io_floor_tflops(flops: float, io_bytes: float, tb_per_s: float | None) -> float | None:
+    """The TFLOP/s an update could reach if it moved only its matmuls' operands and outputs at ``tb_per_s``
+    (and its matmuls ran at any speed): FLOPs over the time those bytes take."""
+    return round(flops / (io_bytes / (tb_per_s * 1e12)) / 1e12, 1) if tb_per_s else None
 
 
 def matmul_flops(fn, *args) -> int:
@@ -178,6 +194,8 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
     device = jax.devices()[0]
     peak = peak_for(device)
     tflops = flops * updates_per_s / 1e12
+    hbm = peak_for(device, HBM_TB_PER_S)
+    floor = io_floor_tflops(flops, io_bytes, hbm)
     breakdown = kernel_profile.profile(many, (states, batches, jax.random.key(99)), 2, steps_per_call) if profile else None
     return {
         "benchmark": "update_throughput", "shape": shape, "seeds": seeds, "batch_slices": spec["batch"],
@@ -187,6 +205,8 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
         "seed_updates_per_s": round(updates_per_s, 1), "flops_per_update": flops, "flops_basis": FLOPS_BASIS,
         "xla_flops_per_update": xla_flops, "kernels_per_update": kernels,
         "matmul_io_bytes_per_update": io_bytes, "achieved_matmul_io_tb_per_s": round(io_bytes * updates_per_s / 1e12, 3),
+        "hbm_tb_per_s_datasheet": hbm, "matmul_io_floor_tflops": floor,
+        "matmul_io_floor_fraction_of_tf32_peak": round(floor / peak, 4) if floor and peak else None,
         "achieved_tflops": round(tflops, 2),
         "fraction_of_tf32_peak": round(tflops / peak, 4) if peak else None, "tf32_peak_tflops": peak,
         "median_s_per_call": dt, "updates_per_call": steps_per_call, "repeats": repeats,

@@ -105,3 +105,16 @@ def test_matmul_io_bytes_counts_operands_and_outputs_once_per_matmul():
     assert matmul_io_bytes(lambda x, w: x @ w, xb, w.astype(jnp.bfloat16)) == 2 * (32 * 50 + 50 * 256 + 32 * 256)
     scanned = lambda x, w: jax.lax.scan(lambda c, _: (c @ w[:, :50], None), x, None, length=3)[0]  # noqa: E731
     assert matmul_io_bytes(scanned, x, w) == 3 * 4 * (32 * 50 + 50 * 50 + 32 * 50)
+
+
+def test_io_floor_is_flops_over_the_time_the_bytes_take():
+    from benchmarks.update_throughput import HBM_TB_PER_S, io_floor_tflops, peak_for
+
+    # 1 TFLOP moving 1 TB at 2 TB/s takes 0.5 s: 2 TFLOP/s
+    assert io_floor_tflops(1e12, 1e12, 2.0) == 2.0
+    assert io_floor_tflops(1e12, 1e12, None) is None
+
+    class Dev:
+        device_kind = "NVIDIA H100 80GB HBM3"
+
+    assert peak_for(Dev(), HBM_TB_PER_S) == 3.35 and peak_for(Dev()) == 494.7
