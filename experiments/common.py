@@ -21,6 +21,9 @@ def add_common_args(p) -> None:
     p.add_argument("--steps", type=int, default=None, help="online env steps per seed")
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden layer widths")
+    p.add_argument("--compute-dtype", choices=["float32", "bfloat16"], default="float32",
+                   help="hidden layers' compute dtype for the online learner (bfloat16: mixed precision; "
+                        "parameters, LayerNorm statistics and outputs stay float32)")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--learning-starts", type=int, default=None)
     p.add_argument("--eval-every", type=int, default=None)

@@ -161,7 +161,8 @@ def make_configs(args):
     if args.algo == "sac":
         lr["alpha_lr"] = lr_value
     agent_cfg = config_cls(hidden=hidden, num_critics=args.num_critics or 2, gamma=args.gamma,
-                           batch_size=args.batch_size or pr["batch_size"], horizon=args.horizon, **lr)
+                           batch_size=args.batch_size or pr["batch_size"], horizon=args.horizon,
+                           compute_dtype=getattr(args, "compute_dtype", "float32"), **lr)
     return agent_cls, agent_cfg, train_config(args), args.steps or pr["steps"]
 
 
@@ -216,7 +217,7 @@ def variant_overrides(args) -> dict:
               pretrain_steps=args.pretrain_steps or pr["pretrain_steps"],
               prior_steps=args.prior_steps or pr["pretrain_steps"], pretrain_eval_every=pr["pretrain_eval_every"],
               num_critics=args.num_critics, utd=args.utd, horizon=args.horizon, gamma=args.gamma,
-              actor_lr=lr, critic_lr=lr, alpha_lr=lr)
+              actor_lr=lr, critic_lr=lr, alpha_lr=lr, compute_dtype=getattr(args, "compute_dtype", "float32"))
     for name in ("eval_envs", "eval_steps"):
         if getattr(args, name, None):
             kw[name] = getattr(args, name)

@@ -70,6 +70,15 @@ def test_train_hparams_grid_runs_as_lanes_of_one_program(tmp_path):
     assert by["critic_lr=0.001"] != by["critic_lr=0.003"]
 
 
+def test_train_in_bfloat16_records_it_and_stays_finite(tmp_path):
+    out = tmp_path / "bf16"
+    assert main(["train", *tiny("768"), "--compute-dtype", "bfloat16", "--no-tensorboard", "--out", str(out)]) == 0
+    assert "compute_dtype='bfloat16'" in json.loads((out / common.RUN_FILE).read_text())["config"]
+    rows = read(out / "curves.csv")
+    assert rows and all(r["diverged"] in ("0", "False", "false") for r in rows)
+    assert all(np.isfinite(float(r["eval_return"])) for r in rows)
+
+
 @pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="needs mujoco")
 def test_train_runs_on_a_cube_task_and_its_checkpoint_restores(tmp_path):
     """The MJX env through the whole trainer on CPU (compiled without XLA:CPU fusion, see
@@ -190,7 +199,10 @@ def test_sweep_stacks_same_program_variants(pipeline, tmp_path):
 
 def run_bad(capsys, argv):
     capsys.readouterr()
-    status = main(argv)
+    try:
+        status = main(argv)
+    except SystemExit as e:  # argparse's own checks (choices) exit from inside the parser
+        status = e.code
     err = capsys.readouterr().err.strip()
     return status, err
 
@@ -216,6 +228,7 @@ def bad_cases(tmp_path, wrong):
         "bad demo filter": (["train", *TINY, *VARIANT, "--demos", str(wrong), "--demo-filter", "best", *out], "filter"),
         "missing checkpoint": (["train", *TINY, "--resume", *out], "no checkpoint"),
         "bad seeds": (["train", *TINY, "--seeds", "0", *out], "--seeds"),
+        "bad compute dtype": (["train", *TINY, "--compute-dtype", "float16", *out], "float16"),
         "demos missing buffer": (["demos", "--from", str(tmp_path / "nope"), "--out", str(tmp_path / "out" / "d.h5")],
                                  "no such"),
         "demos bad top": (["demos", "--from", str(wrong), "--top", "150", "--out", str(tmp_path / "out" / "d.h5")],
