@@ -9,7 +9,7 @@ A critic ensemble is N independent MLPs whose parameters are stacked on a leadin
 one ``nn.vmap``: N critics cost one batched matmul per layer instead of N small ones.
 
 ``Body`` names the hidden layers' make-up (activation, LayerNorm, compute dtype). The default is the paper's;
-the others exist to measure what each piece costs (``benchmarks/update_throughput.py --body``) and for
+the others exist to measure what each piece costs (``benchmarks/update_throughput.py --bodies``) and for
 mixed precision: with ``dtype="bfloat16"`` the hidden layers compute in bfloat16 (parameters, LayerNorm
 statistics and the output layer stay float32, so Q values and log-densities keep float32 resolution).
 """
