@@ -16,11 +16,12 @@ TINY = dict(hidden=(16,), batch_size=16, num_envs=4, learning_starts=128, eval_e
             eval_steps=10, buffer_capacity=2_000, resrl_burn_in=192, offline_capacity=1_000, rollout_steps=200,
             pretrain_steps=16, prior_steps=16, pretrain_eval_every=16)
 
-# One per mixer, per usage, per pretraining method and per source, in four programs.
+# Every mixer, usage and data source, in four programs (two of them stacking two variants). The pretraining
+# methods left out here (MCQ, CQL-H) are run by tests/test_pretrain.py and, in the grid, by the slow test below.
 REPRESENTATIVE = [
-    "none-none-calql-cheq", "none-none-mcq-cheq",
+    "none-none-calql-cheq",
     "demos-prefill-none-none", "rollout-prefill-cql-rho-none",
-    "rollout-auxbc-cql-h-resrl", "demos-auxbc-none-resrl",
+    "demos-auxbc-none-resrl",
     "demos-prefill-auxbc-bc-ibrl", "rollout-prefill-auxbc-calql-ibrl",
 ]
 
