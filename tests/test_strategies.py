@@ -132,7 +132,7 @@ PREFILL_VS_SAC = dict(hidden=(64, 64), batch_size=64, num_envs=16, learning_star
 
 def test_prefill_beats_sac_on_expert_demos(env, dataset):
     """With expert demos, demos-prefill-none-none has a higher success AUC than SAC in the same budget."""
-    steps = 1_536  # success AUC here: prefill 597, SAC 21 (2,048 steps gave the same verdict, 33 % slower)
+    steps = 1_536  # success AUC at 1,536 steps: prefill 597, SAC 21 (the test used 2,048 before)
     keys = jax.random.split(jax.random.key(11), 2)
     rows = []
     for name in ("none-none-none-none", "demos-prefill-none-none"):
