@@ -18,7 +18,8 @@ def test_parse_physics_reads_each_field_type():
 
 
 @pytest.mark.parametrize("text, match", [("iterations", "NAME=VALUE"), ("speed=3", "NAME one of"),
-                                         ("iterations=two", "takes a int")])
+                                         ("iterations=two", "takes a int"),
+                                         ("table_contacts_for_gripper=maybe", "takes a bool")])
 def test_parse_physics_rejects_bad_settings_with_the_valid_names(text, match):
     with pytest.raises(ValueError, match=match):
         parse_physics(text)

@@ -81,12 +81,13 @@ def parse_physics(text: str) -> dict:
         kind = type(getattr(PhysicsOptions(), key))
         try:
             if kind is bool:
-                out[key] = value.lower() in ("1", "true", "yes")
+                truth = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
+                out[key] = truth[value.lower()]
             elif kind is tuple:  # solref=0.02:1.0
                 out[key] = tuple(float(x) for x in value.split(":"))
             else:
                 out[key] = kind(value)
-        except ValueError:
+        except (ValueError, KeyError):
             raise ValueError(f"bad physics setting {item!r}: {key} takes a {kind.__name__}") from None
     PhysicsOptions(**out)  # and whatever PhysicsOptions itself rejects
     return out
