@@ -149,7 +149,7 @@ def main(argv=None):
                 if jax.default_backend() != "cpu":
                     fusions = [False]
                 for fusion, drive, physics in [(f, d, s) for f in fusions for d in a.drive for s in a.physics]:
-                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics or None, cpu_fusion=fusion, drive=drive)
+                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive)
                     print(json.dumps(rec), flush=True)
                     records.append(rec)
                     if not a.no_save:

@@ -44,7 +44,7 @@ def classify_hlo(hlo_text: str) -> dict[str, tuple[str, str]]:
             t = target.group(1).lower() if target else ""
             cat = "matmul" if ("gemm" in t or "matmul" in t) else "other"
         elif opcode == "fusion":
-            if "gemm" in lower or "__triton_gemm" in lower or "kind=kcustom" in lower and "dot" in lower:
+            if "gemm" in lower or ("kind=kcustom" in lower and "dot" in lower):  # cuBLAS or Triton gemm fusions
                 cat = "matmul"
             elif "kind=kinput" in lower:
                 cat = "reduction"

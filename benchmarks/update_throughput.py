@@ -200,7 +200,8 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
     return {
         "benchmark": "update_throughput", "shape": shape, "seeds": seeds, "batch_slices": spec["batch"],
         "horizon": 3, "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
-        "activation": body.activation, "layer_norm": body.layer_norm, "compute_dtype": body.dtype,
+        "body": body_label(body), "activation": body.activation, "layer_norm": body.layer_norm,
+        "compute_dtype": body.dtype,
         "fused_layer_norm": body.fused,
         "seed_updates_per_s": round(updates_per_s, 1), "flops_per_update": flops, "flops_basis": FLOPS_BASIS,
         "xla_flops_per_update": xla_flops, "kernels_per_update": kernels,
@@ -253,8 +254,7 @@ def body_label(body: Body) -> str:
 
 
 def report(rec: dict) -> dict:
-    body = body_label(Body(rec["activation"], rec["layer_norm"], rec["compute_dtype"], rec["fused_layer_norm"]))
-    print(f"{rec['shape']:8s} {body:14s} seeds={rec['seeds']:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
+    print(f"{rec['shape']:8s} {rec['body']:14s} seeds={rec['seeds']:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
           f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
           f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels", flush=True)
     prof = rec.get("profile")
