@@ -23,7 +23,6 @@ import pathlib
 import time
 
 import jax
-import jax.numpy as jnp
 
 from envs.tasks.scene import parse_physics
 

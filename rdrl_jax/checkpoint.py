@@ -36,7 +36,6 @@ import os
 import re
 import shutil
 import tempfile
-from typing import Any
 
 import jax
 import jax.numpy as jnp

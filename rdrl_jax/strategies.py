@@ -38,11 +38,11 @@ import optax
 from flax import struct
 
 from rdrl_jax import mixers, replay
-from rdrl_jax.agents.sac import SAC, SACConfig, SACState
+from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
 from rdrl_jax.losses.common import critic_regression_loss, ensemble_min, flatten_positions, h_step_targets
-from rdrl_jax.losses.sac import ActorCriticNets, sample_action, slice_q
-from rdrl_jax.networks import (CriticEnsemble, DeterministicActor, TanhGaussianActor, box_to_unit,
-                               body_of, deterministic_tanh_gaussian, sample_tanh_gaussian, scale_to_box)
+from rdrl_jax.losses.sac import sample_action, slice_q
+from rdrl_jax.networks import (DeterministicActor, body_of, box_to_unit, deterministic_tanh_gaussian,
+                               sample_tanh_gaussian, scale_to_box)
 from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import Slices
 
@@ -133,11 +133,7 @@ class HybridSAC(SAC):
 
     @classmethod
     def build(cls, config: HybridSACConfig, obs_size: int, action_size: int, low, high) -> "HybridSAC":
-        nets = ActorCriticNets(
-            actor=TanhGaussianActor(action_size, tuple(config.hidden), zero_init_output=config.mixer == "resrl",
-                                    body=body_of(config)),
-            critic=CriticEnsemble(tuple(config.hidden), config.num_critics, body=body_of(config)),
-            low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32))
+        nets = make_nets(config, action_size, low, high, zero_init_output=config.mixer == "resrl")
         prior = DeterministicActor(action_size, tuple(config.prior_hidden or config.hidden), body=body_of(config))
         # Unit step sizes: the learning rates are data in state.hparams (``SAC.TRACED``).
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0),

@@ -26,7 +26,6 @@ import mujoco
 import numpy as np
 import pytest
 
-import envs
 from envs.robots import xarm6 as X
 from envs.validation import parity
 

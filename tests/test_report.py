@@ -5,7 +5,6 @@ import pathlib
 import matplotlib.image
 import numpy as np
 import pandas as pd
-import pytest
 
 from experiments import report as R
 from rdrl_jax.variant_names import SAC, all_variants

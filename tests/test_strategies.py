@@ -8,7 +8,7 @@ import pytest
 
 import envs
 from rdrl_jax import metrics, replay, strategies as S, variants
-from rdrl_jax.train import TrainConfig, action_bounds, train
+from rdrl_jax.train import TrainConfig, action_bounds
 from tests.test_variants import expert_dataset
 
 

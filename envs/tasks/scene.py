@@ -21,7 +21,6 @@ import dataclasses
 from typing import Sequence
 
 import mujoco
-import numpy as np
 
 from envs.robots.base import RobotSpec, fmt
 

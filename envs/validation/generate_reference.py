@@ -490,7 +490,6 @@ def gen_demos(task, robot, n_success=10, max_tries=40, time_budget=900, max_step
         seeds.append(seed)
         plan_T.append(len(acts))
         init_states.append(init)
-    u = plan_env.unwrapped
     meta = common_meta(make_env(task, robot).unwrapped, task, robot)
     meta.update(
         seed=np.array(seeds, np.int64),

@@ -8,7 +8,6 @@ vmapped step over a fixed batch of ``BATCH`` episodes (fixtures are padded to it
 
 from __future__ import annotations
 
-import functools
 import pathlib
 from typing import Dict
 
@@ -17,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs.maniskill import GOAL_ACTOR, _physics_from_state_dict, state_from_maniskill
+from envs.maniskill import GOAL_ACTOR, state_from_maniskill
 from envs.tasks.kinematics import quat_rotate
 
 FIXTURES = pathlib.Path(__file__).parent / "fixtures"

@@ -23,13 +23,11 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import optax
 
 from rdrl_jax import losses
-from rdrl_jax.agents.sac import SAC, SACConfig, SACState, scaled_step
-from rdrl_jax.losses.sac import ActorCriticNets
-from rdrl_jax.networks import CriticEnsemble, DeterministicActor, body_of, scale_to_box
+from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets, scaled_step
+from rdrl_jax.networks import DeterministicActor, scale_to_box
 
 METHODS = ("bc", "bc_gauss", "cql_h", "cql_rho", "calql", "mcq")
 OFFLINE_STEPS = 50_000
@@ -134,10 +132,7 @@ class BC(BCGauss):
 
     @classmethod
     def build(cls, config, obs_size: int, action_size: int, low, high):
-        nets = ActorCriticNets(
-            actor=DeterministicActor(action_size, tuple(config.hidden), body=body_of(config)),
-            critic=CriticEnsemble(tuple(config.hidden), config.num_critics, body=body_of(config)),
-            low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32))
+        nets = make_nets(config, action_size, low, high, actor=DeterministicActor)
         # Unit step sizes, as SAC.build: the learning rates come from state.hparams.
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0))
 

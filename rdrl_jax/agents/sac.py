@@ -101,10 +101,15 @@ class SACState:
     hparams: dict = struct.field(default_factory=dict)  # traced hyperparameters (SAC.TRACED), f32 scalars
 
 
-def make_nets(config: SACConfig, action_size: int, low, high) -> ActorCriticNets:
+def make_nets(config, action_size: int, low, high, actor=TanhGaussianActor, **actor_kwargs) -> ActorCriticNets:
+    """The actor (class ``actor``, a TanhGaussianActor unless told) and critic ensemble that ``config`` asks for.
+
+    Every agent builder (SAC, TD3, BC, HybridSAC) goes through here, so a new body field reaches them all.
+    """
+    body = body_of(config)
     return ActorCriticNets(
-        actor=TanhGaussianActor(action_size, tuple(config.hidden), body=body_of(config)),
-        critic=CriticEnsemble(tuple(config.hidden), config.num_critics, body=body_of(config)),
+        actor=actor(action_size, tuple(config.hidden), body=body, **actor_kwargs),
+        critic=CriticEnsemble(tuple(config.hidden), config.num_critics, body=body),
         low=jnp.asarray(low, jnp.float32),
         high=jnp.asarray(high, jnp.float32),
     )

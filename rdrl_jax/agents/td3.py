@@ -11,10 +11,10 @@ import optax
 from flax import struct
 
 from rdrl_jax import losses
-from rdrl_jax.agents.sac import every_k, scan_updates
+from rdrl_jax.agents.sac import every_k, make_nets, scan_updates
 from rdrl_jax.losses.sac import ActorCriticNets
 from rdrl_jax.losses.td3 import deterministic_action, exploration_action
-from rdrl_jax.networks import CriticEnsemble, DeterministicActor, body_of
+from rdrl_jax.networks import DeterministicActor
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,10 +60,7 @@ class TD3:
 
     @classmethod
     def build(cls, config: TD3Config, obs_size: int, action_size: int, low, high) -> "TD3":
-        nets = ActorCriticNets(
-            actor=DeterministicActor(action_size, tuple(config.hidden), body=body_of(config)),
-            critic=CriticEnsemble(tuple(config.hidden), config.num_critics, body=body_of(config)),
-            low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32))
+        nets = make_nets(config, action_size, low, high, actor=DeterministicActor)
         return cls(config, nets, obs_size, action_size, optax.adam(config.actor_lr), optax.adam(config.critic_lr))
 
     def init(self, key) -> TD3State:
