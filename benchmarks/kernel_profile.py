@@ -86,19 +86,28 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12)
     }
 
 
-def device_op_events(xplane_path: str):
-    """[(op name, duration ns)] from the "XLA Ops" lines of every device plane of a trace file."""
-    from jax.profiler import ProfileData
+def device_op_events(data) -> tuple[list[tuple[str, int]], list[str]]:
+    """([(op name, duration ns)], [line names seen]) from the device planes of a ``ProfileData``.
 
-    data = ProfileData.from_file(xplane_path)
-    events = []
+    Where a plane has an "XLA Ops" line (one event per HLO op) that line is read. Otherwise (the raw GPU
+    layout: one line per CUDA stream, one event per kernel) each kernel counts towards the HLO op named by
+    its ``hlo_op`` stat, or towards its own name when it has none, so a fusion launching several kernels is
+    summed, not split.
+    """
+    events, seen = [], []
     for plane in data.planes:
         if not plane.name.startswith("/device:"):
             continue
-        for line in plane.lines:
-            if line.name == "XLA Ops":
-                events += [(e.name, e.duration_ns) for e in line.events]
-    return events
+        lines = list(plane.lines)
+        seen += [f"{plane.name}|{line.name}" for line in lines]
+        xla_ops = [line for line in lines if line.name == "XLA Ops"]
+        for line in xla_ops or lines:
+            if not xla_ops and line.name.startswith(("XLA Modules", "Steps", "Framework", "Source")):
+                continue  # derived lines span many kernels; counting them would double the time
+            for e in line.events:
+                stats = dict(e.stats)
+                events.append((str(stats.get("hlo_op", e.name)), e.duration_ns))
+    return events, seen
 
 
 def profile(compiled, args, calls: int, updates_per_call: int) -> dict:
@@ -113,7 +122,10 @@ def profile(compiled, args, calls: int, updates_per_call: int) -> dict:
             jax.block_until_ready((state, out))
             wall = time.perf_counter() - t0
         files = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)
-        events = device_op_events(files[0]) if files else []
+        from jax.profiler import ProfileData
+
+        events, seen = device_op_events(ProfileData.from_file(files[0])) if files else ([], [])
     if not events:
-        return {"note": f"no device op events in the trace (backend {jax.default_backend()}): nothing to break down"}
-    return summarize(events, compiled.as_text(), wall, calls * updates_per_call)
+        return {"note": f"no device op events in the trace (backend {jax.default_backend()}): nothing to break down",
+                "trace_lines": seen[:20]}
+    return {**summarize(events, compiled.as_text(), wall, calls * updates_per_call), "trace_lines": seen[:20]}

@@ -118,3 +118,35 @@ def test_io_floor_is_flops_over_the_time_the_bytes_take():
         device_kind = "NVIDIA H100 80GB HBM3"
 
     assert peak_for(Dev(), HBM_TB_PER_S) == 3.35 and peak_for(Dev()) == 494.7
+
+
+def _xspace(lines: str) -> str:
+    """A one-GPU-plane XSpace text proto: kernel metadata 1-3, stat 1 is ``hlo_op``."""
+    return f'''planes {{ id: 1 name: "/device:GPU:0" {lines}
+      event_metadata {{ key: 1 value {{ id: 1 name: "loop_fusion_kernel_a" }} }}
+      event_metadata {{ key: 2 value {{ id: 2 name: "loop_fusion_kernel_b" }} }}
+      event_metadata {{ key: 3 value {{ id: 3 name: "sm90_xmma_gemm" }} }}
+      stat_metadata {{ key: 1 value {{ id: 1 name: "hlo_op" }} }} }}
+    planes {{ id: 2 name: "/host:CPU" lines {{ id: 1 name: "python" events {{ metadata_id: 1 duration_ps: 99 }} }}
+      event_metadata {{ key: 1 value {{ id: 1 name: "host" }} }} }}'''
+
+
+def test_kernel_profile_reads_gpu_stream_lines_by_hlo_op():
+    from jax.profiler import ProfileData
+
+    from benchmarks.kernel_profile import device_op_events
+
+    # Raw GPU layout: kernels on a stream line, two of them from one fusion; a derived module line spanning all.
+    stream = '''lines { id: 1 name: "Stream #13(Compute)"
+        events { metadata_id: 1 offset_ps: 0 duration_ps: 5000000 stats { metadata_id: 1 str_value: "fusion.3" } }
+        events { metadata_id: 2 offset_ps: 6000000 duration_ps: 1000000 stats { metadata_id: 1 str_value: "fusion.3" } }
+        events { metadata_id: 3 offset_ps: 8000000 duration_ps: 2000000 } }
+      lines { id: 2 name: "XLA Modules" events { metadata_id: 1 offset_ps: 0 duration_ps: 10000000 } }'''
+    events, seen = device_op_events(ProfileData.from_text_proto(_xspace(stream)))
+    assert sorted(events) == [("fusion.3", 1000), ("fusion.3", 5000), ("sm90_xmma_gemm", 2000)]
+    assert seen == ["/device:GPU:0|Stream #13(Compute)", "/device:GPU:0|XLA Modules"]
+    # Where an "XLA Ops" line exists it alone is read (the stream kernels would count the same time twice).
+    both = stream + '''
+      lines { id: 3 name: "XLA Ops" events { metadata_id: 3 offset_ps: 0 duration_ps: 7000000 } }'''
+    events, _ = device_op_events(ProfileData.from_text_proto(_xspace(both)))
+    assert events == [("sm90_xmma_gemm", 7000)]
