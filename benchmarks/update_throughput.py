@@ -3,6 +3,7 @@
 Shapes: obs 42, action 8 (Panda PickCube), MLP 256x3 with LayerNorm + Mish, slices of h = 3.
   * ``sac``:     batch 1024 slices, 2 critics (UTD 1 schedule)
   * ``prefill``: batch 1024 online + 1024 offline slices, 5 critics (RLPD-style prefill)
+  * ``naive``:   batch 1024 one-step transitions (h = 1), 5 critics: the issue's "naive flax SAC" reference
 One "update" is a full SAC gradient step: critic, actor and temperature steps plus the Polyak update.
 FLOPs per update are the matmul FLOPs of one seed's update, counted exactly from its jaxpr
 (``matmul_flops``: 2 M N K per ``dot_general``, what the TF32 peak is about); achieved TFLOP/s = FLOPs x
@@ -49,7 +50,10 @@ from rdrl_jax.networks import ACTIVATIONS, Body
 from rdrl_jax.types import Slices
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "update_throughput.json"
-SHAPES = {"sac": dict(batch=1024, critics=2), "prefill": dict(batch=2048, critics=5)}
+SHAPES = {"sac": dict(batch=1024, critics=2, horizon=3), "prefill": dict(batch=2048, critics=5, horizon=3),
+          # the scale reference ("a naive flax SAC update": one-step transitions, 5 critics, batch
+          # 1024, 6,359 seed-updates/s at 32 seeds on the H100); run it with --bodies relu-noln to compare
+          "naive": dict(batch=1024, critics=5, horizon=1)}
 FLOPS_BASIS = "matmul FLOPs of one seed's update from its jaxpr (benchmarks.update_throughput.matmul_flops)"
 # Dense (no sparsity) TF32 tensor-core peaks, for the fraction-of-peak column.
 TF32_PEAK_TFLOPS = {"H100 SXM": 494.7, "H100 PCIe": 378.0, "H100": 494.7, "H200": 494.7}
@@ -150,12 +154,12 @@ def random_batch(key, batch, horizon=3, obs=42, act=8) -> Slices:
 def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Body = Body(),
             profile: bool = False, dump_hlo: pathlib.Path | None = None) -> dict:
     spec = SHAPES[shape]
-    config = SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=3, activation=body.activation,
+    config = SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=spec["horizon"], activation=body.activation,
                        layer_norm=body.layer_norm, compute_dtype=body.dtype, fused_layer_norm=body.fused)
     agent = SAC.build(config, 42, 8, -jnp.ones(8), jnp.ones(8))
     keys = jax.random.split(jax.random.key(0), seeds)
     states = jax.jit(jax.vmap(agent.init))(keys)
-    batches = jax.jit(jax.vmap(lambda k: random_batch(k, spec["batch"])))(keys)
+    batches = jax.jit(jax.vmap(lambda k: random_batch(k, spec["batch"], spec["horizon"])))(keys)
 
     one = jax.jit(jax.vmap(agent.update))
     compiled_one = one.lower(states, batches, keys).compile()
@@ -199,7 +203,7 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
     breakdown = kernel_profile.profile(many, (states, batches, jax.random.key(99)), 2, steps_per_call) if profile else None
     return {
         "benchmark": "update_throughput", "shape": shape, "seeds": seeds, "batch_slices": spec["batch"],
-        "horizon": 3, "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
+        "horizon": spec["horizon"], "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
         "body": body_label(body), "activation": body.activation, "layer_norm": body.layer_norm,
         "compute_dtype": body.dtype,
         "fused_layer_norm": body.fused,
