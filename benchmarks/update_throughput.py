@@ -22,11 +22,12 @@ Hidden-layer variants (``--bodies``) measure what each piece of the paper's laye
 default: Linear -> LayerNorm -> Mish in float32), ``relu``, ``mish-noln`` (no LayerNorm), ``relu-noln``,
 ``mish-bf16`` (hidden layers computed in bfloat16, parameters and outputs float32), ``mish-unfused``
 (flax's LayerNorm and autodiff instead of ``rdrl_jax.layers``' recomputing op). ``--profile`` adds a
-per-kernel breakdown of one traced call (``benchmarks.kernel_profile``) to each record.
+per-kernel breakdown of one traced call (``benchmarks.kernel_profile``) to each record. ``--parts critic actor``
+times the critic step or the actor + temperature step alone (a coarser breakdown that needs no profiler).
 
 Usage:
   JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 python -m benchmarks.update_throughput [--seeds 1 8 32]
-      [--bodies mish relu mish-bf16] [--profile]
+      [--bodies mish relu mish-bf16] [--parts update critic actor] [--profile]
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ from rdrl_jax.networks import ACTIVATIONS, Body
 from rdrl_jax.types import Slices
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "update_throughput.json"
+# What one timed "update" is: the whole SAC step, or only its critic or actor (+ temperature) half.
+PARTS = {"update": "update", "critic": "critic_step", "actor": "actor_step"}
 SHAPES = {"sac": dict(batch=1024, critics=2, horizon=3), "prefill": dict(batch=2048, critics=5, horizon=3),
           # the issue's scale reference ("a naive flax SAC update": one-step transitions, 5 critics, batch
           # 1024, 6,359 seed-updates/s at 32 seeds on the H100); run it with --bodies relu-noln to compare
@@ -152,7 +155,7 @@ def random_batch(key, batch, horizon=3, obs=42, act=8) -> Slices:
 
 
 def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Body = Body(),
-            profile: bool = False, dump_hlo: pathlib.Path | None = None) -> dict:
+            profile: bool = False, dump_hlo: pathlib.Path | None = None, part: str = "update") -> dict:
     spec = SHAPES[shape]
     config = SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=spec["horizon"], activation=body.activation,
                        layer_norm=body.layer_norm, compute_dtype=body.dtype, fused_layer_norm=body.fused)
@@ -160,25 +163,30 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
     keys = jax.random.split(jax.random.key(0), seeds)
     states = jax.jit(jax.vmap(agent.init))(keys)
     batches = jax.jit(jax.vmap(lambda k: random_batch(k, spec["batch"], spec["horizon"])))(keys)
+    step = getattr(agent, PARTS[part])
 
-    one = jax.jit(jax.vmap(agent.update))
+    def loss_of(aux):  # one scalar per seed to block on and check for finiteness
+        return jax.tree.leaves(aux)[0]
+
+    one = jax.jit(jax.vmap(step))
     compiled_one = one.lower(states, batches, keys).compile()
     kernels = launches(compiled_one.as_text())
     if dump_hlo is not None:  # the optimised HLO of one update, to read the fusions offline
         dump_hlo.mkdir(parents=True, exist_ok=True)
-        (dump_hlo / f"{shape}-{body_label(body)}-{seeds}.hlo.txt").write_text(compiled_one.as_text())
+        suffix = "" if part == "update" else f"-{part}"
+        (dump_hlo / f"{shape}-{body_label(body)}-{seeds}{suffix}.hlo.txt").write_text(compiled_one.as_text())
     xla = compiled_one.cost_analysis()
     xla = xla[0] if isinstance(xla, (list, tuple)) else xla
     xla_flops = float(xla.get("flops", float("nan"))) / seeds
     first = jax.tree.map(lambda x: x[0], (states, batches, keys))
-    flops = float(matmul_flops(agent.update, *first))
-    io_bytes = float(matmul_io_bytes(agent.update, *first))
+    flops = float(matmul_flops(step, *first))
+    io_bytes = float(matmul_io_bytes(step, *first))
 
     def many(states, batches, key):
         # The same batch each step: this measures the update, not the sampler.
         def body(s, k):
-            s, aux = jax.vmap(agent.update)(s, batches, jax.random.split(k, seeds))
-            return s, aux["critic_loss"]
+            s, aux = jax.vmap(step)(s, batches, jax.random.split(k, seeds))
+            return s, loss_of(aux)
 
         return jax.lax.scan(body, states, jax.random.split(key, steps_per_call))
 
@@ -202,7 +210,7 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
     floor = io_floor_tflops(flops, io_bytes, hbm)
     breakdown = kernel_profile.profile(many, (states, batches, jax.random.key(99)), 2, steps_per_call) if profile else None
     return {
-        "benchmark": "update_throughput", "shape": shape, "seeds": seeds, "batch_slices": spec["batch"],
+        "benchmark": "update_throughput", "shape": shape, "part": part, "seeds": seeds, "batch_slices": spec["batch"],
         "horizon": spec["horizon"], "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
         "body": body_label(body), "activation": body.activation, "layer_norm": body.layer_norm,
         "compute_dtype": body.dtype,
@@ -237,6 +245,8 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--bodies", type=parse_body, nargs="+", default=[Body()], metavar="BODY",
                    help="hidden-layer variants: ACTIVATION[-noln][-bf16] (default: mish)")
+    p.add_argument("--parts", nargs="+", default=["update"], choices=list(PARTS),
+                   help="time the whole update or only its critic / actor step (a breakdown without a profiler)")
     p.add_argument("--profile", action="store_true", help="add a per-kernel breakdown of one traced call")
     p.add_argument("--dump-hlo", type=pathlib.Path, metavar="DIR", help="write each update's optimised HLO here")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS)
@@ -244,9 +254,10 @@ def main(argv=None):
     records = []
     for shape in args.shapes:
         for body in args.bodies:
-            for s in args.seeds:
-                records.append(report(measure(shape, s, args.steps_per_call, args.repeats, body, args.profile,
-                                              args.dump_hlo)))
+            for part in args.parts:
+                for s in args.seeds:
+                    records.append(report(measure(shape, s, args.steps_per_call, args.repeats, body, args.profile,
+                                                  args.dump_hlo, part)))
     append(records, args.out)
     return records
 
@@ -258,7 +269,7 @@ def body_label(body: Body) -> str:
 
 
 def report(rec: dict) -> dict:
-    print(f"{rec['shape']:8s} {rec['body']:14s} seeds={rec['seeds']:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
+    print(f"{rec['shape']:8s} {rec['body']:14s} {rec['part']:6s} seeds={rec['seeds']:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
           f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
           f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels", flush=True)
     prof = rec.get("profile")

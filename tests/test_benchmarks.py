@@ -150,3 +150,14 @@ def test_kernel_profile_reads_gpu_stream_lines_by_hlo_op():
       lines { id: 3 name: "XLA Ops" events { metadata_id: 3 offset_ps: 0 duration_ps: 7000000 } }'''
     events, _ = device_op_events(ProfileData.from_text_proto(_xspace(both)))
     assert events == [("sm90_xmma_gemm", 7000)]
+
+
+def test_update_parts_split_the_update_flops():
+    from benchmarks.update_throughput import PARTS
+
+    agent = SAC.build(SACConfig(num_critics=2, batch_size=32, horizon=3, hidden=(32, 32)), 42, 8, -jnp.ones(8), jnp.ones(8))
+    state, batch, key = agent.init(jax.random.key(0)), random_batch(jax.random.key(1), 32), jax.random.key(2)
+    flops = {part: matmul_flops(getattr(agent, name), state, batch, key) for part, name in PARTS.items()}
+    # the update is a critic step, an actor (+ temperature) step and a matmul-free Polyak average
+    assert flops["critic"] > 0 and flops["actor"] > 0
+    assert flops["critic"] + flops["actor"] == flops["update"]
