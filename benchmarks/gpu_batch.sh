@@ -42,7 +42,7 @@ P22=iterations=2,ls_iterations=2  # solver settings that pass every validation g
 # Issue 2: where the update's time goes (per-kernel profile), and what the fused LayerNorm op, bfloat16 and the
 # paper's layer pieces cost, at the 32-seed target shape.
 U="python3 -m benchmarks.update_throughput --out $OUT/update_throughput.json --seeds 32 --steps-per-call 20 --repeats 3 --profile"
-JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --shapes sac prefill --bodies mish mish-unfused
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --shapes sac prefill --bodies mish mish-fused
 JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --shapes sac --bodies mish-bf16 relu-noln
 # Issues 3 and 4: cheaper solver and contact settings, the drive emulation's cost, then 1024 and 8192 envs.
 envb PickCube panda 4096 130 --physics iterations=4,ls_iterations=8 $P22 $P22,max_contact_points=24

@@ -128,4 +128,9 @@ def profile(compiled, args, calls: int, updates_per_call: int) -> dict:
     if not events:
         return {"note": f"no device op events in the trace (backend {jax.default_backend()}): nothing to break down",
                 "trace_lines": seen[:20]}
-    return {**summarize(events, compiled.as_text(), wall, calls * updates_per_call), "trace_lines": seen[:20]}
+    rec = {**summarize(events, compiled.as_text(), wall, calls * updates_per_call), "trace_lines": seen[:20]}
+    if any(name.startswith("command_buffer") for name, _ in events):
+        # Seen on an H100 (jax 0.11.2): 99.9 % of the time sat in two command_buffer ops.
+        rec["note"] = ("kernels ran inside CUDA-graph command buffers, which hide them; set "
+                       "XLA_FLAGS=--xla_gpu_enable_command_buffer= to see them one by one")
+    return rec

@@ -20,8 +20,9 @@ only cross-layer fusion (activations kept on chip) or narrower activations (``mi
 
 Hidden-layer variants (``--bodies``) measure what each piece of the paper's layer costs: ``mish`` (the
 default: Linear -> LayerNorm -> Mish in float32), ``relu``, ``mish-noln`` (no LayerNorm), ``relu-noln``,
-``mish-bf16`` (hidden layers computed in bfloat16, parameters and outputs float32), ``mish-unfused``
-(flax's LayerNorm and autodiff instead of ``rdrl_jax.layers``' recomputing op). ``--profile`` adds a
+``mish-bf16`` (hidden layers computed in bfloat16, parameters and outputs float32), ``mish-fused``
+(``rdrl_jax.layers``' recomputing LayerNorm + Mish op instead of flax's LayerNorm and autodiff; 27 % slower
+on an H100). ``--profile`` adds a
 per-kernel breakdown of one traced call (``benchmarks.kernel_profile``) to each record. ``--parts critic actor``
 times the critic step or the actor + temperature step alone (a coarser breakdown that needs no profiler).
 
@@ -63,12 +64,12 @@ TF32_PEAK_TFLOPS = {"H100 SXM": 494.7, "H100 PCIe": 378.0, "H100": 494.7, "H200"
 
 
 def parse_body(spec: str) -> Body:
-    """``activation[-noln][-bf16][-unfused]`` -> Body, e.g. ``relu-noln`` or ``mish-bf16``."""
+    """``activation[-noln][-bf16][-fused]`` -> Body, e.g. ``relu-noln`` or ``mish-bf16``."""
     act, *flags = spec.split("-")
-    if act not in ACTIVATIONS or not set(flags) <= {"noln", "bf16", "unfused"}:
-        raise argparse.ArgumentTypeError(f"bad body {spec!r}: want ACTIVATION[-noln][-bf16][-unfused] with "
+    if act not in ACTIVATIONS or not set(flags) <= {"noln", "bf16", "fused"}:
+        raise argparse.ArgumentTypeError(f"bad body {spec!r}: want ACTIVATION[-noln][-bf16][-fused] with "
                                          f"ACTIVATION one of {', '.join(ACTIVATIONS)}")
-    return Body(act, "noln" not in flags, "bfloat16" if "bf16" in flags else "float32", "unfused" not in flags)
+    return Body(act, "noln" not in flags, "bfloat16" if "bf16" in flags else "float32", "fused" in flags)
 
 
 # Datasheet HBM bandwidths (TB/s), for the matmul-I/O memory floor.
@@ -265,7 +266,7 @@ def main(argv=None):
 def body_label(body: Body) -> str:
     """The ``--bodies`` spelling of ``body`` (inverse of ``parse_body``)."""
     return (body.activation + ("" if body.layer_norm else "-noln") + ("-bf16" if body.dtype == "bfloat16" else "")
-            + ("" if body.fused else "-unfused"))
+            + ("-fused" if body.fused else ""))
 
 
 def report(rec: dict) -> dict:
@@ -278,6 +279,8 @@ def report(rec: dict) -> dict:
         print(f"    us/update: wall {prof['wall_us_per_update']:,.0f}  busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
         for op in prof["top_ops"][:6]:
             print(f"      {op['us_per_update']:8,.1f} us {op['category']:11s} {op['op'][:40]:40s} {op['source'][-70:]}")
+        if "note" in prof:
+            print(f"    profile: {prof['note']}")
     elif prof:
         print(f"    profile: {prof['note']}")
     return rec

@@ -40,7 +40,9 @@ class Body(NamedTuple):
     activation: str = "mish"
     layer_norm: bool = True
     dtype: str = "float32"
-    fused: bool = True  # LayerNorm + activation as rdrl_jax.layers' op; False: flax + autodiff (to compare)
+    # LayerNorm + activation as rdrl_jax.layers' recomputing op. Off: on an H100 (TF32, 32 seeds) it made the SAC
+    # update 27 % slower (1,789 vs 2,462 seed-updates/s, benchmarks/NOTES.md), though XLA:CPU counts fewer bytes.
+    fused: bool = False
 
     def check(self) -> "Body":
         if self.activation not in ACTIVATIONS:

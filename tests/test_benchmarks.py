@@ -89,8 +89,8 @@ def test_parse_body_round_trips_and_rejects_bad_specs():
 
     assert parse_body("mish") == Body()
     assert parse_body("relu-noln-bf16") == Body("relu", False, "bfloat16")
-    assert parse_body("mish-unfused") == Body(fused=False)
-    for spec in ("mish", "relu-noln", "mish-bf16", "silu-noln-bf16", "mish-bf16-unfused"):
+    assert parse_body("mish-fused") == Body(fused=True)
+    for spec in ("mish", "relu-noln", "mish-bf16", "silu-noln-bf16", "mish-bf16-fused"):
         assert body_label(parse_body(spec)) == spec
     with pytest.raises(argparse.ArgumentTypeError, match="bad body"):
         parse_body("mish-fp8")

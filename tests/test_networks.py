@@ -97,10 +97,10 @@ def test_body_variants_same_parameters_and_bf16_stays_close_to_float32():
     assert q16.dtype == jnp.float32  # the output layer is float32
     rel = float(jnp.linalg.norm(q16 - q32) / jnp.linalg.norm(q32))
     assert 1e-5 < rel < 3e-2  # bfloat16 hidden layers: visibly rounded, but the same function
-    # flax's LayerNorm + autodiff (the unfused comparison body): the same parameters and function
-    unfused = nw.CriticEnsemble((64, 64), 2, body=nw.Body(fused=False))
-    assert jax.tree.structure(unfused.init(jax.random.key(0), obs, act)) == jax.tree.structure(params)
-    np.testing.assert_allclose(unfused.apply(params, obs, act), q32, rtol=1e-4, atol=1e-5)
+    # rdrl_jax.layers' recomputing LayerNorm + Mish op (the fused body): the same parameters and function
+    fused = nw.CriticEnsemble((64, 64), 2, body=nw.Body(fused=True))
+    assert jax.tree.structure(fused.init(jax.random.key(0), obs, act)) == jax.tree.structure(params)
+    np.testing.assert_allclose(fused.apply(params, obs, act), q32, rtol=1e-4, atol=1e-5)
     # no LayerNorm: its parameters are gone, the Dense ones stay
     bare = nw.CriticEnsemble((64, 64), 2, body=nw.Body("relu", layer_norm=False)).init(jax.random.key(0), obs, act)
     names = set(bare["params"]["VmapCritic_0"]["MLP_0"])

@@ -85,7 +85,7 @@ class SACConfig:
     activation: str = "mish"
     layer_norm: bool = True
     compute_dtype: str = "float32"  # "bfloat16": mixed precision, parameters and outputs stay float32
-    fused_layer_norm: bool = True  # rdrl_jax.layers' recomputing LayerNorm + activation (False: flax + autodiff)
+    fused_layer_norm: bool = False  # rdrl_jax.layers' recomputing LayerNorm + activation; slower on an H100
 
 
 @struct.dataclass

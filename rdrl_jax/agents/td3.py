@@ -35,7 +35,7 @@ class TD3Config:
     activation: str = "mish"  # hidden layers, as SACConfig
     layer_norm: bool = True
     compute_dtype: str = "float32"
-    fused_layer_norm: bool = True
+    fused_layer_norm: bool = False
 
 
 @struct.dataclass
