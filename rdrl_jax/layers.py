@@ -7,7 +7,9 @@ input, tanh, sigmoid, ...) and reads them back. Here the forward pass keeps only
 layer input ``y`` and two numbers per row (mean, 1/std) — and the backward pass recomputes the rest
 inside one fused elementwise/row-reduction program. Same function, same parameters (``scale``,
 ``bias`` as in ``flax.linen.LayerNorm``), gradients equal to autodiff's up to rounding
-(``tests/test_layers.py``). On XLA:CPU it cuts the bytes the SAC update touches by about a quarter.
+(``tests/test_layers.py``). On XLA:CPU it cuts the bytes the SAC update touches by about a quarter, but on
+an H100 the update ran 27 % slower with it (``benchmarks/NOTES.md``), so networks use it only when asked
+(``Body(fused=True)``, ``fused_layer_norm=True``).
 
 Statistics and the activation are computed in float32 whatever the input dtype (bfloat16 inputs give
 bfloat16 outputs), as ``flax.linen.LayerNorm(force_float32_reductions=True)`` does.
