@@ -158,8 +158,9 @@ def random_batch(key, batch, horizon=3, obs=42, act=8) -> Slices:
 def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Body = Body(),
             profile: bool = False, dump_hlo: pathlib.Path | None = None, part: str = "update") -> dict:
     spec = SHAPES[shape]
-    config = SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=spec["horizon"], activation=body.activation,
-                       layer_norm=body.layer_norm, compute_dtype=body.dtype, fused_layer_norm=body.fused)
+    config = SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=spec["horizon"],
+                       activation=body.activation, layer_norm=body.layer_norm, compute_dtype=body.dtype,
+                       fused_layer_norm=body.fused)
     agent = SAC.build(config, 42, 8, -jnp.ones(8), jnp.ones(8))
     keys = jax.random.split(jax.random.key(0), seeds)
     states = jax.jit(jax.vmap(agent.init))(keys)
@@ -279,9 +280,7 @@ def report(rec: dict) -> dict:
         print(f"    us/update: wall {prof['wall_us_per_update']:,.0f}  busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
         for op in prof["top_ops"][:6]:
             print(f"      {op['us_per_update']:8,.1f} us {op['category']:11s} {op['op'][:40]:40s} {op['source'][-70:]}")
-        if "note" in prof:
-            print(f"    profile: {prof['note']}")
-    elif prof:
+    if prof and "note" in prof:
         print(f"    profile: {prof['note']}")
     return rec
 
