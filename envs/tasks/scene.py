@@ -67,21 +67,23 @@ class PhysicsOptions:
         return dataclasses.asdict(self)
 
 
+_BOOL_WORDS = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
+
+
 def parse_physics(text: str) -> dict:
     """``"iterations=2,ls_iterations=2"`` -> {"iterations": 2, "ls_iterations": 2}: PhysicsOptions overrides
     for command lines (tuples as ``solref=0.02:1.0``); unknown names or values of the wrong type raise
     ``ValueError``."""
     fields = {f.name: f for f in dataclasses.fields(PhysicsOptions)}
-    out = {}
+    defaults, out = PhysicsOptions(), {}
     for item in filter(None, (t.strip() for t in text.split(","))):
         key, sep, value = item.partition("=")
         if not sep or key not in fields:
             raise ValueError(f"bad physics setting {item!r}: want NAME=VALUE with NAME one of {', '.join(fields)}")
-        kind = type(getattr(PhysicsOptions(), key))
+        kind = type(getattr(defaults, key))
         try:
             if kind is bool:
-                truth = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
-                out[key] = truth[value.lower()]
+                out[key] = _BOOL_WORDS[value.lower()]
             elif kind is tuple:  # solref=0.02:1.0
                 out[key] = tuple(float(x) for x in value.split(":"))
             else:
