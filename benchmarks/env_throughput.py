@@ -19,11 +19,13 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import pathlib
 import time
 
 import jax
 
+from benchmarks import kernel_profile
 from envs.tasks.scene import parse_physics
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "env_throughput.json"
@@ -36,8 +38,14 @@ DRIVES = {"validated": {}, "exact": {"drive_solver_iterations": None},
           "resolve": {"drive_scheme": "resolve", "drive_solver_iterations": None}}
 
 
+# Named scopes of one env step: MJX's forward stages (collisions and constraint rows sit in fwd_position),
+# its constraint solve, and envs.tasks' drive emulation, sensing (obs, reward, is_grasping) and auto-reset.
+STEP_SCOPES = ("fwd_position", "fwd_velocity", "fwd_actuation", "fwd_acceleration", "solve", "euler",
+               "drive_tgs", "sense", "autoreset")
+
+
 def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: int = 0, physics=None,
-          cpu_fusion: bool = False, drive: str = "validated") -> dict:
+          cpu_fusion: bool = False, drive: str = "validated", profile: bool = False) -> dict:
     import dataclasses
 
     from envs.robots import get_robot
@@ -81,6 +89,8 @@ def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: 
         times.append(time.perf_counter() - t0)
     best = min(times)
     dev = jax.devices()[0]
+    # One traced run, broken down per batched env step (the profile's "update" is one step of all envs).
+    breakdown = kernel_profile.profile(compiled, (state, key), 1, steps, scopes=STEP_SCOPES) if profile else None
     return {
         "task": task,
         "robot": robot,
@@ -96,11 +106,13 @@ def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: 
         "mujoco_mjx": _version("mujoco-mjx"),
         "matmul_precision": str(jax.config.jax_default_matmul_precision),
         "xla_options": opts or {},
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),  # e.g. command buffers off for a per-kernel profile
         "drive": {"option": drive, "scheme": spec.drive_scheme, "solver_iterations": spec.drive_solver_iterations},
         "mjx_options": {**base.physics.as_dict(), "substeps": base.substeps, "timestep": float(base.sys.opt.timestep),
                         "ncon": int(base._data0._impl.ncon), "nefc": int(base._data0._impl.nefc)},
         "mean_reward": float(r),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        **({"profile": breakdown} if breakdown is not None else {}),
     }
 
 
@@ -137,6 +149,9 @@ def main(argv=None):
     p.add_argument("--drive", nargs="+", choices=list(DRIVES), default=["validated"],
                    help="robot drive model: validated (default), or speed probes without the PhysX TGS emulation "
                         "(exact) or without the second constraint solve too (resolve); one record each")
+    p.add_argument("--profile", action="store_true",
+                   help="add a per-kernel breakdown of one traced run, per batched env step (on a GPU set "
+                        "XLA_FLAGS=--xla_gpu_enable_command_buffer= to see kernels, not CUDA graphs)")
     p.add_argument("--no-save", action="store_true")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS)
     a = p.parse_args(argv)
@@ -148,8 +163,11 @@ def main(argv=None):
                 if jax.default_backend() != "cpu":
                     fusions = [False]
                 for fusion, drive, physics in [(f, d, s) for f in fusions for d in a.drive for s in a.physics]:
-                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive)
-                    print(json.dumps(rec), flush=True)
+                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive,
+                                profile=a.profile)
+                    print(json.dumps({k: v for k, v in rec.items() if k != "profile"}), flush=True)
+                    if "profile" in rec:
+                        print(kernel_profile.format_profile(rec["profile"]), flush=True)
                     records.append(rec)
                     if not a.no_save:
                         a.out.parent.mkdir(parents=True, exist_ok=True)

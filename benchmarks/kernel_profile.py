@@ -25,6 +25,7 @@ import time
 import jax
 
 CATEGORIES = ("matmul", "reduction", "elementwise", "other")
+_WRAPPED = re.compile(r"[\w.]+\((.*)\)")  # transform(name), e.g. vmap(sense) or transpose(jvp(MLP))
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+) = .*?\b([a-z][\w\-]*)\(", re.M)
 
 
@@ -38,17 +39,19 @@ def classify_hlo(hlo_text: str) -> dict[str, tuple[str, str]]:
         name, opcode = m.groups()
         meta = re.search(r'op_name="([^"]*)"', line)
         op_name = meta.group(1) if meta else ""
-        lower = line.lower()
+        # the op's own attributes only: operand and called-computation names (%cublas-gemm.3 feeding a
+        # LayerNorm sum) must not make a fusion look like a gemm
+        own = re.sub(r"%[\w.\-]+", "", line).lower()
         if opcode == "custom-call":
             target = re.search(r'custom_call_target="([^"]*)"', line)
             t = target.group(1).lower() if target else ""
             cat = "matmul" if ("gemm" in t or "matmul" in t) else "other"
         elif opcode == "fusion":
-            if "gemm" in lower or ("kind=kcustom" in lower and "dot" in lower):  # cuBLAS or Triton gemm fusions
+            if "kind=kcustom" in own and ("gemm" in own or "gemm" in name):  # cuBLAS or Triton gemm fusions
                 cat = "matmul"
-            elif "kind=kinput" in lower:
+            elif "kind=kinput" in own:
                 cat = "reduction"
-            elif "kind=kloop" in lower:
+            elif "kind=kloop" in own:
                 cat = "elementwise"
             else:
                 cat = "other"
@@ -58,8 +61,26 @@ def classify_hlo(hlo_text: str) -> dict[str, tuple[str, str]]:
     return out
 
 
-def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12) -> dict:
-    """Aggregate ``events`` = [(op name, duration ns)] of ``updates`` updates into a per-update breakdown."""
+def scope_of(op_name: str, scopes) -> str:
+    """The deepest of ``scopes`` (named-scope names) on the ``op_name`` path, or "other".
+
+    ``"jit(run)/while/body/forward/fwd_position/..."`` with scopes (forward, fwd_position) -> fwd_position.
+    A scope opened right inside a transform shows as the transform's argument (``vmap(sense)``), so
+    wrappers are peeled off each path segment."""
+    for part in reversed(op_name.split("/")):
+        while True:
+            if part in scopes:
+                return part
+            m = _WRAPPED.fullmatch(part)
+            if not m:
+                break
+            part = m.group(1)
+    return "other"
+
+
+def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12, scopes=()) -> dict:
+    """Aggregate ``events`` = [(op name, duration ns)] of ``updates`` updates into a per-update breakdown;
+    with ``scopes`` (named-scope names, e.g. MJX's ``fwd_position``, ``solve``) also the time per scope."""
     kinds = classify_hlo(hlo_text)
     per_op = collections.defaultdict(float)
     counts = collections.Counter()
@@ -72,6 +93,10 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12)
     busy = sum(per_op.values())
     us = lambda ns: round(ns / 1e3 / updates, 2)  # noqa: E731  per-update microseconds
     ranked = sorted(per_op.items(), key=lambda kv: -kv[1])[:top]
+    by_scope = collections.defaultdict(float)
+    for name, ns in per_op.items():
+        by_scope[scope_of(kinds.get(name, ("", ""))[1], scopes)] += ns
+    scoped = {"us_per_update_by_scope": {k: us(v) for k, v in sorted(by_scope.items(), key=lambda kv: -kv[1])}} if scopes else {}
     return {
         "updates_traced": updates,
         "wall_us_per_update": round(wall_s * 1e6 / updates, 2),
@@ -83,7 +108,26 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12)
         "top_ops": [{"op": n, "category": kinds.get(n, ("other", ""))[0], "us_per_update": us(ns),
                      "calls_per_update": round(counts[n] / updates, 2), "source": kinds.get(n, ("", ""))[1][-160:]}
                     for n, ns in ranked],
+        # every op with at least 0.1 % of the busy time, so a record can be re-read without re-running it
+        "ops": [[n, kinds.get(n, ("other", ""))[0], us(ns), round(counts[n] / updates, 2)]
+                for n, ns in sorted(per_op.items(), key=lambda kv: -kv[1]) if ns >= 1e-3 * busy],
+        **scoped,
     }
+
+
+def format_profile(prof: dict, ops: int = 6) -> str:
+    """A few indented lines for a terminal: the per-update split by category, the top ops, the note."""
+    lines = []
+    if "us_per_update_by_category" in prof:
+        cats = "  ".join(f"{c} {v:,.0f}" for c, v in prof["us_per_update_by_category"].items())
+        lines.append(f"    us/update: wall {prof['wall_us_per_update']:,.0f}  busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
+        if "us_per_update_by_scope" in prof:
+            lines.append("    by scope: " + "  ".join(f"{k} {v:,.0f}" for k, v in prof["us_per_update_by_scope"].items()))
+        for op in prof["top_ops"][:ops]:
+            lines.append(f"      {op['us_per_update']:8,.1f} us {op['category']:11s} {op['op'][:40]:40s} {op['source'][-70:]}")
+    if "note" in prof:
+        lines.append(f"    profile: {prof['note']}")
+    return "\n".join(lines)
 
 
 def device_op_events(data) -> tuple[list[tuple[str, int]], list[str]]:
@@ -110,9 +154,9 @@ def device_op_events(data) -> tuple[list[tuple[str, int]], list[str]]:
     return events, seen
 
 
-def profile(compiled, args, calls: int, updates_per_call: int) -> dict:
+def profile(compiled, args, calls: int, updates_per_call: int, scopes=()) -> dict:
     """Trace ``calls`` calls of ``compiled(*args)`` (which must return its first argument's successor as
-    its first output, e.g. a train state) and summarise the device time per update."""
+    its first output, e.g. a train state) and summarise the device time per update (and per named scope)."""
     state, rest = args[0], args[1:]
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d):
@@ -128,7 +172,8 @@ def profile(compiled, args, calls: int, updates_per_call: int) -> dict:
     if not events:
         return {"note": f"no device op events in the trace (backend {jax.default_backend()}): nothing to break down",
                 "trace_lines": seen[:20]}
-    rec = {**summarize(events, compiled.as_text(), wall, calls * updates_per_call), "trace_lines": seen[:20]}
+    rec = {**summarize(events, compiled.as_text(), wall, calls * updates_per_call, scopes=scopes),
+           "trace_lines": seen[:20]}
     if any(name.startswith("command_buffer") for name, _ in events):
         # Seen on an H100 (jax 0.11.2): 99.9 % of the time sat in two command_buffer ops.
         rec["note"] = ("kernels ran inside CUDA-graph command buffers, which hide them; set "

@@ -227,6 +227,7 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
         "median_s_per_call": dt, "updates_per_call": steps_per_call, "repeats": repeats,
         "compile_plus_first_call_s": round(compile_s, 2), "device": f"{device.platform}:{device.device_kind}",
         "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", str(jax.config.jax_default_matmul_precision)),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "jax": jax.__version__, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "final_loss_finite": bool(jnp.all(jnp.isfinite(loss))),
         **({"profile": breakdown} if breakdown is not None else {}),
@@ -274,14 +275,8 @@ def report(rec: dict) -> dict:
     print(f"{rec['shape']:8s} {rec['body']:14s} {rec['part']:6s} seeds={rec['seeds']:3d} {rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
           f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
           f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels", flush=True)
-    prof = rec.get("profile")
-    if prof and "us_per_update_by_category" in prof:
-        cats = "  ".join(f"{c} {v:,.0f}" for c, v in prof["us_per_update_by_category"].items())
-        print(f"    us/update: wall {prof['wall_us_per_update']:,.0f}  busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
-        for op in prof["top_ops"][:6]:
-            print(f"      {op['us_per_update']:8,.1f} us {op['category']:11s} {op['op'][:40]:40s} {op['source'][-70:]}")
-    if prof and "note" in prof:
-        print(f"    profile: {prof['note']}")
+    if rec.get("profile"):
+        print(kernel_profile.format_profile(rec["profile"]), flush=True)
     return rec
 
 

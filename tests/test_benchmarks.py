@@ -65,11 +65,14 @@ def test_kernel_profile_classifies_hlo_and_sums_per_update():
         '  %gemm_fusion_dot.2 = f32[64,64]{1,0} fusion(%a, %b), kind=kCustom, calls=%g,'
         ' backend_config={"fusion_backend_config":{"kind":"__triton_gemm"}}',
         '  %copy.1 = f32[64,256]{0,1} copy(%z)',
+        # a LayerNorm sum fed by a gemm is a reduction: operand and computation names do not count
+        '  %input_add_reduce_fusion.1 = f32[64]{0} fusion(%cublas-gemm.3, %x), kind=kInput, calls=%fused_gemm_sum',
     ])
     kinds = classify_hlo(hlo)
     assert kinds["cublas-gemm.3"][0] == "matmul" and kinds["gemm_fusion_dot.2"][0] == "matmul"
     assert kinds["input_reduce_fusion.7"] == ("reduction", "jit(many)/MLP/LayerNorm_1/reduce_sum")
     assert kinds["loop_tanh_fusion"][0] == "elementwise" and kinds["copy.1"][0] == "other"
+    assert kinds["input_add_reduce_fusion.1"][0] == "reduction"
     # two updates traced: 4 gemm calls of 10 us, 2 reductions of 5 us, one unknown op of 2 us
     events = [("cublas-gemm.3", 10_000)] * 4 + [("input_reduce_fusion.7", 5_000)] * 2 + [("mystery", 2_000)]
     rec = summarize(events, hlo, wall_s=100e-6, updates=2)
@@ -77,6 +80,15 @@ def test_kernel_profile_classifies_hlo_and_sums_per_update():
     assert rec["device_busy_us_per_update"] == 26.0 and rec["wall_us_per_update"] == 50.0
     assert rec["device_busy_fraction"] == 0.52 and rec["kernels_per_update"] == 3.5
     assert rec["top_ops"][0]["op"] == "cublas-gemm.3" and rec["top_ops"][0]["calls_per_update"] == 2
+    assert "us_per_update_by_scope" not in rec
+    # by named scope: the deepest listed scope on each op's op_name path; unlisted or missing -> "other"
+    scoped = summarize(events, hlo, wall_s=100e-6, updates=2, scopes=("MLP", "LayerNorm_1"))
+    assert scoped["us_per_update_by_scope"] == {"MLP": 20.0, "LayerNorm_1": 5.0, "other": 1.0}
+    from benchmarks.kernel_profile import scope_of
+
+    assert scope_of("jit(f)/vmap(sense)/cos", ("sense",)) == "sense"  # a scope opened inside vmap
+    assert scope_of("jit(f)/transpose(jvp(MLP))/dot", ("MLP",)) == "MLP"
+    assert scope_of("jit(f)/vmap()/sin", ("sense",)) == "other"
 
 
 def test_parse_body_round_trips_and_rejects_bad_specs():

@@ -194,10 +194,11 @@ class CubeTaskEnv(Env):
         ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         rng, key = jax.random.split(state.info["rng"])
         d = jax.lax.cond(ok, lambda: d, lambda: self._reset_from(d, key))
-        grasp = self._grasp_flags(d)
-        info = self._evaluate(d, grasp)
-        obs = self._obs(d, info)
-        reward = self._reward(d, info)
+        with jax.named_scope("sense"):  # named scopes let benchmarks.kernel_profile split the step's time
+            grasp = self._grasp_flags(d)
+            info = self._evaluate(d, grasp)
+            obs = self._obs(d, info)
+            reward = self._reward(d, info)
         steps = jnp.where(ok, state.info["steps"] + 1, 0.0)
         truncation = jnp.where(ok, (steps >= self.episode_length).astype(jnp.float32), 1.0)
         done = jnp.zeros(()) if self.ignore_terminations else info["success"]
@@ -255,7 +256,8 @@ class CubeTaskEnv(Env):
             dd = mjx_smooth.factor_m(sys, dd)
             dd = dd.replace(qfrc_applied=jnp.zeros(sys.nv).at[:nr].set(f))
             dd = mjx_forward.fwd_acceleration(sys, dd)
-            dd = mjx_solver.solve(sys, dd)
+            with jax.named_scope("solve"):  # the name mjx.forward gives its own constraint solve
+                dd = mjx_solver.solve(sys, dd)
             return dd
 
         sat1 = jnp.abs(f_exp * mdiag / (mdiag + dt * D + 1e-12)) > self._flim
@@ -263,7 +265,8 @@ class CubeTaskEnv(Env):
         if tgs:
             Mr = M[:nr, :nr]
             free = (d.qfrc_passive - d.qfrc_bias)[:nr]
-            v_tgs, dq_tgs = self._tgs_free_velocity(Mr, free, q, v, q_t, v_t)
+            with jax.named_scope("drive_tgs"):
+                v_tgs, dq_tgs = self._tgs_free_velocity(Mr, free, q, v, q_t, v_t)
             solve_exact = solve
 
             def solve(sat):

@@ -29,7 +29,8 @@ class AutoReset(Wrapper):
     def step(self, state: State, action: jax.Array) -> State:
         state = self.env.step(state, action)
         end = (state.done > 0) | (state.info["truncation"] > 0)
-        fresh = self.env.reset(jax.random.fold_in(state.info["rng"], 1))
+        with jax.named_scope("autoreset"):
+            fresh = self.env.reset(jax.random.fold_in(state.info["rng"], 1))
         fresh.info["final_obs"] = fresh.obs
         pick = lambda new, old: jnp.where(end, new, old)  # noqa: E731
         info = dict(state.info)
