@@ -32,23 +32,30 @@ run_for() {
 }
 envb() {  # TASK ROBOT NUM_ENVS [NEED_S [more env_throughput args]]: MJX physics with full float32 matmuls
   JAX_DEFAULT_MATMUL_PRECISION=float32 run_for "${4:-70}" python3 -m benchmarks.env_throughput --tasks "$1" --robots "$2" \
-    --num-envs "$3" "${@:5}" --out "$OUT/env_throughput.json"
+    --num-envs "$3" --out "$OUT/env_throughput.json" "${@:5}"  # a later --out wins
 }
 envd() { envb "$1" "$2" "$3" 150 --drive validated exact resolve; }  # what the PhysX drive emulation costs
 P22=iterations=2,ls_iterations=2  # solver settings that pass every validation gate on CPU (README, Status)
 
-# Measured on the H100 on 2026-12-15 (records in benchmarks/results): the update at TF32 1/8/32 seeds and float32
-# at 32, every task-robot pair at 4096 envs. Open questions first, then the rest of the grid.
-# Issue 2: where the update's time goes (per-kernel profile), and what the fused LayerNorm op, bfloat16 and the
-# paper's layer pieces cost, at the 32-seed target shape.
-U="python3 -m benchmarks.update_throughput --out $OUT/update_throughput.json --seeds 32 --steps-per-call 20 --repeats 3 --profile"
-JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --shapes sac prefill --bodies mish mish-fused
-JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --shapes sac --bodies mish-bf16 relu-noln
-# Issues 3 and 4: cheaper solver and contact settings, the drive emulation's cost, then 1024 and 8192 envs.
-envb PickCube panda 4096 130 --physics iterations=4,ls_iterations=8 $P22 $P22,max_contact_points=24
-envb PickCube xarm6 4096 130 --physics iterations=4,ls_iterations=8 $P22 $P22,max_contact_points=24
+# All but the drive probes (envd) were measured on one H100 on 2026-12-15 (benchmarks/results, NOTES.md).
+# Targets first, then the profiles (command buffers off, so that kernels show one by one), then the rest.
+NOCB=--xla_gpu_enable_command_buffer=
+U="python3 -m benchmarks.update_throughput --out $OUT/update_throughput.json --steps-per-call 20 --repeats 3"
+for cfg in "PickCube panda 4096" "PickCube xarm6 4096"; do envb $cfg; done
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --seeds 1 8 32 --shapes sac
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 XLA_FLAGS=$NOCB run_for 50 $U --seeds 32 --shapes sac --profile \
+  --out "$OUT/update_profile.json"
+XLA_FLAGS=$NOCB envb PickCube panda 4096 80 --profile --out "$OUT/env_profile.json"
+# Issue 2: what the paper's layer pieces cost, the issue's naive reference shape, each half of the update.
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --seeds 32 --shapes sac --bodies mish-bf16 relu-noln mish-fused
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 40 $U --seeds 32 --shapes naive --bodies relu-noln
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 50 $U --seeds 32 --shapes sac --parts critic actor
+JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --seeds 1 8 32 --shapes prefill
+# Issues 3 and 4: the old physics for comparison, the drive emulation's cost, then the whole grid.
+envb PickCube panda 4096 130 --physics iterations=4,ls_iterations=8,max_contact_points=-1 $P22,max_contact_points=-1
 envd PickCube panda 4096
-for cfg in "PickCube panda 1024" "PickCube panda 8192" "PickCube xarm6 1024" "PickCube xarm6 8192" \
+for cfg in "PushCube panda 4096" "StackCube panda 4096" "PushCube xarm6 4096" "StackCube xarm6 4096" \
+           "PickCube panda 1024" "PickCube panda 8192" "PickCube xarm6 1024" "PickCube xarm6 8192" \
            "PushCube panda 1024" "PushCube panda 8192" "StackCube panda 1024" "StackCube panda 8192" \
            "PushCube xarm6 1024" "PushCube xarm6 8192" "StackCube xarm6 1024" "StackCube xarm6 8192"; do
   envb $cfg
