@@ -34,8 +34,9 @@ def test_env_throughput_turns_bad_physics_into_an_argument_error():
 
 
 def test_max_contact_points_limits_the_contacts_mjx_allocates():
-    full = envs.make("StackCube", "panda")
+    full = envs.make("StackCube", "panda", physics={"max_contact_points": -1})
     limited = envs.make("StackCube", "panda", physics={"max_contact_points": 24})
     n_full, n_limited = int(full._data0._impl.ncon), int(limited._data0._impl.ncon)
     assert n_full > 24 and n_limited == 24
+    assert int(envs.make("StackCube", "panda")._data0._impl.ncon) == 24  # the default keeps the 24 deepest
     assert int(limited._data0._impl.nefc) < int(full._data0._impl.nefc)

@@ -34,7 +34,10 @@ SUBSTEPS = 5
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsOptions:
-    """MJX solver/contact knobs.  Defaults are the ones the validation tests pass with.
+    """MJX solver/contact knobs.  The defaults are the cheapest setting found that passes every parity gate
+    on both robots (``envs/validation/physics_settings.json``): 2 Newton / 2 line-search iterations and the 24
+    deepest contacts.  On an H100 they made PickCube-Panda at 4096 envs 2.26x faster than 4 / 8 with all 56
+    contacts (217k vs 96k env steps/s, ``benchmarks/results/env_throughput.json``).
 
     Attributes:
       iterations / ls_iterations: Newton solver iterations and line-search iterations.
@@ -52,8 +55,8 @@ class PhysicsOptions:
         touch at once changes nothing.
     """
 
-    iterations: int = 4
-    ls_iterations: int = 8
+    iterations: int = 2
+    ls_iterations: int = 2
     solver: str = "Newton"
     cone: str = "pyramidal"
     finger_condim: int = 3
@@ -61,7 +64,7 @@ class PhysicsOptions:
     solref: tuple = (0.02, 1.0)
     solimp: tuple = (0.95, 0.99, 0.001, 0.5, 2.0)
     table_contacts_for_gripper: bool = True
-    max_contact_points: int = -1
+    max_contact_points: int = 24
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
