@@ -167,7 +167,7 @@ def main(argv=None):
                                 profile=a.profile)
                     print(json.dumps({k: v for k, v in rec.items() if k != "profile"}), flush=True)
                     if "profile" in rec:
-                        print(kernel_profile.format_profile(rec["profile"]), flush=True)
+                        print(kernel_profile.format_profile(rec["profile"], unit="step"), flush=True)
                     records.append(rec)
                     if not a.no_save:
                         a.out.parent.mkdir(parents=True, exist_ok=True)

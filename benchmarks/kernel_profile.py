@@ -96,7 +96,8 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12,
     by_scope = collections.defaultdict(float)
     for name, ns in per_op.items():
         by_scope[scope_of(kinds.get(name, ("", ""))[1], scopes)] += ns
-    scoped = {"us_per_update_by_scope": {k: us(v) for k, v in sorted(by_scope.items(), key=lambda kv: -kv[1])}} if scopes else {}
+    by_scope = {k: us(v) for k, v in sorted(by_scope.items(), key=lambda kv: -kv[1])}
+    scoped = {"us_per_update_by_scope": by_scope} if scopes else {}
     return {
         "updates_traced": updates,
         "wall_us_per_update": round(wall_s * 1e6 / updates, 2),
@@ -115,12 +116,13 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12,
     }
 
 
-def format_profile(prof: dict, ops: int = 6) -> str:
-    """A few indented lines for a terminal: the per-update split by category, the top ops, the note."""
+def format_profile(prof: dict, ops: int = 6, unit: str = "update") -> str:
+    """A few indented lines for a terminal: the split per ``unit`` (an update, an env step) by category and
+    scope, the top ops, the note."""
     lines = []
     if "us_per_update_by_category" in prof:
         cats = "  ".join(f"{c} {v:,.0f}" for c, v in prof["us_per_update_by_category"].items())
-        lines.append(f"    us/update: wall {prof['wall_us_per_update']:,.0f}  busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
+        lines.append(f"    us/{unit}: wall {prof['wall_us_per_update']:,.0f}  busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
         if "us_per_update_by_scope" in prof:
             lines.append("    by scope: " + "  ".join(f"{k} {v:,.0f}" for k, v in prof["us_per_update_by_scope"].items()))
         for op in prof["top_ops"][:ops]:

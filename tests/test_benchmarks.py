@@ -84,6 +84,11 @@ def test_kernel_profile_classifies_hlo_and_sums_per_update():
     # by named scope: the deepest listed scope on each op's op_name path; unlisted or missing -> "other"
     scoped = summarize(events, hlo, wall_s=100e-6, updates=2, scopes=("MLP", "LayerNorm_1"))
     assert scoped["us_per_update_by_scope"] == {"MLP": 20.0, "LayerNorm_1": 5.0, "other": 1.0}
+    from benchmarks.kernel_profile import format_profile
+
+    text = format_profile(scoped, unit="step")
+    assert "us/step: wall 50  busy 26" in text and "by scope: MLP 20  LayerNorm_1 5  other 1" in text
+    assert "by scope" not in format_profile(rec)
     from benchmarks.kernel_profile import scope_of
 
     assert scope_of("jit(f)/vmap(sense)/cos", ("sense",)) == "sense"  # a scope opened inside vmap
