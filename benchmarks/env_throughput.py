@@ -141,8 +141,9 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=100, help="env steps per timed run (one lax.scan)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--physics", nargs="+", type=physics_setting, default=[{}], metavar="NAME=VALUE,...",
-                   help="PhysicsOptions overrides, one record per setting, e.g. iterations=2,ls_iterations=2 "
-                        "max_contact_points=24 (default: the task's PhysicsOptions)")
+                   help="PhysicsOptions overrides, one record per setting, e.g. iterations=4,ls_iterations=8 "
+                        "max_contact_points=-1 (default: the task's PhysicsOptions, 2 / 2 iterations and 24 "
+                        "contacts)")
     p.add_argument("--cpu-fusion", choices=["off", "on", "both"], default="off",
                    help="XLA:CPU fusion pass for the env program: off (what training uses), on (XLA's default) or "
                         "both (one record each); ignored on GPU")

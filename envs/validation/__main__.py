@@ -24,7 +24,8 @@ def main(argv=None):
     p.add_argument("--tasks", nargs="+", default=["PickCube", "PushCube", "StackCube"])
     p.add_argument("--robot", default="panda")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...",
-                   help="PhysicsOptions overrides, e.g. iterations=2,ls_iterations=2 (default: none)")
+                   help="PhysicsOptions overrides, e.g. iterations=4,ls_iterations=8,max_contact_points=-1 "
+                        "(default: none, i.e. PhysicsOptions' defaults)")
     p.add_argument("--out", type=pathlib.Path, default=None)
     a = p.parse_args(argv)
     try:
