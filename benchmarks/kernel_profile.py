@@ -25,7 +25,6 @@ import time
 import jax
 
 CATEGORIES = ("matmul", "reduction", "elementwise", "other")
-_WRAPPED = re.compile(r"[\w.]+\((.*)\)")  # transform(name), e.g. vmap(sense) or transpose(jvp(MLP))
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+) = .*?\b([a-z][\w\-]*)\(", re.M)
 
 
@@ -65,16 +64,12 @@ def scope_of(op_name: str, scopes) -> str:
     """The deepest of ``scopes`` (named-scope names) on the ``op_name`` path, or "other".
 
     ``"jit(run)/while/body/forward/fwd_position/..."`` with scopes (forward, fwd_position) -> fwd_position.
-    A scope opened right inside a transform shows as the transform's argument (``vmap(sense)``), so
-    wrappers are peeled off each path segment."""
+    A scope opened right inside a transform shows as the transform's argument (``vmap(sense)``,
+    ``transpose(jvp(MLP))``), so each path segment is split at its parentheses, innermost name first."""
     for part in reversed(op_name.split("/")):
-        while True:
-            if part in scopes:
-                return part
-            m = _WRAPPED.fullmatch(part)
-            if not m:
-                break
-            part = m.group(1)
+        for name in reversed(re.split(r"[()]", part)):
+            if name in scopes:
+                return name
     return "other"
 
 
@@ -92,12 +87,13 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12,
         by_cat[kinds.get(name, ("other", ""))[0]] += ns
     busy = sum(per_op.values())
     us = lambda ns: round(ns / 1e3 / updates, 2)  # noqa: E731  per-update microseconds
-    ranked = sorted(per_op.items(), key=lambda kv: -kv[1])[:top]
-    by_scope = collections.defaultdict(float)
-    for name, ns in per_op.items():
-        by_scope[scope_of(kinds.get(name, ("", ""))[1], scopes)] += ns
-    by_scope = {k: us(v) for k, v in sorted(by_scope.items(), key=lambda kv: -kv[1])}
-    scoped = {"us_per_update_by_scope": by_scope} if scopes else {}
+    ordered = sorted(per_op.items(), key=lambda kv: -kv[1])
+    scoped = {}
+    if scopes:
+        by_scope = collections.defaultdict(float)
+        for name, ns in per_op.items():
+            by_scope[scope_of(kinds.get(name, ("", ""))[1], scopes)] += ns
+        scoped["us_per_update_by_scope"] = {k: us(v) for k, v in sorted(by_scope.items(), key=lambda kv: -kv[1])}
     return {
         "updates_traced": updates,
         "wall_us_per_update": round(wall_s * 1e6 / updates, 2),
@@ -108,10 +104,10 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12,
         "share_by_category": {c: round(v / busy, 4) if busy else None for c, v in by_cat.items()},
         "top_ops": [{"op": n, "category": kinds.get(n, ("other", ""))[0], "us_per_update": us(ns),
                      "calls_per_update": round(counts[n] / updates, 2), "source": kinds.get(n, ("", ""))[1][-160:]}
-                    for n, ns in ranked],
+                    for n, ns in ordered[:top]],
         # every op with at least 0.1 % of the busy time, so a record can be re-read without re-running it
         "ops": [[n, kinds.get(n, ("other", ""))[0], us(ns), round(counts[n] / updates, 2)]
-                for n, ns in sorted(per_op.items(), key=lambda kv: -kv[1]) if ns >= 1e-3 * busy],
+                for n, ns in ordered if ns >= 1e-3 * busy],
         **scoped,
     }
 
