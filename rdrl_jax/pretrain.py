@@ -120,7 +120,7 @@ def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: 
         better = ret > best_ret
         return jax.tree.map(lambda b, s: jnp.where(better, s, b), best, state)
 
-    init = jax.jit(jax.vmap(agent.init))
+    init = jax.jit(jax.vmap(agent.init), compiler_options=compiler_options(env, run_once=True))
     chunk_fn = jax.jit(jax.vmap(run_chunk, in_axes=(0, 0, 0, None)))
     eval_fn = jax.jit(jax.vmap(run_eval), compiler_options=compiler_options(env))  # steps the env; the updates don't
     select_fn = jax.jit(jax.vmap(keep_best))
@@ -201,7 +201,8 @@ def finetune_state(online_agent, online, pretrained, *, load_actor: bool = True,
     if isinstance(pretrained, dict) and "selected" in pretrained:
         pretrained = pretrained["selected"]
     if not isinstance(online, (dict,)) and not hasattr(online, "actor_params"):
-        online = jax.jit(jax.vmap(online_agent.init))(_seed_keys(online))
+        opts = compiler_options(None, run_once=True)
+        online = jax.jit(jax.vmap(online_agent.init), compiler_options=opts)(_seed_keys(online))
     n_seeds = jax.tree.leaves(online)[0].shape[0]
     p_actor, p_critic = _field(pretrained, "actor_params"), _field(pretrained, "critic_params")
     p_target = _field(pretrained, "target_critic_params")

@@ -93,6 +93,7 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
 
     init, chunk, evaluate = make_programs(trainer, top_level=False)
     opts = compiler_options(trainer.env)  # on the outer jits: nested ones may not carry compiler options
+    init_opts = compiler_options(trainer.env, run_once=True)
     seed, rep = P(AXIS), P()
 
     def smap(f, in_specs, out_specs):
@@ -121,7 +122,7 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
 
     def init_fn(keys, offline=None):
         if offline is None:
-            return jax.jit(smap(lambda k: init(k), (seed,), seed), compiler_options=opts)(keys)
-        return jax.jit(smap(lambda k, o: init(k, o), (seed, seed), seed), compiler_options=opts)(keys, offline)
+            return jax.jit(smap(lambda k: init(k), (seed,), seed), compiler_options=init_opts)(keys)
+        return jax.jit(smap(lambda k, o: init(k, o), (seed, seed), seed), compiler_options=init_opts)(keys, offline)
 
     return ShardedPrograms(mesh, init_fn, chunk_n, evaluate_i)

@@ -113,15 +113,25 @@ def action_bounds(env):
     return jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32)
 
 
-def compiler_options(env) -> dict | None:
+# LLVM's optimisation level for CPU programs that run once (state initialisation): at 0 a SAC agent's init compiles
+# in 1.6 s instead of 11.6 s on one core (its threefry and initialiser code is long and runs for microseconds).
+RUN_ONCE_CPU_OPTIONS = {"xla_backend_optimization_level": 0}
+
+
+def compiler_options(env, *, run_once: bool = False) -> dict | None:
     """XLA options for programs that step ``env``: the env's ``xla_cpu_options`` on the CPU backend, else None.
 
     MJX envs turn XLA:CPU's fusion pass off (``envs.tasks.base.CubeTaskEnv.xla_cpu_options`` says why);
-    toy envs and every GPU program compile with XLA's defaults.
+    toy envs and every GPU program compile with XLA's defaults. ``run_once``: a program called once per run
+    (initialisation) also compiles with :data:`RUN_ONCE_CPU_OPTIONS` on the CPU, trading run time it does not
+    have for compile time.
     """
     if jax.default_backend() != "cpu":
         return None
-    return dict(getattr(env, "xla_cpu_options", None) or {}) or None
+    opts = dict(getattr(env, "xla_cpu_options", None) or {})
+    if run_once:
+        opts.update(RUN_ONCE_CPU_OPTIONS)
+    return opts or None
 
 
 def all_finite(tree) -> jax.Array:
@@ -303,7 +313,8 @@ def make_programs(trainer: Trainer, *, top_level: bool = True):
         return seeds, clock, jax.tree.map(lambda m: m[-1], metrics)
 
     opts = compiler_options(trainer.env) if top_level else None
-    init = jax.jit(jax.vmap(trainer.init_seed), compiler_options=opts)
+    init_opts = compiler_options(trainer.env, run_once=True) if top_level else None
+    init = jax.jit(jax.vmap(trainer.init_seed), compiler_options=init_opts)
     return (init, jax.jit(chunk, static_argnums=2, compiler_options=opts),
             jax.jit(jax.vmap(trainer.evaluate), compiler_options=opts))
 

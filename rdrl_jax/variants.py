@@ -364,7 +364,9 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
                                    env.action_size)
         offline = strategies.stack_seeds(empty, n)
     opts = compiler_options(env)
-    init = _cached(("init", program_key(config)), lambda: jax.jit(jax.vmap(trainer.init_seed), compiler_options=opts))
+    init_opts = compiler_options(env, run_once=True)
+    init = _cached(("init", program_key(config)),
+                   lambda: jax.jit(jax.vmap(trainer.init_seed), compiler_options=init_opts))
     seeds = init(seed_keys, offline)
 
     critic_method, actor_method = pretrain_plan(config)

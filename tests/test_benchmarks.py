@@ -28,14 +28,23 @@ def _small_sac_update():
     agent = SAC.build(SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=3, hidden=(64, 64)),
                       42, 8, -jnp.ones(8), jnp.ones(8))
     keys = jax.random.split(jax.random.key(0), 4)
-    states = jax.vmap(agent.init)(keys)
-    batches = jax.vmap(lambda k: random_batch(k, spec["batch"]))(keys)
+    # Shapes only: the FLOP count reads the jaxpr and the XLA check compiles from shapes, so nothing is computed
+    # (eagerly initialising the agent would compile dozens of one-op programs).
+    states = jax.eval_shape(jax.vmap(agent.init), keys)
+    batches = jax.eval_shape(jax.vmap(lambda k: random_batch(k, spec["batch"])), keys)
     return agent, states, batches, keys
+
+
+def first(x):
+    """Seed 0's slice of a stacked leaf: an array's row, or a ShapeDtypeStruct without its leading axis."""
+    if isinstance(x, jax.ShapeDtypeStruct):
+        return jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
+    return x[0]
 
 
 def test_sac_update_flops_do_not_depend_on_seeds():
     agent, states, batches, keys = _small_sac_update()
-    one = matmul_flops(agent.update, *jax.tree.map(lambda x: x[0], (states, batches, keys)))
+    one = matmul_flops(agent.update, *jax.tree.map(first, (states, batches, keys)))
     four = matmul_flops(jax.vmap(agent.update), states, batches, keys)
     assert four == 4 * one > 0
 
@@ -43,8 +52,8 @@ def test_sac_update_flops_do_not_depend_on_seeds():
 @pytest.mark.slow  # compiles a whole SAC update with XLA:CPU for its cost analysis
 def test_sac_update_flops_agree_with_xla_on_cpu():
     agent, states, batches, keys = _small_sac_update()
-    one = matmul_flops(agent.update, *jax.tree.map(lambda x: x[0], (states, batches, keys)))
-    xla = jax.jit(agent.update).lower(*jax.tree.map(lambda x: x[0], (states, batches, keys))).compile()
+    one = matmul_flops(agent.update, *jax.tree.map(first, (states, batches, keys)))
+    xla = jax.jit(agent.update).lower(*jax.tree.map(first, (states, batches, keys))).compile()
     xla_flops = xla.cost_analysis()
     xla_flops = (xla_flops[0] if isinstance(xla_flops, (list, tuple)) else xla_flops)["flops"]
     # XLA:CPU also counts the elementwise work (LayerNorm, Mish, Adam), so it is somewhat larger
@@ -188,7 +197,8 @@ def test_update_parts_split_the_update_flops():
 
     config = SACConfig(num_critics=2, batch_size=32, horizon=3, hidden=(32, 32))
     agent = SAC.build(config, 42, 8, -jnp.ones(8), jnp.ones(8))
-    state, batch, key = agent.init(jax.random.key(0)), random_batch(jax.random.key(1), 32), jax.random.key(2)
+    state = jax.eval_shape(agent.init, jax.random.key(0))  # shapes suffice for a jaxpr's FLOPs
+    batch, key = jax.eval_shape(lambda k: random_batch(k, 32), jax.random.key(1)), jax.random.key(2)
     flops = {part: matmul_flops(getattr(agent, name), state, batch, key) for part, name in PARTS.items()}
     # the update is a critic step, an actor (+ temperature) step and a matmul-free Polyak average
     assert flops["critic"] > 0 and flops["actor"] > 0

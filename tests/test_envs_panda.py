@@ -16,8 +16,8 @@ import envs  # noqa: E402
 from envs.validation import parity  # noqa: E402
 
 TASKS = ("PickCube", "PushCube", "StackCube")
-# The README's test command (CI) checks each fidelity gate on PickCube; PushCube and StackCube, each needing its own
-# MJX compile on CPU, run with the slow tier (``pytest -m slow``) and in ``python -m envs.validation``.
+# The README's test command (CI) checks the identical-state gate on PickCube; PushCube and StackCube, each needing its
+# own MJX compile on CPU, run with the slow tier (``pytest -m slow``) and in ``python -m envs.validation``.
 GATE_TASKS = ["PickCube"] + [pytest.param(t, marks=pytest.mark.slow) for t in TASKS[1:]]
 OBS = {"PickCube": 42, "PushCube": 35, "StackCube": 48}
 
@@ -69,7 +69,10 @@ def test_free_space_joint_sweeps_track_maniskill(pick, record_property):
     assert r["max_rel"] < 0.02
 
 
-@pytest.mark.parametrize("task", GATE_TASKS)
+# In the slow tier for every task: the default tier replays the committed motion-planned PickCube-Panda file with
+# the same 80 % gate (tests/test_motion_planning_demos.py), and this fixture replay compiles its own step program.
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASKS)
 def test_motion_planned_demos_replay(runners, task, record_property):
     r = runners(task).demo_replay()
     record_property("demo_replay", r)
@@ -181,6 +184,9 @@ def test_maniskill_state_roundtrip(pick):
     np.testing.assert_allclose(back["actors"]["goal_site"][:3], sd["actors"]["goal_site"][:3], atol=1e-6)
 
 
+# The wrapper's step holds a whole reset too: ~90 s of XLA:CPU compile for the real env. Its logic is covered in
+# the default tier on a stand-in env with the cube envs' info contract (tests/test_autoreset.py).
+@pytest.mark.slow
 def test_autoreset_wrapper_resets_after_episode(pick):
     from envs.tasks.wrappers import AutoReset
     from rdrl_jax.train import compiler_options

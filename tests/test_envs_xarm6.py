@@ -262,6 +262,7 @@ def test_stackcube_reward_finite_where_maniskill_is_nan(runners):
 
 
 # ------------------------------------------------------ stepped checks: one compiled PickCube step (batch 12)
+@pytest.mark.slow  # ~90 s of fixture rollouts on CPU; the default tier keeps test_random_action_tracking
 def test_free_space_tracking_sweep(pick, record_property):
     r = pick.joint_tracking("sweep")
     record_property("sweep", r)

@@ -58,9 +58,9 @@ def test_learning_rate_is_the_adam_step_size():
 
 def test_lanes_with_different_hparams_equal_separate_runs_and_compile_once():
     agent = sac()
-    keys = jax.random.split(jax.random.key(3), 3)
-    lrs = jnp.array([3e-4, 1e-3, 3e-3])
-    gammas = jnp.array([0.8, 0.9, 0.99])
+    keys = jax.random.split(jax.random.key(3), 2)  # two lanes: each separate run is one more compile
+    lrs = jnp.array([3e-4, 3e-3])
+    gammas = jnp.array([0.8, 0.99])
     states = jax.vmap(agent.init)(keys)
     states = states.replace(hparams={**states.hparams, "actor_lr": lrs, "critic_lr": lrs, "gamma": gammas})
     b = batch(jax.random.key(4))
@@ -74,11 +74,12 @@ def test_lanes_with_different_hparams_equal_separate_runs_and_compile_once():
     lanes, _ = stepped(states, keys)
     lanes, _ = stepped(lanes, keys)  # new values in the state, same program
     assert len(traces) == 1
-    for i in range(3):
+    for i in range(2):
         one = sac(actor_lr=float(lrs[i]), critic_lr=float(lrs[i]), gamma=float(gammas[i]))
         s = one.init(keys[i])
-        s, _ = jax.jit(one.update)(s, b, keys[i])
-        s, _ = jax.jit(one.update)(s, b, keys[i])
+        update = jax.jit(one.update)  # one compile per config: the hyperparameters are constants in it
+        s, _ = update(s, b, keys[i])
+        s, _ = update(s, b, keys[i])
         mine = jax.tree.map(lambda x: x[i], lanes)
         for x, y in zip(jax.tree.leaves(mine), jax.tree.leaves(s), strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)

@@ -197,6 +197,7 @@ PREFILL_VS_SAC = dict(hidden=(64, 64), batch_size=64, num_envs=16, learning_star
                       eval_envs=12, eval_steps=50, buffer_capacity=20_000)
 
 
+@pytest.mark.slow  # ~5 min on one CPU core: 1,536 steps of two variants, prefill at UTD 5 with 5 critics
 def test_prefill_beats_sac_on_expert_demos(env, dataset):
     """With expert demos, demos-prefill-none-none has a higher success AUC than SAC in the same budget."""
     steps = 1_536  # success AUC at 1,536 steps: prefill 597, SAC 21 (the test used 2,048 before)

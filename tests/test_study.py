@@ -13,9 +13,9 @@ SAC = "none-none-none-none"
 
 
 def write_study(tmp_path, **over):
-    fields = dict(name="toy_v1", settings=["PointReach"], variants=[SAC], seeds=2, steps=2000,
-                  train_args=["--no-tensorboard", "--eval-every", "1000", "--learning-starts", "500",
-                              "--eval-envs", "2", "--eval-steps", "10"])
+    fields = dict(name="toy_v1", settings=["PointReach"], variants=[SAC], seeds=2, steps=1000,
+                  train_args=["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250",
+                              "--eval-envs", "2", "--eval-steps", "10", "--hidden", "16", "16", "--batch-size", "16"])
     fields.update(over)
     lines = []
     for k, v in fields.items():
@@ -134,7 +134,7 @@ def test_arm_stops_resumes_and_files_a_record(tmp_path, monkeypatch):
     import pandas as pd
 
     df = pd.read_csv(table)
-    assert sorted(df.seed.unique()) == [0, 1] and df.env_step.max() >= 2000
+    assert sorted(df.seed.unique()) == [0, 1] and df.env_step.max() >= 1000
     # the study is complete now: --next has nothing left to do, and plan says so
     assert study.status(s, ledger)[2] == []
     assert arm_cli.main(["--study", str(path), "--next", "--runs", str(runs), "--ledger", str(ledger)]) == 0

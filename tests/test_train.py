@@ -36,7 +36,8 @@ LEARN_STEPS = 6_000
 LEARN_THRESHOLD = 0.6  # mean over 2 seeds of the best of the last two evaluations
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3"])
+# SAC's learning check runs in the default tier (CI), TD3's (about as long) with the slow tier.
+@pytest.mark.parametrize("algo", ["sac", pytest.param("td3", marks=pytest.mark.slow)])
 def test_learns_point_reach(algo):
     trainer = make_trainer(algo, LEARN, hidden=(64, 64), batch=128, env_options={"success_radius": 0.1},
                            lr=1e-3)  # a faster learning rate than the paper's: the toy task must learn in ~2 min
@@ -268,3 +269,29 @@ def test_evaluation_records_success_once_and_at_end(stay, at_end):
     np.testing.assert_array_equal(end, at_end)
     np.testing.assert_array_equal(once, 1.0)
     np.testing.assert_array_equal(ret, 10.0)
+
+
+def test_run_once_programs_compile_at_llvm_level_0_on_the_cpu():
+    """Initialisation compiles with ``RUN_ONCE_CPU_OPTIONS`` on the CPU, on top of the env's own options."""
+    from rdrl_jax.train import RUN_ONCE_CPU_OPTIONS, compiler_options
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the options are for the CPU backend only")
+    plain = envs.make("PointReach")
+    assert compiler_options(plain) is None
+    assert compiler_options(plain, run_once=True) == RUN_ONCE_CPU_OPTIONS
+    mjx_like = envs.make("PointReach")
+    mjx_like.xla_cpu_options = {"xla_disable_hlo_passes": "fusion"}
+    assert compiler_options(mjx_like, run_once=True) == {"xla_disable_hlo_passes": "fusion", **RUN_ONCE_CPU_OPTIONS}
+    # and the trainer's init program is built with them: the state of an init compiled at XLA's default level, up
+    # to rounding (LLVM's -O2 contracts some multiply-adds that -O0 leaves apart: a few values differ in the last bits)
+    trainer = make_trainer()
+    keys = jax.random.split(jax.random.key(4), 2)
+    init, _, _ = make_programs(trainer)
+    fresh = init(keys)
+    default = jax.jit(jax.vmap(trainer.init_seed))(keys)
+    def data(x):
+        return np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+
+    for x, y in zip(jax.tree.leaves(fresh), jax.tree.leaves(default), strict=True):
+        np.testing.assert_allclose(data(x), data(y), rtol=1e-5, atol=1e-7)
