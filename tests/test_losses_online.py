@@ -9,6 +9,7 @@ import pytest
 
 from rdrl_jax import losses
 from rdrl_jax.agents import SAC, SACConfig, TD3, TD3Config
+from rdrl_jax.train import compiler_options
 from rdrl_jax.types import Slices
 
 B, H, D, A = 6, 3, 5, 2
@@ -145,12 +146,13 @@ def test_update_jit_vmap_matches_per_seed(algo):
     else:
         ag = TD3.build(TD3Config(hidden=(16, 16), batch_size=B, horizon=H), D, A, -jnp.ones(A), jnp.ones(A))
     keys = jax.random.split(jax.random.key(3), 3)
-    states = jax.vmap(ag.init)(keys)
+    # one program, not one per eager op, compiled as the trainer compiles its initialisation
+    states = jax.jit(jax.vmap(ag.init), compiler_options=compiler_options(None, run_once=True))(keys)
     batches = jax.vmap(lambda k: batch(0)._replace(reward=jax.random.normal(k, (B, H))))(keys)
     new, aux = jax.jit(jax.vmap(ag.update))(states, batches, keys)
+    single = jax.jit(ag.update)  # built once: a new jit of the bound method would compile again
     for i in range(3):
-        s_i, a_i = jax.jit(ag.update)(jax.tree.map(lambda x: x[i], states), jax.tree.map(lambda x: x[i], batches),
-                                      keys[i])
+        s_i, a_i = single(jax.tree.map(lambda x: x[i], states), jax.tree.map(lambda x: x[i], batches), keys[i])
         np.testing.assert_allclose(aux["critic_loss"][i], a_i["critic_loss"], rtol=1e-4)
         for x, y in zip(jax.tree.leaves(new.critic_params), jax.tree.leaves(s_i.critic_params), strict=True):
             np.testing.assert_allclose(x[i], y, rtol=1e-4, atol=1e-6)

@@ -32,14 +32,14 @@ def make_trainer(algo="sac", cfg=TINY, hidden=(16, 16), batch=32, env_options=No
 # The learning checks: a stated success rate within a CPU budget (~2 minutes each on 2 cores).
 LEARN = TrainConfig(num_envs=16, steps_per_iteration=64, utd=1.0, learning_starts=500, eval_every=1_000,
                     eval_envs=12, eval_steps=100, buffer_capacity=20_000)
-LEARN_STEPS = 6_000
+LEARN_STEPS = 5_000  # SAC at batch 64: success 0.92 at 4,000 steps and 0.96 at 5,000 (mean of 2 seeds)
 LEARN_THRESHOLD = 0.6  # mean over 2 seeds of the best of the last two evaluations
 
 
 # SAC's learning check runs in the default tier (CI), TD3's (about as long) with the slow tier.
 @pytest.mark.parametrize("algo", ["sac", pytest.param("td3", marks=pytest.mark.slow)])
 def test_learns_point_reach(algo):
-    trainer = make_trainer(algo, LEARN, hidden=(64, 64), batch=128, env_options={"success_radius": 0.1},
+    trainer = make_trainer(algo, LEARN, hidden=(64, 64), batch=64, env_options={"success_radius": 0.1},
                            lr=1e-3)  # a faster learning rate than the paper's: the toy task must learn in ~2 min
     t0 = time.time()
     _, _, curves = train(trainer, jax.random.split(jax.random.key(0), 2), LEARN_STEPS)
