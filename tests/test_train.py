@@ -283,8 +283,9 @@ def test_run_once_programs_compile_at_llvm_level_0_on_the_cpu():
     mjx_like = envs.make("PointReach")
     mjx_like.xla_cpu_options = {"xla_disable_hlo_passes": "fusion"}
     assert compiler_options(mjx_like, run_once=True) == {"xla_disable_hlo_passes": "fusion", **RUN_ONCE_CPU_OPTIONS}
-    # and the trainer's init program is built with them: the state of an init compiled at XLA's default level, up
-    # to rounding (LLVM's -O2 contracts some multiply-adds that -O0 leaves apart: a few values differ in the last bits)
+    # and the trainer's init program (built with them) gives the state of an init compiled at XLA's default level,
+    # up to rounding (LLVM's -O2 contracts some multiply-adds that -O0 leaves apart: a few values differ in the last
+    # bits). This checks the values only: which options a compiled program used is not visible from jax.
     trainer = make_trainer()
     keys = jax.random.split(jax.random.key(4), 2)
     init, _, _ = make_programs(trainer)
