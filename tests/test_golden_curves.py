@@ -1,0 +1,102 @@
+"""Refactors change no number: fixed-seed CPU runs of three variants through ``rdrl train`` on PointReach give
+the curves recorded in ``tests/golden/pointreach_curves.json``, bit for bit.
+
+The variants touch every layer a refactor moves: plain SAC, strategy A + B (``demos-prefill-bc-none``: demos
+ring, 5 critics at UTD 5, BC pretraining) and strategy C (``none-none-none-cheq``: the BC prior, the mixer's
+augmented observation and bootstrap). A deliberate change of the numbers re-records the file:
+
+    RDRL_RECORD_GOLDEN=1 python -m pytest tests/test_golden_curves.py
+
+and says why in its commit. The test is in the slow tier (about 3 minutes on 2 cores): run it before and after
+every refactor. The file also records the jax version and the CPU it was made with: floats are
+only comparable bit for bit on the same device and the same XLA (the project's determinism promise).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import pathlib
+import platform
+
+import jax
+import pytest
+
+import envs
+from experiments.cli import main
+from rdrl_jax import data
+from tests.pipeline_helpers import TINY, enable_compile_cache
+from tests.test_variants import expert_dataset
+
+GOLDEN = pathlib.Path(__file__).parent / "golden" / "pointreach_curves.json"
+VARIANTS = ("none-none-none-none", "demos-prefill-bc-none", "none-none-none-cheq")
+FLAGS = ["--steps", "768", "--pretrain-steps", "32", "--prior-steps", "32", "--no-tensorboard",
+         "--checkpoint-every", "0"]
+# (FLAGS come after TINY: their --steps wins.)
+RECORD = os.environ.get("RDRL_RECORD_GOLDEN") == "1"
+
+
+def cpu_name() -> str:
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    env = envs.make("PointReach")
+    path = tmp_path_factory.mktemp("golden") / "demos.h5"
+    data.write_h5(path, data.from_buffer(expert_dataset(env, jax.random.key(11), episodes=12)))
+    return path
+
+
+def curves(out: pathlib.Path) -> dict:
+    """{seed: {"env_step": [...], "eval_return": [...], "eval_success": [...]}} from the run's tidy table."""
+    by_seed: dict = {}
+    with open(out / "curves.csv") as f:
+        for row in csv.DictReader(f):
+            lane = by_seed.setdefault(row["seed"], {"env_step": [], "eval_return": [], "eval_success": []})
+            lane["env_step"].append(int(row["env_step"]))
+            lane["eval_return"].append(float(row["eval_return"]))  # repr of a float round-trips exactly
+            lane["eval_success"].append(float(row["eval_success"]))
+    return by_seed
+
+
+def run_all(tmp_path, demos) -> dict:
+    enable_compile_cache()
+    got = {}
+    for v in VARIANTS:
+        out = tmp_path / v
+        args = ["train", *TINY, *FLAGS, "--variant", v, "--out", str(out)]
+        if v != "none-none-none-none":
+            args += ["--demos", str(demos)]
+        assert main(args) == 0
+        got[v] = curves(out)
+    return got
+
+
+@pytest.mark.slow
+def test_curves_are_bit_identical_to_the_recorded_ones(tmp_path, demos):
+    got = run_all(tmp_path, demos)
+    if RECORD:
+        GOLDEN.parent.mkdir(exist_ok=True)
+        GOLDEN.write_text(json.dumps({"jax": jax.__version__, "cpu": cpu_name(), "flags": TINY + FLAGS,
+                                      "curves": got}, indent=1) + "\n")
+        pytest.skip(f"recorded {GOLDEN}")
+    want = json.loads(GOLDEN.read_text())
+    where = f"(recorded with jax {want['jax']} on {want['cpu']}; this run: jax {jax.__version__} on {cpu_name()})"
+    for v in VARIANTS:
+        assert set(got[v]) == set(want["curves"][v]), v
+        for seed, lane in want["curves"][v].items():
+            assert got[v][seed]["env_step"] == lane["env_step"], (v, seed)
+            # Exact: a refactor that only moves code computes the same floats in the same order.
+            assert got[v][seed]["eval_return"] == lane["eval_return"], (v, seed, where)
+            assert got[v][seed]["eval_success"] == lane["eval_success"], (v, seed, where)
+    # The curves are not degenerate: learning moved the return, so a comparison of them can fail.
+    sac = [r for lane in want["curves"]["none-none-none-none"].values() for r in lane["eval_return"]]
+    assert len(set(sac)) > 2
