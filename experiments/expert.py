@@ -51,7 +51,8 @@ def save_buffer(out: pathlib.Path, state, summary: dict, task: str, robot: str) 
 
 
 def run(args) -> int:
-    from experiments.train import algo_job, check_args, execute
+    from experiments.execute import execute
+    from experiments.train import algo_job, check_args
 
     check_args(args)
     job = algo_job(args, pathlib.Path(args.out))

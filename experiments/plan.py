@@ -41,7 +41,8 @@ def arm_shape(arm: Arm, study: Study) -> dict:
     """The numbers the estimate needs, read off the variant's real config (as rdrl train builds it)."""
     from experiments.arm import train_argv
     from experiments.cli import build_parser
-    from experiments.train import scheduled_steps_of, variant_config
+    from experiments.train import variant_config
+    from rdrl_jax.jobs import scheduled_steps_of
 
     args = build_parser().parse_args(["train", *train_argv(arm, study, pathlib.Path("/nonexistent"))])
     c = variant_config(arm.variant, args)

@@ -28,30 +28,18 @@ report by adding a function to that list.
 from __future__ import annotations
 
 import argparse
-import base64
 import dataclasses
-import html
 import pathlib
-import re
 import sys
 import warnings
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-import numpy as np
-from matplotlib.patches import Patch
 import pandas as pd
 
+from envs import ROBOTS, TASKS
+from experiments.report_figures import COMBOS, curves_plot, impact_box, impact_difficulty, sei_bars
+from experiments.report_render import Figure, Section, md_table, render_html, render_md
 from rdrl_jax import metrics as M
 from rdrl_jax.variant_names import SAC, all_variants
-
-TASKS, ROBOTS = ("PickCube", "PushCube", "StackCube"), ("panda", "xarm6")
-COMBOS = ("SAC", "A", "B", "C", "A+B", "A+C", "B+C", "A+B+C")
-COLOURS = dict(zip(COMBOS, ("#444444", "#1f77b4", "#2ca02c", "#d62728", "#17becf", "#9467bd", "#bcbd22",
-                            "#ff7f0e")))
-DPI = 100
 
 
 class ReportError(Exception):
@@ -98,143 +86,7 @@ def load(paths: list[pathlib.Path]) -> tuple[pd.DataFrame, list[pathlib.Path]]:
     return df, files
 
 
-def md_table(df: pd.DataFrame) -> str:
-    """A Markdown table; floats to 3 decimals, large ones (env steps, AUCs) to whole numbers."""
-    if df.empty:
-        return "_(no data)_\n"
-
-    def fmt(x):
-        if isinstance(x, (float, np.floating)):
-            return f"{x:.0f}" if abs(x) >= 1000 or np.isinf(x) else f"{x:.3f}"
-        return str(x)
-    rows = [[fmt(x) for x in r] for r in df.itertuples(index=False)]
-    head = "| " + " | ".join(map(str, df.columns)) + " |\n|" + "---|" * len(df.columns) + "\n"
-    return head + "".join("| " + " | ".join(r) + " |\n" for r in rows)
-
-
-def _save(fig, path: pathlib.Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-
-
-def _no_data(ax, what: str) -> None:
-    ax.text(0.5, 0.5, f"no data for {what}", ha="center", va="center", fontsize=14, transform=ax.transAxes)
-    ax.set_xticks([]), ax.set_yticks([])
-
-
-def _count(n: int, word: str) -> str:
-    return f"{n} {word}" + ("" if n == 1 else "s")
-
-
-def sei_bars(table: pd.DataFrame, path: pathlib.Path, title: str) -> None:
-    """Horizontal SEI bars (best at top), coloured by strategy combination, labelled "2 settings, 8 runs"."""
-    fig, ax = plt.subplots(figsize=(8, max(4.0, 0.24 * len(table) + 1.5)))
-    if table.empty:
-        _no_data(ax, title)
-    else:
-        t = table.iloc[::-1]
-        ax.barh(t.variant, t.sei, color=[COLOURS.get(c, "#999999") for c in t.combination])
-        for y, r in enumerate(t.itertuples()):
-            ax.annotate(f" {_count(r.n_settings, 'setting')}, {_count(r.n_seeds, 'run')}", (max(r.sei, 0), y),
-                        va="center", fontsize=8)
-        ax.axvline(0, color="k", lw=0.8)
-        present = [c for c in COMBOS if c in set(t.combination)]
-        ax.legend([Patch(color=COLOURS[c]) for c in present], present, fontsize=9, loc="lower right",
-                  title="strategy combination", title_fontsize=9)
-        ax.set_xlim(min(-0.05, t.sei.min() - 0.05), 1.6)
-        ax.set_xlabel("SEI (normalised improvement over SAC, mean over settings)\n"
-                      "label at each bar: the settings and runs (seeds, summed over settings) behind it")
-        ax.tick_params(axis="y", labelsize=7 if len(t) > 30 else 9)
-    ax.set_title(title)
-    _save(fig, path)
-
-
-def impact_box(impact: pd.DataFrame, path: pathlib.Path) -> None:
-    fig, ax = plt.subplots(figsize=(9, 5))
-    comps = [c for c in M.COMPONENTS if c in set(impact.component)]
-    if not comps:
-        _no_data(ax, "component impact")
-    else:
-        data = [impact.loc[impact.component == c, "normalised"].to_numpy() for c in comps]
-        ax.boxplot(data, showmeans=True)
-        for i, d in enumerate(data, 1):
-            ax.scatter(np.full(len(d), i) + np.linspace(-0.08, 0.08, len(d)), d, s=12, color="k", zorder=3)
-        ax.set_xticks(range(1, len(comps) + 1), comps, rotation=30)
-        ax.axhline(0, color="k", lw=0.8)
-        ax.set_ylabel("normalised impact (AUC with - without)")
-    ax.set_title("Per-component impact over settings")
-    _save(fig, path)
-
-
-def impact_difficulty(impact: pd.DataFrame, diff: pd.DataFrame, path: pathlib.Path) -> None:
-    fig, ax = plt.subplots(figsize=(9, 5))
-    merged = impact.merge(diff[[*M.SETTING, "rank"]], on=M.SETTING)
-    if merged.empty:
-        _no_data(ax, "impact vs difficulty")
-    else:
-        for comp in [c for c in M.COMPONENTS if c in set(merged.component)]:
-            s = merged[merged.component == comp].sort_values("rank")
-            ax.plot(s["rank"], s.normalised, marker="o", label=comp)
-        ax.set_xticks(diff["rank"], [f"{r.task}\n{r.robot}" for r in diff.itertuples()], fontsize=8)
-        ax.axhline(0, color="k", lw=0.8)
-        ax.set_xlabel("setting, easiest (fewest SAC steps to peak success) to hardest")
-        ax.set_ylabel("normalised impact")
-        ax.legend(fontsize=9, ncol=2)
-    ax.set_title("Component impact against task difficulty")
-    _save(fig, path)
-
-
-def curves_plot(lc: pd.DataFrame, path: pathlib.Path) -> None:
-    """One panel per setting; a variant keeps its colour in every panel; the legend (10 pt) under each panel."""
-    settings = sorted(set(zip(lc.task, lc.robot)))
-    n = max(1, len(settings))
-    cols = min(3, n)
-    rows = (n + cols - 1) // cols
-    variants = list(dict.fromkeys(lc.variant))
-    colour = {v: f"C{i % 10}" for i, v in enumerate(variants)}
-    fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, (3.8 + 0.3 * len(variants)) * rows), squeeze=False)
-    for ax in axes.flat[len(settings):]:
-        ax.set_visible(False)
-    if not settings:
-        axes.flat[0].set_visible(True)
-        _no_data(axes.flat[0], "learning curves")
-    for ax, (task, robot) in zip(axes.flat, settings):
-        s = lc[(lc.task == task) & (lc.robot == robot)]
-        for v, c in s.groupby("variant", sort=False):
-            ax.plot(c.env_step, c["mean"], color=colour[v], label=f"{v} ({_count(int(c.n_seeds.max()), 'seed')})")
-            ax.fill_between(c.env_step, c["mean"] - c["std"], c["mean"] + c["std"], alpha=0.2, color=colour[v])
-        ax.set_title(f"{task} / {robot}"), ax.set_ylim(-0.05, 1.05)
-        ax.set_xlabel("env steps"), ax.set_ylabel("eval success (mean ± std over seeds)")
-        ax.legend(fontsize=10, loc="upper center", bbox_to_anchor=(0.5, -0.18), frameon=False)
-    _save(fig, path)
-
-
 # --- the analysis, the figures it can fill, the sections of report.md / report.html -----------------------
-
-
-@dataclasses.dataclass
-class Figure:
-    """One PNG of the report: drawn when the data can fill it, else listed in report.md with what would."""
-
-    file: str
-    title: str
-    needs: str  # the runs that fill it, shown when it is skipped
-    written: bool = False
-
-
-@dataclasses.dataclass
-class Section:
-    """A part of report.md and report.html: a heading, then blocks in order.
-
-    A block is Markdown text (``str``; paragraphs, ``- `` lists and ``code`` spans also render in the HTML
-    page), a table (``pd.DataFrame``) or a figure (the file name of a :class:`Figure`: inline in the HTML page,
-    linked in report.md, or its "not drawn" line when the data could not fill it).
-    """
-
-    title: str | None
-    blocks: list = dataclasses.field(default_factory=list)
-    level: int = 2
 
 
 @dataclasses.dataclass
@@ -474,104 +326,6 @@ def build_sections(a: Analysis, sections=None) -> list[Section]:
     return built
 
 
-def render_md(sections: list[Section], figures: dict) -> str:
-    md = []
-    for s in sections:
-        if s.title is not None:
-            md.append(("\n" if md else "") + "#" * s.level + f" {s.title}\n")
-        for b in s.blocks:
-            if isinstance(b, pd.DataFrame):
-                md.append(md_table(b))
-            elif isinstance(b, str) and b in figures:
-                f = figures[b]
-                md.append(f"\n![{f.title}]({f.file})\n\n" if f.written
-                          else f"\n_Figure `{f.file}` not drawn: it needs {f.needs}._\n\n")
-            else:
-                md.append(b)
-    return "".join(md)
-
-
-def _inline_html(text: str) -> str:
-    """Markdown's `code` spans and _emphasis_ as HTML, everything else escaped."""
-    parts = text.split("`")
-    out = []
-    for i, p in enumerate(parts):
-        if i % 2:
-            out.append(f"<code>{html.escape(p)}</code>")
-        else:
-            out.append(re.sub(r"(?<![\w])_([^_]+)_(?![\w])", r"<em>\1</em>", html.escape(p)))
-    return "".join(out)
-
-
-def _text_html(text: str) -> str:
-    """Paragraphs, ``- `` lists and Markdown tables of a text block as HTML."""
-    out, items, table = [], [], []
-
-    def flush():
-        if items:
-            out.append("<ul>" + "".join(f"<li>{_inline_html(i)}</li>" for i in items) + "</ul>")
-            items.clear()
-        if table:
-            rows = [[c.strip() for c in r.strip().strip("|").split("|")] for r in table if not r.startswith("|---")]
-            head, body = rows[0], rows[1:]
-            out.append("<table><thead><tr>" + "".join(f"<th>{_inline_html(c)}</th>" for c in head) + "</tr></thead>"
-                       "<tbody>" + "".join("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in r) + "</tr>"
-                                           for r in body) + "</tbody></table>")
-            table.clear()
-
-    for para in re.split(r"\n\s*\n", text.strip("\n")):
-        for line in para.splitlines():
-            if line.startswith("- "):
-                items.append(line[2:])
-            elif line.startswith("|"):
-                table.append(line)
-            else:
-                flush()
-                if line.strip():
-                    out.append(f"<p>{_inline_html(line)}</p>")
-        flush()
-    return "\n".join(out)
-
-
-HTML_STYLE = """
-body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; max-width: 1150px; margin: 2em auto;
-       padding: 0 1em; color: #222; line-height: 1.45; }
-h1 { border-bottom: 2px solid #444; } h2 { border-bottom: 1px solid #ccc; margin-top: 2em; }
-table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; }
-th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
-th { background: #f0f0f0; } td:first-child, th:first-child { text-align: left; }
-tr:nth-child(even) td { background: #fafafa; }
-figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #ddd; }
-figcaption { font-size: 0.9em; color: #555; } code { background: #f3f3f3; padding: 0 0.2em; }
-p.skipped { color: #777; font-style: italic; }
-"""
-
-
-def render_html(sections: list[Section], figures: dict, out: pathlib.Path) -> str:
-    """One self-contained page: the same sections, tables as HTML, figures inline as base64 PNGs."""
-    body = []
-    for s in sections:
-        if s.title is not None:
-            body.append(f"<h{s.level}>{_inline_html(s.title)}</h{s.level}>")
-        for b in s.blocks:
-            if isinstance(b, pd.DataFrame):
-                b = md_table(b)
-            if isinstance(b, str) and b in figures:
-                f = figures[b]
-                if f.written:
-                    data = base64.b64encode((out / f.file).read_bytes()).decode("ascii")
-                    body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{html.escape(f.title)}">'
-                                f"<figcaption>{html.escape(f.title)} (<code>{f.file}</code>)</figcaption></figure>")
-                else:
-                    body.append(f'<p class="skipped">Figure <code>{f.file}</code> not drawn: it needs '
-                                f"{_inline_html(f.needs)}.</p>")
-            else:
-                body.append(_text_html(b))
-    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            "<title>Rainbow-DemoRL report</title>"
-            f"<style>{HTML_STYLE}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
-
-
 def report(results: list[pathlib.Path], out: pathlib.Path, curves: list[str] | None = None,
            pairing: str = "seed", sections=None) -> Analysis:
     """Writes the figures the results can fill, ``report.md`` and ``report.html`` into ``out``.
@@ -604,38 +358,15 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def study_section(study_name: str, ledger: pathlib.Path | None):
-    """The report section of a study's arms: which are in the ledger (with AUC over seeds), which are missing."""
-    from experiments import study as st
-
-    s = st.load_study(study_name)
-    table = st.arms_table(s, ledger or st.LEDGER)
-    missing = table[table.state != "filed"].arm.tolist()
-
-    def section(a: Analysis) -> Section:
-        text = (f"Study `{s.name}`: {s.seeds} seeds x {s.steps:,} env steps per arm"
-                + (f", demos `{s.demos}`" if s.demos else "") + f". {len(table) - len(missing)} of {len(table)} "
-                "arms filed; AUC is the trapezoid of evaluation success over env steps, per seed, then mean and "
-                "std over seeds.")
-        todo = (f"Missing: {', '.join(missing)} (`rdrl plan --study {s.name}` estimates them)." if missing
-                else "Every arm is filed.")
-        shown = table.astype(object).where(table.notna(), "-")
-        return Section(f"Study {s.name}", [text + "\n", shown, "\n" + todo + "\n"])
-
-    return section
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         from experiments.common import CliError
+        from experiments.study import report_section
 
-        extra = [] if args.study is None else [study_section(args.study, args.ledger)]
+        extra = [] if args.study is None else [report_section(args.study, args.ledger)]
         a = report(args.results, args.out, args.curves, args.pairing, sections=SECTIONS + extra)
-    except CliError as e:
-        print(f"rdrl report: error: {e}", file=sys.stderr)
-        return 2
-    except ReportError as e:
+    except (CliError, ReportError) as e:
         print(f"rdrl report: error: {e}", file=sys.stderr)
         return 2
     drawn = [f.file for f in a.figures.values() if f.written]

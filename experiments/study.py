@@ -267,3 +267,24 @@ def arms_table(study: Study, ledger: pathlib.Path = LEDGER):
                      "wall_min": None if rec.get("wall_s") is None else round(rec["wall_s"] / 60.0, 1),
                      "device": rec.get("device")})
     return pd.DataFrame(rows)
+
+
+def report_section(study_name: str, ledger: pathlib.Path | None):
+    """The report section of a study's arms: which are in the ledger (with AUC over seeds), which are missing."""
+    from experiments.report_render import Section
+
+    s = load_study(study_name)
+    table = arms_table(s, ledger or LEDGER)
+    missing = table[table.state != "filed"].arm.tolist()
+
+    def section(a) -> Section:  # a: the report's Analysis (unused: the ledger is the source)
+        text = (f"Study `{s.name}`: {s.seeds} seeds x {s.steps:,} env steps per arm"
+                + (f", demos `{s.demos}`" if s.demos else "") + f". {len(table) - len(missing)} of {len(table)} "
+                "arms filed; AUC is the trapezoid of evaluation success over env steps, per seed, then mean and "
+                "std over seeds.")
+        todo = (f"Missing: {', '.join(missing)} (`rdrl plan --study {s.name}` estimates them)." if missing
+                else "Every arm is filed.")
+        shown = table.astype(object).where(table.notna(), "-")
+        return Section(f"Study {s.name}", [text + "\n", shown, "\n" + todo + "\n"])
+
+    return section

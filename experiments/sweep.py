@@ -70,7 +70,8 @@ def group_dir(group: list) -> str:
 
 def run(args) -> int:
     from experiments.common import device_mesh
-    from experiments.train import check_args, execute, load_demos, make_env, variant_config, variants_job
+    from experiments.execute import execute
+    from experiments.train import check_args, load_demos, make_env, variant_config, variants_job
     from rdrl_jax.variant_names import SAC
 
     check_args(args)

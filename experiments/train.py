@@ -15,15 +15,10 @@ checkpoint and gives the same result as a run that was never stopped.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import pathlib
-import time
-from typing import Any, Callable
 
-from experiments.common import (CKPT_DIR, RUN_FILE, CliError, RunLogger, RunStopped, add_common_args, add_run_args,
-                                aggregate, check_positive, check_run_dir, check_wandb, clear_run, device_mesh,
-                                preset_default)
+from experiments.common import CliError, add_common_args, add_run_args, check_positive, check_wandb, preset_default
+from experiments.execute import execute
 
 # Small defaults for the CPU toy task; the cube tasks use the paper's numbers.
 PRESETS = {
@@ -87,53 +82,6 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     return p
 
 
-# --- a job: everything a restartable run needs -------------------------------------------------------
-
-
-@dataclasses.dataclass
-class Job:
-    """One program to run: a trainer over ``lanes`` = seeds x stacked variants, plus how to start or resume it.
-
-    ``make_initial`` is the expensive part (pretraining, rollouts) and only runs for a fresh start;
-    ``abstract`` gives the shapes of the initial state for a resume without computing it.
-    """
-
-    out: pathlib.Path
-    task: str
-    robot: str
-    variants: list  # the stacked variants' names (lane i belongs to variants[i // seeds])
-    seeds: int
-    seed: int
-    steps: int
-    trainer: Any
-    seed_keys: Any  # [lanes]
-    fingerprint: dict
-    config: dict  # for summary.json
-    make_initial: Callable[[], Any] = lambda: None
-    abstract: Callable[[], Any] | None = None
-    after: Callable[[Any, dict], None] | None = None  # extra outputs from the final state (the expert's buffer)
-    hparams: list | None = None  # per entry of ``variants``: its traced-hyperparameter point as "k=v,..." or ""
-
-    @property
-    def lanes(self) -> int:
-        return len(self.variants) * self.seeds
-
-    @property
-    def points(self) -> list:
-        return self.hparams or [""] * len(self.variants)
-
-    @property
-    def entries(self) -> list:
-        """One label per stacked entry: the variant name, with its hyperparameter point in brackets if any."""
-        return [entry_label(v, h) for v, h in zip(self.variants, self.points)]
-
-    @property
-    def labels(self) -> list:
-        if len(self.variants) == 1:
-            return [f"seed_{s}" for s in range(self.seeds)]
-        return [f"{e}/seed_{s}" for e in self.entries for s in range(self.seeds)]
-
-
 def make_env(task, robot):
     import envs
 
@@ -143,35 +91,35 @@ def make_env(task, robot):
         raise CliError(str(e)) from None
 
 
-def preset(args) -> dict:
-    return PRESETS.get(args.task, PRESETS["default"])
-
-
-def scheduled_steps(trainer, steps) -> int:
-    from rdrl_jax.run import schedule
-
-    return schedule(trainer, steps)[2]
-
-
-def scheduled_steps_of(train_cfg, steps: int) -> int:
-    """``scheduled_steps`` from a TrainConfig alone (whole evaluation intervals), without building a trainer."""
-    per_eval = train_cfg.iterations_per_eval * train_cfg.steps_per_iteration
-    return -(-int(steps) // per_eval) * per_eval
+def settings(args) -> dict:
+    """The one preset resolver: every value a flag sets or the task's preset (``PRESETS``) fills in, by the
+    names ``rdrl_jax.variants.make_config`` and ``TrainConfig`` use; ``eval_envs`` / ``eval_steps`` only if
+    given (their defaults are the config's)."""
+    pr = PRESETS.get(args.task, PRESETS["default"])
+    s = dict(hidden=tuple(args.hidden) if args.hidden else pr["hidden"],
+             batch_size=args.batch_size or pr["batch_size"], num_envs=args.num_envs,
+             learning_starts=pr["learning_starts"] if args.learning_starts is None else args.learning_starts,
+             eval_every=args.eval_every or pr["eval_every"],
+             buffer_capacity=args.buffer_capacity or pr["buffer_capacity"],
+             lr=args.lr or pr["lr"], steps=args.steps or pr["steps"],
+             pretrain_steps=getattr(args, "pretrain_steps", None) or pr["pretrain_steps"],
+             prior_steps=getattr(args, "prior_steps", None) or pr["pretrain_steps"],
+             pretrain_eval_every=pr["pretrain_eval_every"], warmup=getattr(args, "warmup", "policy"),
+             compute_dtype=getattr(args, "compute_dtype", "float32"), mlp_kernel=getattr(args, "mlp_kernel", "xla"))
+    for name in ("eval_envs", "eval_steps"):
+        if getattr(args, name, None):
+            s[name] = getattr(args, name)
+    return s
 
 
 def train_config(args):
     from rdrl_jax.train import TrainConfig
 
-    pr = preset(args)
-    kw = dict(num_envs=args.num_envs, utd=args.utd or 1.0, warmup=getattr(args, "warmup", "policy"),
-              learning_starts=pr["learning_starts"] if args.learning_starts is None else args.learning_starts,
-              eval_every=args.eval_every or pr["eval_every"],
-              buffer_capacity=args.buffer_capacity or pr["buffer_capacity"])
-    for name in ("eval_envs", "eval_steps"):
-        if getattr(args, name, None):
-            kw[name] = getattr(args, name)
+    s = settings(args)
+    kw = {k: s[k] for k in ("num_envs", "warmup", "learning_starts", "eval_every", "buffer_capacity", "eval_envs",
+                            "eval_steps") if k in s}
     try:
-        return TrainConfig(**kw)
+        return TrainConfig(utd=args.utd or 1.0, **kw)
     except ValueError as e:
         raise CliError(str(e)) from None
 
@@ -182,18 +130,15 @@ def make_configs(args):
 
     if args.algo not in ALGORITHMS:
         raise CliError(f"unknown algorithm {args.algo!r}; valid: {', '.join(ALGORITHMS)}")
-    pr = preset(args)
-    hidden = tuple(args.hidden) if args.hidden else pr["hidden"]
+    s = settings(args)
     agent_cls, config_cls = ALGORITHMS[args.algo]
-    lr_value = args.lr or pr["lr"]
-    lr = {"actor_lr": lr_value, "critic_lr": lr_value}
+    lr = {"actor_lr": s["lr"], "critic_lr": s["lr"]}
     if args.algo == "sac":
-        lr["alpha_lr"] = lr_value
-    agent_cfg = config_cls(hidden=hidden, num_critics=args.num_critics or 2, gamma=args.gamma,
-                           batch_size=args.batch_size or pr["batch_size"], horizon=args.horizon,
-                           compute_dtype=getattr(args, "compute_dtype", "float32"),
-                           mlp_kernel=getattr(args, "mlp_kernel", "xla"), **lr)
-    return agent_cls, agent_cfg, train_config(args), args.steps or pr["steps"]
+        lr["alpha_lr"] = s["lr"]
+    agent_cfg = config_cls(hidden=s["hidden"], num_critics=args.num_critics or 2, gamma=args.gamma,
+                           batch_size=s["batch_size"], horizon=args.horizon, compute_dtype=s["compute_dtype"],
+                           mlp_kernel=s["mlp_kernel"], **lr)
+    return agent_cls, agent_cfg, train_config(args), s["steps"]
 
 
 def check_args(args) -> None:
@@ -206,32 +151,14 @@ def check_args(args) -> None:
     check_wandb(args)
 
 
-def seed_keys(seed: int, seeds: int, repeat: int = 1):
-    """[repeat x seeds] keys: every stacked variant gets the same seeds (paired comparisons)."""
-    import jax
-    import jax.numpy as jnp
-
-    keys = jax.random.split(jax.random.key(seed), seeds)
-    return jnp.concatenate([keys] * repeat) if repeat > 1 else keys
-
-
-def algo_job(args, out: pathlib.Path) -> Job:
-    from rdrl_jax.run import abstract_seeds
-    from rdrl_jax.train import Trainer, action_bounds
+def algo_job(args, out: pathlib.Path):
+    """The ``--algo`` job (no ``--variant``): ``rdrl_jax.jobs.algo_job`` from the flags."""
+    from rdrl_jax import jobs
 
     agent_cls, agent_cfg, train_cfg, steps = make_configs(args)
     env = make_env(args.task, args.robot)
-    low, high = action_bounds(env)
-    agent = agent_cls.build(agent_cfg, env.observation_size, env.action_size, low, high)
-    trainer = Trainer(env, agent, train_cfg)
-    variant = "none-none-none-none" if args.algo == "sac" else f"{args.algo}-baseline"
-    keys = seed_keys(args.seed, args.seeds)
-    config = {"algo": args.algo, "agent": dataclasses.asdict(agent_cfg), "train": dataclasses.asdict(train_cfg)}
-    fp = {"kind": "algo", "variants": [variant], "task": args.task, "robot": args.robot, "seeds": args.seeds,
-          "seed": args.seed, "steps": scheduled_steps(trainer, steps), "warmup": train_cfg.warmup,
-          "config": repr((agent_cfg, train_cfg))}
-    return Job(out, args.task, args.robot, [variant], args.seeds, args.seed, steps, trainer, keys, fp, config,
-               abstract=lambda: abstract_seeds(trainer, keys))
+    return jobs.algo_job(out, args.task, args.robot, env, agent_cls, agent_cfg, train_cfg, steps, args.seed,
+                         args.seeds, args.algo)
 
 
 # --- variants ---------------------------------------------------------------------------------------
@@ -239,24 +166,12 @@ def algo_job(args, out: pathlib.Path) -> Job:
 
 def variant_overrides(args) -> dict:
     """Keyword arguments of ``rdrl_jax.variants.make_config`` from the flags and the task's preset."""
-    pr = preset(args)
-    lr = args.lr or pr["lr"]
-    kw = dict(hidden=tuple(args.hidden) if args.hidden else pr["hidden"],
-              batch_size=args.batch_size or pr["batch_size"],
-              num_envs=args.num_envs,
-              learning_starts=pr["learning_starts"] if args.learning_starts is None else args.learning_starts,
-              eval_every=args.eval_every or pr["eval_every"],
-              buffer_capacity=args.buffer_capacity or pr["buffer_capacity"],
-              pretrain_steps=args.pretrain_steps or pr["pretrain_steps"],
-              prior_steps=args.prior_steps or pr["pretrain_steps"], pretrain_eval_every=pr["pretrain_eval_every"],
-              num_critics=args.num_critics, utd=args.utd, horizon=args.horizon, gamma=args.gamma,
-              warmup=getattr(args, "warmup", "policy"), algo=getattr(args, "algo", "sac"),
-              mcq_policy=getattr(args, "mcq_policy", "bc"),
-              actor_lr=lr, critic_lr=lr, alpha_lr=lr, compute_dtype=getattr(args, "compute_dtype", "float32"),
-              mlp_kernel=getattr(args, "mlp_kernel", "xla"))
-    for name in ("eval_envs", "eval_steps"):
-        if getattr(args, name, None):
-            kw[name] = getattr(args, name)
+    kw = settings(args)
+    lr = kw.pop("lr")
+    del kw["steps"]
+    kw.update(num_critics=args.num_critics, utd=args.utd, horizon=args.horizon, gamma=args.gamma,
+              algo=getattr(args, "algo", "sac"), mcq_policy=getattr(args, "mcq_policy", "bc"),
+              actor_lr=lr, critic_lr=lr, alpha_lr=lr)
     kw["pretrain_eval_every"] = min(kw["pretrain_eval_every"], kw["pretrain_steps"], kw["prior_steps"])
     return kw
 
@@ -287,10 +202,6 @@ def hparam_points(args) -> list[dict]:
     return [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())] or [{}]
 
 
-def point_label(point: dict) -> str:
-    return ",".join(f"{k}={v:g}" for k, v in point.items())
-
-
 def entry_configs(names: list, args, points: list | None = None) -> tuple[list, list]:
     """(entries, configs): the job's (variant, hyperparameter point) pairs and their configs, not harmonised.
 
@@ -307,15 +218,10 @@ def entry_configs(names: list, args, points: list | None = None) -> tuple[list, 
 
 def expanded_configs(names: list, args, points: list | None = None) -> tuple[list, list, list]:
     """(names, point labels, configs) of the job's entries (``entry_configs``), harmonised to share one program."""
-    from rdrl_jax import variants
+    from rdrl_jax import jobs, variants
 
     entries, configs = entry_configs(names, args, points)
-    return [n for n, _ in entries], [point_label(p) for _, p in entries], variants.harmonise(configs)
-
-
-def entry_label(name: str, point: str) -> str:
-    """A stacked entry's name in tables and fingerprints: the variant, with its hyperparameter point if any."""
-    return f"{name}[{point}]" if point else name
+    return [n for n, _ in entries], [jobs.point_label(p) for _, p in entries], variants.harmonise(configs)
 
 
 def variant_config(name: str, args):
@@ -357,215 +263,27 @@ def load_demos(args, env, gamma: float, episode_length: int, needed: bool, max_t
     return sets, info
 
 
-def demos_used(sets, info, configs) -> dict | None:
-    """What run.json records about the demos: the file, and per use of these configs its filter, episodes and
-    transitions (``online`` = the demos ring; pretraining methods by ``rdrl_jax.pretrain`` name; ``bc`` = the
-    mixers' BC prior)."""
-    from rdrl_jax import variants
-
-    if sets is None:
-        return None
-    uses = list(dict.fromkeys(u for c in configs for u in variants.demo_uses(c)))
-    return {**info, "uses": {u: {k: v[k] for k in ("filter", "episodes", "transitions")}
-                             for u, v in sets.used(uses).items()}}
-
-
-def offline_abstract(config, trainer, env, dataset, n: int):
-    """The shapes of a variant's offline ring (stacked over ``n`` seeds), as ``variants.prepare`` builds it."""
-    import jax
-
-    from rdrl_jax import replay, strategies, variants
-
-    source = config.variant.source
-    if source == "demos":
-        return jax.eval_shape(lambda: strategies.stack_seeds(
-            strategies.demo_buffer(variants.dataset_for(dataset, "online"), config.offline_capacity), n))
-    if source == "rollout":
-        return jax.eval_shape(lambda: strategies.stack_seeds(replay.init_buffer(
-            config.offline_capacity, config.train.episode_length, trainer.obs_size, env.action_size), n))
-    return None
-
-
-def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cache=None, points=None) -> Job:
-    """A job of variants (x hyperparameter points) sharing one program, stacked on the seed axis.
+def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cache=None, points=None):
+    """``rdrl_jax.jobs.variants_job`` from the flags: variants (x hyperparameter points) sharing one program.
 
     ``points``: one point per name (what ``rdrl sweep`` passes for its groups); default: each name x the
-    ``--hparams`` grid.
+    ``--hparams`` grid. ``env`` / ``demos`` / ``cache``: shared by the jobs of a sweep.
     """
-    import jax
-
-    from rdrl_jax import variants
-    from rdrl_jax.run import abstract_seeds
+    from rdrl_jax import jobs
     from rdrl_jax.variant_names import SAC
 
     entry_names, labels, configs = expanded_configs(names, args, points)
-    if configs[0].algo != "sac":  # tables and reports keep TD3 rows apart from the SAC grid's: "td3:<variant>"
-        entry_names = [f"{configs[0].algo}:{n}" for n in entry_names]
-    keys0 = {variants.program_key(c) for c in configs}
-    if len(keys0) != 1:
-        raise CliError(f"variants {names} do not share one program and cannot be stacked")
+    try:
+        jobs.check_one_program(names, configs)
+    except ValueError as e:
+        raise CliError(str(e)) from None
     env = env or make_env(args.task, args.robot)
     c0 = configs[0]
     if demos is None:
         demos = load_demos(args, env, c0.agent.gamma, c0.train.episode_length, needed=any(n != SAC for n in names),
                            max_transitions=c0.offline_capacity)
-    dataset, demo_info = demos
-    trainer = variants.build(c0, env)
-    keys = seed_keys(args.seed, args.seeds)
-    all_keys = seed_keys(args.seed, args.seeds, len(configs))
-    steps = args.steps or preset(args)["steps"]
-    cache = {} if cache is None else cache
-
-    def make_initial():
-        states = []
-        for c in configs:
-            _, s = variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache)
-            states.append(s)
-        return states[0] if len(states) == 1 else variants.concat_seeds(states)
-
-    def abstract():
-        one = [abstract_seeds(trainer, keys, offline_abstract(c, trainer, env, dataset, args.seeds)) for c in configs]
-        return one[0] if len(one) == 1 else jax.eval_shape(variants.concat_seeds, one)
-
-    demo_fp = demos_used(dataset, demo_info, configs)
-    entries = [entry_label(n, h) for n, h in zip(entry_names, labels)]
-    fp = {"kind": "variants", "variants": entries, "task": args.task, "robot": args.robot, "seeds": args.seeds,
-          "seed": args.seed, "steps": scheduled_steps(trainer, steps), "warmup": c0.train.warmup,
-          "config": repr([c for c in configs]), "demos": demo_fp}
-    config = {"variants": {e: _config_dict(c) for e, c in zip(entries, configs)}, "demos": demo_fp}
-    return Job(out, args.task, args.robot, entry_names, args.seeds, args.seed, steps, trainer, all_keys, fp, config,
-               make_initial=make_initial, abstract=abstract, hparams=labels)
-
-
-def _config_dict(c) -> dict:
-    d = dataclasses.asdict(c)
-    d["variant"] = c.name
-    return d
-
-
-# --- execution ----------------------------------------------------------------------------------------
-
-
-def execute(job: Job, args, mesh=None) -> dict:
-    """Checks, (re)starts and runs ``job``; writes its files; returns the summary. CliError before any write."""
-    import jax
-
-    from rdrl_jax import run as driver
-
-    t_start = time.time()  # --time-limit counts from here: restoring and pretraining take wall-clock too
-    mesh = mesh or device_mesh(job.lanes)
-    if args.resume and getattr(args, "overwrite", False):
-        raise CliError("--resume and --overwrite contradict each other; pass one")
-    check_run_dir(job.out, job.fingerprint, args.resume, getattr(args, "overwrite", False))
-    resume_state = None
-    if args.resume:
-        try:
-            resume_state, name = driver.restore(job.out / CKPT_DIR, job.trainer, job.abstract(), job.steps,
-                                                key_impl=jax.random.key_impl(job.seed_keys))
-        except driver.CheckpointError as e:
-            raise CliError(f"--resume: {e}") from None
-        print(f"resuming {job.out} from {name} ({resume_state.evals - 1} of "
-              f"{resume_state.success.shape[1] - 1} intervals done)", flush=True)
-
-    t_prep = time.time()
-    initial = None if resume_state is not None else job.make_initial()
-    prep_s = time.time() - t_prep
-    if getattr(args, "overwrite", False):
-        clear_run(job.out)
-    job.out.mkdir(parents=True, exist_ok=True)
-    if not args.resume:
-        (job.out / RUN_FILE).write_text(json.dumps(job.fingerprint, indent=2, default=str))
-
-    total = scheduled_steps(job.trainer, job.steps)
-    start = 0 if resume_state is None else int(resume_state.env_step[resume_state.evals - 1])
-    wandb_args = None
-    if args.wandb:
-        wandb_args = dict(project=args.wandb_project, name=job.out.name, dir=str(job.out),
-                          config={**job.fingerprint, "out": str(job.out)}, resume="allow")
-    desc = f"{'+'.join(job.variants)} {job.task}-{job.robot} x{job.lanes}"
-    t0 = time.time()
-    with RunLogger(job.out, desc, total, job.lanes, tensorboard=not args.no_tensorboard, wandb_args=wandb_args,
-                   start_step=start, labels=job.labels) as logger:
-        limit = getattr(args, "time_limit", None)
-        on_eval = logger if limit is None else stop_at_time_limit(logger, t_start, limit * 60.0, total)
-        state, curves = driver.run(
-            job.trainer, job.seed_keys, job.steps, initial=initial, resume=resume_state, mesh=mesh,
-            checkpoints=job.out / CKPT_DIR if args.checkpoint_every else None,
-            checkpoint_every=max(args.checkpoint_every, 1), checkpoint_meta={"variants": job.variants},
-            on_eval=on_eval)
-    wall = time.time() - t0
-    rows = write_lanes(job.out / "curves.csv", curves, job)
-    rates = logger.rates[1:] or logger.rates  # the first chunk of a process includes the compile
-    summary = {
-        "variants": job.variants, "task": job.task, "robot": job.robot, "seeds": job.seeds, "lanes": job.lanes,
-        "env_steps": int(curves.env_step[-1]), "resumed_from_step": start if args.resume else None,
-        "wall_s": round(wall, 2), "prepare_s": round(prep_s, 2),
-        "env_steps_per_s_all_seeds": round(sum(r[0] for r in rates) / len(rates), 1) if rates else None,
-        "updates_per_s_all_seeds": round(sum(r[1] for r in rates) / len(rates), 1) if rates else None,
-        "devices": [str(d) for d in mesh.devices.flat], "config": job.config,
-    }
-    if len(job.variants) == 1:
-        summary.update(aggregate(curves, job.labels))
-    else:
-        summary["per_variant"] = {v: aggregate(_lanes(curves, i, job.seeds)) for i, v in enumerate(job.entries)}
-        summary["diverged_seeds"] = [job.labels[i] for i, d in enumerate(curves.diverged) if bool(d)]
-    if summary.get("diverged_seeds"):
-        print(f"warning: diverged and left out of the aggregates: {', '.join(summary['diverged_seeds'])}")
-    if job.after is not None:
-        job.after(state, summary)
-    (job.out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-    print_table(curves, job.labels)
-    print(f"wrote {rows} rows to {job.out / 'curves.csv'} ({wall:.1f} s)")
-    return summary
-
-
-def stop_at_time_limit(on_eval, t0: float, limit_s: float, total: int):
-    """``on_eval`` that raises ``RunStopped`` after a checkpointed evaluation when one more interval (timed like
-    the last one, compile included the first time, so the guess errs long) would end past ``limit_s``."""
-
-    def call(record):
-        on_eval(record)
-        if record.env_step >= total or not record.checkpointed:
-            return
-        elapsed = time.time() - t0
-        if elapsed + record.seconds > limit_s:
-            raise RunStopped(f"stopped at env step {record.env_step:,} of {total:,} after {elapsed / 60:.1f} min "
-                             f"(--time-limit {limit_s / 60:g}); the checkpoint is saved: run the same command with "
-                             "--resume to continue", record.env_step, total)
-
-    return call
-
-
-def _lanes(curves, i: int, seeds: int):
-    from rdrl_jax.train import Curves
-
-    sl = slice(i * seeds, (i + 1) * seeds)
-    once = None if curves.success_once is None else curves.success_once[sl]
-    return Curves(curves.env_step, curves.success[sl], curves.ret[sl], curves.diverged[sl], once)
-
-
-def write_lanes(path: pathlib.Path, curves, job: Job) -> int:
-    """The tidy table; lane i is entry ``i // seeds`` (variant + hyperparameter point), seed ``i % seeds``.
-
-    ``hparams`` is the entry's ``--hparams`` point ("critic_lr=0.001,gamma=0.9"), empty at the defaults.
-    ``eval_success`` is the success at the end of the rollout (the paper's metric and the report's);
-    ``eval_success_once`` the success at any step of it (the reference logs both).
-    """
-    import csv
-
-    rows = 0
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged",
-                    "hparams", "eval_success_once"])
-        for lane in range(curves.success.shape[0]):
-            i, s = lane // job.seeds, lane % job.seeds
-            for k, step in enumerate(curves.env_step):
-                w.writerow([job.variants[i], job.task, job.robot, s, int(step), float(curves.success[lane, k]),
-                            float(curves.ret[lane, k]), bool(curves.diverged[lane]), job.points[i],
-                            float(curves.success_once[lane, k])])
-                rows += 1
-    return rows
+    return jobs.variants_job(out, args.task, args.robot, env, entry_names, labels, configs, demos,
+                             settings(args)["steps"], args.seed, args.seeds, cache)
 
 
 def run(args) -> int:
@@ -579,17 +297,3 @@ def run(args) -> int:
         job = variants_job(args, out, [args.variant])
     execute(job, args)
     return 0
-
-
-def print_table(curves, labels=None) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title="per-seed results")
-    for col in ("seed", "final success", "best success", "final return", "diverged"):
-        table.add_column(col, justify="right")
-    for s in range(curves.success.shape[0]):
-        table.add_row(labels[s] if labels else str(s), f"{float(curves.success[s, -1]):.2f}",
-                      f"{float(curves.success[s].max()):.2f}", f"{float(curves.ret[s, -1]):.2f}",
-                      "yes" if bool(curves.diverged[s]) else "no")
-    Console().print(table)

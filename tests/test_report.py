@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from experiments import report as R
+from experiments import report_figures as F
 from rdrl_jax.variant_names import SAC, all_variants
 
 FILES = ["sei_single.png", "sei_top10_AB.png", "sei_top10_AC.png", "sei_top10_BC.png", "sei_top10_ABC.png",
@@ -170,7 +171,7 @@ def test_rich_results_write_every_figure_and_the_html_page_inlines_them(tmp_path
     for section in ("Coverage", "Top ten A+B hybrids", "Per-component impact", "Learning curves"):
         assert section in page
     # The bars' labels spelled out, not the old "1s/4x" shorthand.
-    assert f"{R._count(1, 'setting')}, {R._count(4, 'run')}" == "1 setting, 4 runs"
+    assert f"{F.count(1, 'setting')}, {F.count(4, 'run')}" == "1 setting, 4 runs"
 
 
 def test_report_sections_are_a_list_to_extend(tmp_path):

@@ -1,0 +1,141 @@
+"""Running a job (``rdrl_jax.jobs.Job``) from the CLI: check the run directory, start or resume, log every
+evaluation, stop at ``--time-limit`` with a checkpoint, and write ``run.json``, ``curves.csv`` and
+``summary.json``. Shared by ``rdrl train``, ``rdrl sweep``, ``rdrl expert`` and ``rdrl arm``."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+from experiments.common import (CKPT_DIR, RUN_FILE, CliError, RunLogger, RunStopped, aggregate, check_run_dir,
+                                clear_run, device_mesh)
+
+
+def execute(job, args, mesh=None) -> dict:
+    """Checks, (re)starts and runs ``job``; writes its files; returns the summary. CliError before any write."""
+    import jax
+
+    from rdrl_jax import run as driver
+    from rdrl_jax.jobs import lanes_of, scheduled_steps
+
+    t_start = time.time()  # --time-limit counts from here: restoring and pretraining take wall-clock too
+    mesh = mesh or device_mesh(job.lanes)
+    if args.resume and getattr(args, "overwrite", False):
+        raise CliError("--resume and --overwrite contradict each other; pass one")
+    check_run_dir(job.out, job.fingerprint, args.resume, getattr(args, "overwrite", False))
+    resume_state = None
+    if args.resume:
+        try:
+            resume_state, name = driver.restore(job.out / CKPT_DIR, job.trainer, job.abstract(), job.steps,
+                                                key_impl=jax.random.key_impl(job.seed_keys))
+        except driver.CheckpointError as e:
+            raise CliError(f"--resume: {e}") from None
+        print(f"resuming {job.out} from {name} ({resume_state.evals - 1} of "
+              f"{resume_state.success.shape[1] - 1} intervals done)", flush=True)
+
+    t_prep = time.time()
+    initial = None if resume_state is not None else job.make_initial()
+    prep_s = time.time() - t_prep
+    if getattr(args, "overwrite", False):
+        clear_run(job.out)
+    job.out.mkdir(parents=True, exist_ok=True)
+    if not args.resume:
+        (job.out / RUN_FILE).write_text(json.dumps(job.fingerprint, indent=2, default=str))
+
+    total = scheduled_steps(job.trainer, job.steps)
+    start = 0 if resume_state is None else int(resume_state.env_step[resume_state.evals - 1])
+    wandb_args = None
+    if args.wandb:
+        wandb_args = dict(project=args.wandb_project, name=job.out.name, dir=str(job.out),
+                          config={**job.fingerprint, "out": str(job.out)}, resume="allow")
+    desc = f"{'+'.join(job.variants)} {job.task}-{job.robot} x{job.lanes}"
+    t0 = time.time()
+    with RunLogger(job.out, desc, total, job.lanes, tensorboard=not args.no_tensorboard, wandb_args=wandb_args,
+                   start_step=start, labels=job.labels) as logger:
+        limit = getattr(args, "time_limit", None)
+        on_eval = logger if limit is None else stop_at_time_limit(logger, t_start, limit * 60.0, total)
+        state, curves = driver.run(
+            job.trainer, job.seed_keys, job.steps, initial=initial, resume=resume_state, mesh=mesh,
+            checkpoints=job.out / CKPT_DIR if args.checkpoint_every else None,
+            checkpoint_every=max(args.checkpoint_every, 1), checkpoint_meta={"variants": job.variants},
+            on_eval=on_eval)
+    wall = time.time() - t0
+    rows = write_lanes(job.out / "curves.csv", curves, job)
+    rates = logger.rates[1:] or logger.rates  # the first chunk of a process includes the compile
+    summary = {
+        "variants": job.variants, "task": job.task, "robot": job.robot, "seeds": job.seeds, "lanes": job.lanes,
+        "env_steps": int(curves.env_step[-1]), "resumed_from_step": start if args.resume else None,
+        "wall_s": round(wall, 2), "prepare_s": round(prep_s, 2),
+        "env_steps_per_s_all_seeds": round(sum(r[0] for r in rates) / len(rates), 1) if rates else None,
+        "updates_per_s_all_seeds": round(sum(r[1] for r in rates) / len(rates), 1) if rates else None,
+        "devices": [str(d) for d in mesh.devices.flat], "config": job.config,
+    }
+    if len(job.variants) == 1:
+        summary.update(aggregate(curves, job.labels))
+    else:
+        summary["per_variant"] = {v: aggregate(lanes_of(curves, i, job.seeds)) for i, v in enumerate(job.entries)}
+        summary["diverged_seeds"] = [job.labels[i] for i, d in enumerate(curves.diverged) if bool(d)]
+    if summary.get("diverged_seeds"):
+        print(f"warning: diverged and left out of the aggregates: {', '.join(summary['diverged_seeds'])}")
+    if job.after is not None:
+        job.after(state, summary)
+    (job.out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    print_table(curves, job.labels)
+    print(f"wrote {rows} rows to {job.out / 'curves.csv'} ({wall:.1f} s)")
+    return summary
+
+
+def stop_at_time_limit(on_eval, t0: float, limit_s: float, total: int):
+    """``on_eval`` that raises ``RunStopped`` after a checkpointed evaluation when one more interval (timed like
+    the last one, compile included the first time, so the guess errs long) would end past ``limit_s``."""
+
+    def call(record):
+        on_eval(record)
+        if record.env_step >= total or not record.checkpointed:
+            return
+        elapsed = time.time() - t0
+        if elapsed + record.seconds > limit_s:
+            raise RunStopped(f"stopped at env step {record.env_step:,} of {total:,} after {elapsed / 60:.1f} min "
+                             f"(--time-limit {limit_s / 60:g}); the checkpoint is saved: run the same command with "
+                             "--resume to continue", record.env_step, total)
+
+    return call
+
+
+def write_lanes(path: pathlib.Path, curves, job) -> int:
+    """The tidy table; lane i is entry ``i // seeds`` (variant + hyperparameter point), seed ``i % seeds``.
+
+    ``hparams`` is the entry's ``--hparams`` point ("critic_lr=0.001,gamma=0.9"), empty at the defaults.
+    ``eval_success`` is the success at the end of the rollout (the paper's metric and the report's);
+    ``eval_success_once`` the success at any step of it (the reference logs both).
+    """
+    import csv
+
+    rows = 0
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged",
+                    "hparams", "eval_success_once"])
+        for lane in range(curves.success.shape[0]):
+            i, s = lane // job.seeds, lane % job.seeds
+            for k, step in enumerate(curves.env_step):
+                w.writerow([job.variants[i], job.task, job.robot, s, int(step), float(curves.success[lane, k]),
+                            float(curves.ret[lane, k]), bool(curves.diverged[lane]), job.points[i],
+                            float(curves.success_once[lane, k])])
+                rows += 1
+    return rows
+
+
+def print_table(curves, labels=None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="per-seed results")
+    for col in ("seed", "final success", "best success", "final return", "diverged"):
+        table.add_column(col, justify="right")
+    for s in range(curves.success.shape[0]):
+        table.add_row(labels[s] if labels else str(s), f"{float(curves.success[s, -1]):.2f}",
+                      f"{float(curves.success[s].max()):.2f}", f"{float(curves.ret[s, -1]):.2f}",
+                      "yes" if bool(curves.diverged[s]) else "no")
+    Console().print(table)

@@ -1,0 +1,190 @@
+"""Jobs: everything one restartable run needs, built from configs (no flags, no files).
+
+A :class:`Job` is one program: a trainer over ``lanes`` = seeds x stacked entries (a variant, or a variant at
+one traced-hyperparameter point), its seed keys, the fingerprint a resume is checked against, and how to start
+(``make_initial``: pretraining, rollouts) or resume (``abstract``: the initial state's shapes, without computing
+it). ``rdrl train``, ``rdrl sweep`` and ``rdrl expert`` resolve their flags into configs and call
+:func:`algo_job` or :func:`variants_job`; ``experiments.execute`` runs the job and writes its files.
+
+Stacked entries share the seeds (entry i's lane s has the key of seed s), so comparisons between variants are
+paired.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+from rdrl_jax import replay, strategies, variants
+from rdrl_jax.run import abstract_seeds, schedule
+from rdrl_jax.train import Curves, TrainConfig, Trainer, action_bounds
+
+
+@dataclasses.dataclass
+class Job:
+    """One program to run: a trainer over ``lanes`` = seeds x stacked variants, plus how to start or resume it.
+
+    ``make_initial`` is the expensive part (pretraining, rollouts) and only runs for a fresh start;
+    ``abstract`` gives the shapes of the initial state for a resume without computing it.
+    """
+
+    out: pathlib.Path
+    task: str
+    robot: str
+    variants: list  # the stacked variants' names (lane i belongs to variants[i // seeds])
+    seeds: int
+    seed: int
+    steps: int
+    trainer: Any
+    seed_keys: Any  # [lanes]
+    fingerprint: dict
+    config: dict  # for summary.json
+    make_initial: Callable[[], Any] = lambda: None
+    abstract: Callable[[], Any] | None = None
+    after: Callable[[Any, dict], None] | None = None  # extra outputs from the final state (the expert's buffer)
+    hparams: list | None = None  # per entry of ``variants``: its traced-hyperparameter point as "k=v,..." or ""
+
+    @property
+    def lanes(self) -> int:
+        return len(self.variants) * self.seeds
+
+    @property
+    def points(self) -> list:
+        return self.hparams or [""] * len(self.variants)
+
+    @property
+    def entries(self) -> list:
+        """One label per stacked entry: the variant name, with its hyperparameter point in brackets if any."""
+        return [entry_label(v, h) for v, h in zip(self.variants, self.points)]
+
+    @property
+    def labels(self) -> list:
+        if len(self.variants) == 1:
+            return [f"seed_{s}" for s in range(self.seeds)]
+        return [f"{e}/seed_{s}" for e in self.entries for s in range(self.seeds)]
+
+
+def entry_label(name: str, point: str) -> str:
+    """A stacked entry's name in tables and fingerprints: the variant, with its hyperparameter point if any."""
+    return f"{name}[{point}]" if point else name
+
+
+def point_label(point: dict) -> str:
+    """A traced-hyperparameter point as "k=v,...": ``{"critic_lr": 1e-3}`` -> "critic_lr=0.001"."""
+    return ",".join(f"{k}={v:g}" for k, v in point.items())
+
+
+def seed_keys(seed: int, seeds: int, repeat: int = 1):
+    """[repeat x seeds] keys: every stacked variant gets the same seeds (paired comparisons)."""
+    keys = jax.random.split(jax.random.key(seed), seeds)
+    return jnp.concatenate([keys] * repeat) if repeat > 1 else keys
+
+
+def scheduled_steps(trainer: Trainer, steps: int) -> int:
+    """The env steps a run of ``steps`` really takes: whole evaluation intervals (``run.schedule``)."""
+    return schedule(trainer, steps)[2]
+
+
+def scheduled_steps_of(train_cfg: TrainConfig, steps: int) -> int:
+    """``scheduled_steps`` from a TrainConfig alone (whole evaluation intervals), without building a trainer."""
+    per_eval = train_cfg.iterations_per_eval * train_cfg.steps_per_iteration
+    return -(-int(steps) // per_eval) * per_eval
+
+
+def lanes_of(curves: Curves, i: int, seeds: int) -> Curves:
+    """Entry ``i``'s lanes (its ``seeds`` seeds) of a stacked run's curves."""
+    sl = slice(i * seeds, (i + 1) * seeds)
+    once = None if curves.success_once is None else curves.success_once[sl]
+    return Curves(curves.env_step, curves.success[sl], curves.ret[sl], curves.diverged[sl], once)
+
+
+def algo_job(out: pathlib.Path, task: str, robot: str, env, agent_cls, agent_cfg, train_cfg: TrainConfig,
+             steps: int, seed: int, seeds: int, algo: str) -> Job:
+    """A plain online agent (``algo`` = "sac" | "td3") without the variant grid."""
+    low, high = action_bounds(env)
+    agent = agent_cls.build(agent_cfg, env.observation_size, env.action_size, low, high)
+    trainer = Trainer(env, agent, train_cfg)
+    variant = "none-none-none-none" if algo == "sac" else f"{algo}-baseline"
+    keys = seed_keys(seed, seeds)
+    config = {"algo": algo, "agent": dataclasses.asdict(agent_cfg), "train": dataclasses.asdict(train_cfg)}
+    fp = {"kind": "algo", "variants": [variant], "task": task, "robot": robot, "seeds": seeds, "seed": seed,
+          "steps": scheduled_steps(trainer, steps), "warmup": train_cfg.warmup,
+          "config": repr((agent_cfg, train_cfg))}
+    return Job(out, task, robot, [variant], seeds, seed, steps, trainer, keys, fp, config,
+               abstract=lambda: abstract_seeds(trainer, keys))
+
+
+def demos_used(sets, info, configs) -> dict | None:
+    """What run.json records about the demos: the file, and per use of these configs its filter, episodes and
+    transitions (``online`` = the demos ring; pretraining methods by ``rdrl_jax.pretrain`` name; ``bc`` = the
+    mixers' BC prior)."""
+    if sets is None:
+        return None
+    uses = list(dict.fromkeys(u for c in configs for u in variants.demo_uses(c)))
+    return {**info, "uses": {u: {k: v[k] for k in ("filter", "episodes", "transitions")}
+                             for u, v in sets.used(uses).items()}}
+
+
+def offline_abstract(config, trainer, env, dataset, n: int):
+    """The shapes of a variant's offline ring (stacked over ``n`` seeds), as ``variants.prepare`` builds it."""
+    source = config.variant.source
+    if source == "demos":
+        return jax.eval_shape(lambda: strategies.stack_seeds(
+            strategies.demo_buffer(variants.dataset_for(dataset, "online"), config.offline_capacity), n))
+    if source == "rollout":
+        return jax.eval_shape(lambda: strategies.stack_seeds(replay.init_buffer(
+            config.offline_capacity, config.train.episode_length, trainer.obs_size, env.action_size), n))
+    return None
+
+
+def config_dict(c) -> dict:
+    """A variant config as summary.json records it: the dataclass fields plus the variant's name."""
+    d = dataclasses.asdict(c)
+    d["variant"] = c.name
+    return d
+
+
+def check_one_program(names: list, configs: list) -> None:
+    """Raises ValueError unless the configs share one program (``variants.program_key``) and can be stacked."""
+    if len({variants.program_key(c) for c in configs}) != 1:
+        raise ValueError(f"variants {list(dict.fromkeys(names))} do not share one program and cannot be stacked")
+
+
+def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, points: list, configs: list,
+                 demos, steps: int, seed: int, seeds: int, cache: dict | None = None) -> Job:
+    """Variant configs (harmonised, one program: ``variants.harmonise``) stacked on the seed axis.
+
+    ``names`` / ``points``: each entry's table name and hyperparameter label ("" at the defaults); ``demos``:
+    (``variants.DemoSets`` or None, what the file holds); ``cache``: pretraining results shared by the jobs of a
+    sweep. Raises ValueError if the configs do not share one program.
+    """
+    check_one_program(names, configs)
+    c0 = configs[0]
+    if c0.algo != "sac":  # tables and reports keep TD3 rows apart from the SAC grid's: "td3:<variant>"
+        names = [f"{c0.algo}:{n}" for n in names]
+    dataset, demo_info = demos
+    trainer = variants.build(c0, env)
+    keys = seed_keys(seed, seeds)
+    all_keys = seed_keys(seed, seeds, len(configs))
+    cache = {} if cache is None else cache
+
+    def make_initial():
+        states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache)[1] for c in configs]
+        return states[0] if len(states) == 1 else variants.concat_seeds(states)
+
+    def abstract():
+        one = [abstract_seeds(trainer, keys, offline_abstract(c, trainer, env, dataset, seeds)) for c in configs]
+        return one[0] if len(one) == 1 else jax.eval_shape(variants.concat_seeds, one)
+
+    demo_fp = demos_used(dataset, demo_info, configs)
+    entries = [entry_label(n, h) for n, h in zip(names, points)]
+    fp = {"kind": "variants", "variants": entries, "task": task, "robot": robot, "seeds": seeds, "seed": seed,
+          "steps": scheduled_steps(trainer, steps), "warmup": c0.train.warmup, "config": repr(list(configs)),
+          "demos": demo_fp}
+    config = {"variants": {e: config_dict(c) for e, c in zip(entries, configs)}, "demos": demo_fp}
+    return Job(out, task, robot, names, seeds, seed, steps, trainer, all_keys, fp, config,
+               make_initial=make_initial, abstract=abstract, hparams=points)
