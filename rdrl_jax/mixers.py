@@ -16,8 +16,8 @@ prior from the first step). With ``warmup="uniform"`` it is false before learnin
 is then uniform in the action box and the mixer still mixes (CHEQ's ``warmup_trajectory_action`` in the
 reference; the paper text's uniform warm-up for the others).
 
-Action transforms (``gaussian_noise``, ``clip``, ``shift``, ``chain``) compose with mixers in two documented
-orders:
+Action transforms (:mod:`rdrl_jax.action_transforms`: ``gaussian_noise``, ``clip``, ``shift``, ``chain``)
+compose with mixers in two documented orders:
 
 * **before mixing**, ``transform_policy(policy, t)``: the RL proposal is transformed, then mixed. IBRL then
   compares the noisy proposal with the prior (as the reference TD3-IBRL does: its exploration noise is
@@ -91,66 +91,6 @@ class Mixer(NamedTuple):
 
 
 # --- action transforms ------------------------------------------------------------------------
-
-
-class ActionTransform(NamedTuple):
-    """``apply(action, key) -> action``: a pure, key-driven map of actions (noise, clipping, shifts)."""
-
-    apply: Callable
-
-
-def identity_transform() -> ActionTransform:
-    return ActionTransform(lambda a, key: a)
-
-
-def gaussian_noise(sigma: float, low, high) -> ActionTransform:
-    """a + sigma * (high - low) / 2 * eps, eps ~ N(0, I): TD3's exploration noise (no clipping: chain ``clip``)."""
-    half = 0.5 * (jnp.asarray(high) - jnp.asarray(low))
-    return ActionTransform(lambda a, key: a + sigma * half * jax.random.normal(key, a.shape, a.dtype))
-
-
-def clip(low, high) -> ActionTransform:
-    return ActionTransform(lambda a, key: jnp.clip(a, low, high))
-
-
-def shift(offset) -> ActionTransform:
-    """a + offset: a deterministic translation (used by the commutation law of the residual mixer)."""
-    return ActionTransform(lambda a, key: a + offset)
-
-
-def chain(*transforms: ActionTransform) -> ActionTransform:
-    """Applies the transforms left to right, each with its own key (``fold_in`` of its index)."""
-
-    def apply(a, key):
-        for i, t in enumerate(transforms):
-            a = t.apply(a, jax.random.fold_in(key, i))
-        return a
-
-    return ActionTransform(apply)
-
-
-_TRANSFORM_SALT = 0x5EED  # the transform's key is fold_in(key, salt): the wrapped policy keeps its own key
-
-
-def transform_policy(policy: Policy, t: ActionTransform) -> Policy:
-    """The policy followed by ``t`` (use it on the RL policy to transform *before* mixing)."""
-
-    def transformed(params, obs, key):
-        return t.apply(policy(params, obs, key), jax.random.fold_in(key, _TRANSFORM_SALT))
-
-    return transformed
-
-
-def transform_output(mixer: Mixer, t: ActionTransform) -> Mixer:
-    """The mixer with ``t`` applied to its executed action (*after* mixing); evaluation is left alone."""
-
-    def act(params, obs, key, state):
-        out, state = mixer.act(params, obs, key, state)
-        executed = t.apply(out.executed, jax.random.fold_in(key, _TRANSFORM_SALT))
-        stored = executed if mixer.stores_executed else out.stored
-        return MixOut(executed, stored, out.obs), state
-
-    return mixer._replace(act=act)
 
 
 # --- shared pieces ----------------------------------------------------------------------------

@@ -81,6 +81,7 @@ def test_train_in_bfloat16_records_it_and_stays_finite(tmp_path):
     assert all(np.isfinite(float(r["eval_return"])) for r in rows)
 
 
+@pytest.mark.slow  # two MJX compiles (92-200 s of CI); the Panda step alone is in tests/test_envs_panda.py
 @pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="needs mujoco")
 def test_train_runs_on_a_cube_task_and_its_checkpoint_restores(tmp_path):
     """The MJX env through the whole trainer on CPU (compiled without XLA:CPU fusion, see

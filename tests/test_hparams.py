@@ -37,10 +37,11 @@ def test_state_hparams_drive_the_update_not_the_static_config():
     assert {k: float(v) for k, v in s_fast.hparams.items()} == pytest.approx(fast)
     # The default-config agent given the fast values in its state does exactly what the fast agent does.
     s_moved = with_hparams(a_default.init(key), **fast)
+    update_default = jax.jit(a_default.update)  # one jit, reused: a new jit of a bound method compiles again
     out_fast, _ = jax.jit(a_fast.update)(s_fast, b, key)
-    out_moved, _ = jax.jit(a_default.update)(s_moved, b, key)
+    out_moved, _ = update_default(s_moved, b, key)
     assert leaves_equal(out_fast, out_moved)
-    out_default, _ = jax.jit(a_default.update)(a_default.init(key), b, key)
+    out_default, _ = update_default(a_default.init(key), b, key)
     assert not leaves_equal(out_default.actor_params, out_fast.actor_params)
 
 

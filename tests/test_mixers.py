@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rdrl_jax import action_transforms as T
 from rdrl_jax import mixers as M
 
 LOW, HIGH = -jnp.ones(2), jnp.ones(2)
@@ -66,9 +67,9 @@ def test_identity_mixer_is_the_policy():
 def test_identity_transform_changes_nothing(name, where):
     base = make(name)
     if where == "before":
-        wrapped = make(name, M.transform_policy(rl_policy, M.identity_transform()))
+        wrapped = make(name, T.transform_policy(rl_policy, T.identity_transform()))
     else:
-        wrapped = M.transform_output(base, M.identity_transform())
+        wrapped = T.transform_output(base, T.identity_transform())
     a, sa = run(base)
     b, sb = run(wrapped)
     for x, y in zip(jax.tree.leaves((a, sa)), jax.tree.leaves((b, sb)), strict=True):
@@ -86,24 +87,24 @@ def test_zero_residual_is_the_prior():
 def test_translation_commutes_with_the_residual_mixer():
     """resrl(shift(c) . pi) == shift(c) . resrl(pi): the two documented orders agree for an affine mixer."""
     c = jnp.array([0.1, -0.2])
-    before = make("resrl", M.transform_policy(residual_policy, M.shift(c)))
-    after = M.transform_output(make("resrl", residual_policy), M.shift(c))
+    before = make("resrl", T.transform_policy(residual_policy, T.shift(c)))
+    after = T.transform_output(make("resrl", residual_policy), T.shift(c))
     np.testing.assert_allclose(run(before)[0].executed, run(after)[0].executed, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", ["identity", "ibrl", "cheq", "resrl"])
 def test_clip_after_mixing_keeps_actions_in_the_box(name):
-    big = M.transform_policy(rl_policy, M.chain(M.shift(3.0), M.gaussian_noise(2.0, LOW, HIGH)))
-    mixer = M.transform_output(make(name, big), M.clip(LOW, HIGH))
+    big = T.transform_policy(rl_policy, T.chain(T.shift(3.0), T.gaussian_noise(2.0, LOW, HIGH)))
+    mixer = T.transform_output(make(name, big), T.clip(LOW, HIGH))
     out, _ = run(mixer)
     assert jnp.all(out.executed <= 1.0) and jnp.all(out.executed >= -1.0)
 
 
 def test_noise_before_vs_after_ibrl():
     """Before mixing IBRL compares the noisy proposal; after mixing the noise lands on the winner (prior too)."""
-    noise = M.gaussian_noise(0.5, LOW, HIGH)
-    after = run(M.transform_output(make("ibrl"), noise))[0].executed
-    before = run(make("ibrl", M.transform_policy(rl_policy, noise)))[0].executed
+    noise = T.gaussian_noise(0.5, LOW, HIGH)
+    after = run(T.transform_output(make("ibrl"), noise))[0].executed
+    before = run(make("ibrl", T.transform_policy(rl_policy, noise)))[0].executed
     a_il = jax.vmap(prior, (None, 0))(1.0, OBS)
     # With a critic that prefers the prior, pre-mixing noise never beats it: the prior is executed exactly.
     np.testing.assert_allclose(before, a_il, atol=1e-6)
