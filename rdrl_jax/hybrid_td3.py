@@ -36,41 +36,22 @@ from flax import struct
 from rdrl_jax import mixers
 from rdrl_jax.agents.sac import make_nets
 from rdrl_jax.agents.td3 import TD3, TD3Config, TD3State
+from rdrl_jax.hybrid_parts import HybridOptions, HybridParts, check_options
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import critic_regression_loss, flatten_positions, h_step_targets
 from rdrl_jax.losses.sac import slice_q
 from rdrl_jax.losses.td3 import deterministic_action, exploration_action, reduce_q, smoothed_action
-from rdrl_jax.networks import DeterministicActor, body_of, box_to_unit, scale_to_box
+from rdrl_jax.networks import DeterministicActor, body_of, box_to_unit
 from rdrl_jax.types import HybridBatch
 
 
 @dataclasses.dataclass(frozen=True)
-class HybridTD3Config(TD3Config):
+class HybridTD3Config(TD3Config, HybridOptions):
     """TD3 plus the strategy-A/C options of one variant; the same fields as ``strategies.HybridSACConfig``."""
-
-    mixer: str = "none"  # none | ibrl | cheq | resrl
-    auxbc: bool = False
-    bc_alpha: float = auxbc_losses.BC_ALPHA
-    bc_weight: float = 1.0
-    bc_lambda: str = "faithful"  # faithful | abs
-    ibrl_subset: int = mixers.IBRL_SUBSET
-    cheq_mask_p: float = mixers.CHEQ_MASK_P
-    cheq_u_low: float = mixers.CHEQ_U_LOW
-    cheq_u_high: float = mixers.CHEQ_U_HIGH
-    cheq_lam_low: float = mixers.CHEQ_LAM_LOW
-    cheq_lam_high: float = mixers.CHEQ_LAM_HIGH
-    cheq_lam_start: float = mixers.CHEQ_LAM_START
-    cheq_lam_offline: float = mixers.CHEQ_LAM_OFFLINE
-    actor_burn_in_updates: int = 0
-    prior_hidden: tuple | None = None
 
     def __post_init__(self):
         super().__post_init__()
-        if self.mixer not in mixers.MIXERS:
-            raise ValueError(f"unknown mixer {self.mixer!r}; valid: {', '.join(mixers.MIXERS)}")
-        if self.bc_lambda not in auxbc_losses.BC_LAMBDA_FORMS:
-            raise ValueError(f"unknown aux-BC lambda form {self.bc_lambda!r}; "
-                             f"valid: {', '.join(auxbc_losses.BC_LAMBDA_FORMS)}")
+        check_options(self)
 
 
 @struct.dataclass
@@ -79,7 +60,7 @@ class HybridTD3State(TD3State):
 
 
 @dataclasses.dataclass(frozen=True)
-class HybridTD3(TD3):
+class HybridTD3(HybridParts, TD3):
     """TD3 with one variant's mixer targets, actor inputs and aux-BC; build with ``HybridTD3.build``."""
 
     prior_net: Any = None
@@ -93,43 +74,13 @@ class HybridTD3(TD3):
         prior = DeterministicActor(action_size, tuple(config.prior_hidden or config.hidden), body=body_of(config))
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), prior_net=prior)
 
-    @property
-    def mixer_name(self) -> str:
-        return self.config.mixer
-
-    @property
-    def learning(self) -> mixers.Learning:
-        """The mixer's learning side (``mixers.LEARNING``): its hooks replace any test of the mixer's name."""
-        return mixers.learning(self.config.mixer)
-
-    @property
-    def critic_obs_size(self) -> int:
-        return self.obs_size + self.learning.obs_extra
-
-    @property
-    def actor_obs_size(self) -> int:
-        return self.critic_obs_size + (self.action_size if self.learning.residual else 0)
-
     def init(self, key) -> HybridTD3State:
-        k_a, k_c, k_p = jax.random.split(key, 3)
-        actor_params = self.nets.actor.init(k_a, jnp.zeros((1, self.actor_obs_size)))
-        critic_params = self.nets.critic.init(k_c, jnp.zeros((1, self.critic_obs_size)),
-                                              jnp.zeros((1, self.action_size)))
-        prior_params = (self.prior_net.init(k_p, jnp.zeros((1, self.obs_size))) if self.learning.mixes
-                        else None)
+        actor_params, critic_params, prior_params = self.init_networks(key)
         return HybridTD3State(actor_params, critic_params, actor_params, critic_params,
                               self.actor_tx.init(actor_params), self.critic_tx.init(critic_params),
                               jnp.zeros((), jnp.int32), self.init_hparams(), prior_params=prior_params)
 
     # --- policies ------------------------------------------------------------------------------
-    def prior_action(self, prior_params, obs):
-        """a_il = the frozen deterministic prior's action, scaled to the box (gradients stopped)."""
-        mu = self.prior_net.apply(jax.lax.stop_gradient(prior_params), obs)
-        return scale_to_box(mu, self.nets.low, self.nets.high)
-
-    def q_values(self, critic_params, obs, action):
-        return self.nets.critic.apply(critic_params, obs, action)
-
     def _residual(self, actor_params, prior_params, obs):
         """(a_il, r): the prior's action and the residual actor's raw output in [-1, 1] at [s, a_il_raw]."""
         a_il = self.prior_action(prior_params, obs)
@@ -173,14 +124,11 @@ class HybridTD3(TD3):
     def critic_objective(self, critic_params, state: HybridTD3State, batch: HybridBatch, key):
         """h-step Bellman regression with the mixer's bootstrap at s_h (no entropy term: TD3)."""
         rl = batch.rl
-        c = self.config
         k_act, k_sub, k_mask, k_k = jax.random.split(key, 4)
         next_obs = rl.obs[:, -1]
         a_next = self.target_action(state.target_actor_params, state.prior_params, next_obs, k_act)
         q_next = self.q_values(state.target_critic_params, next_obs, a_next)  # [N, B]
-        v, mask = self.learning.bootstrap(
-            q_next, lambda: self.q_values(state.target_critic_params, next_obs,
-                                          self.prior_action(state.prior_params, next_obs)), (k_sub, k_mask, k_k), c)
+        v, mask = self.mixer_bootstrap(state, q_next, next_obs, (k_sub, k_mask, k_k))
         targets = jax.lax.stop_gradient(h_step_targets(rl.reward, v, state.hparams["gamma"]))
         q = slice_q(self.nets, critic_params, rl)
         loss = critic_regression_loss(q, targets, mask)
@@ -202,26 +150,10 @@ class HybridTD3(TD3):
         plain = -jnp.mean(q_pi)
         if not self.config.auxbc:
             return plain, {"actor_loss": plain}
-        off = batch.offline
-        h = off.action.shape[1]
-        obs_off = off.obs[:, :h].reshape(-1, off.obs.shape[-1])
-        act_off = off.action.reshape(-1, off.action.shape[-1])
-        lam = auxbc_losses.bc_lambda(self.q_values(state.critic_params, obs_off, act_off), state.hparams["bc_alpha"],
-                                     self.config.bc_lambda)
-        w = state.hparams["bc_weight"]
-        lam = jnp.where(w > 0, lam, 0.0)  # weight 0: no inf/NaN lam can reach the gradient as 0 * inf
-        pred, target = self.bc_prediction(actor_params, state.prior_params, obs_off, act_off)
+        lam, w, pred, target = self.aux_bc_terms(actor_params, state, batch)
         loss, extra = auxbc_losses.aux_bc_actor_loss(q_pi, jnp.zeros_like(q_pi), 0.0, pred, target, lam)
         loss = w * loss + (1.0 - w) * plain  # w = 1: aux-BC; w = 0: TD3's loss exactly
         return loss, {"actor_loss": loss, **extra}
-
-    def actor_step(self, state: HybridTD3State, batch, key):
-        """TD3's actor step, frozen for the first ``actor_burn_in_updates`` gradient steps (residual RL)."""
-        new, aux = super().actor_step(state, batch, key)
-        if self.config.actor_burn_in_updates <= 0:
-            return new, aux
-        active = state.steps >= self.config.actor_burn_in_updates
-        return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, state), aux
 
 
 __all__ = ["HybridTD3", "HybridTD3Config", "HybridTD3State"]

@@ -43,11 +43,12 @@ from rdrl_jax import mixers, replay
 from rdrl_jax.offline_data import (OFFLINE_CAPACITY, ROLLOUT_STEPS, collect_rollouts, demo_buffer,  # noqa: F401
                                    stack_seeds, train_bc_prior)
 from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
+from rdrl_jax.hybrid_parts import HybridOptions, HybridParts, check_options
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import critic_regression_loss, ensemble_min, flatten_positions, h_step_targets
 from rdrl_jax.losses.sac import sample_action, slice_q
 from rdrl_jax.networks import (DeterministicActor, body_of, box_to_unit, deterministic_tanh_gaussian,
-                               sample_tanh_gaussian, scale_to_box)
+                               sample_tanh_gaussian)
 from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import HybridBatch, Slices
 
@@ -61,30 +62,11 @@ bc_lambda, aux_bc_actor_loss = auxbc_losses.bc_lambda, auxbc_losses.aux_bc_actor
 
 
 @dataclasses.dataclass(frozen=True)
-class HybridSACConfig(SACConfig):
-    """SAC plus the strategy-A/C options of one variant (static, hashable)."""
-
-    mixer: str = "none"  # none | ibrl | cheq | resrl
-    auxbc: bool = False  # the program computes the aux-BC term (its weight is the traced ``bc_weight``)
-    bc_alpha: float = BC_ALPHA
-    bc_weight: float = 1.0  # 1: the aux-BC loss; 0: SAC's actor loss (only read when ``auxbc``)
-    bc_lambda: str = "faithful"  # faithful | abs
-    ibrl_subset: int = mixers.IBRL_SUBSET
-    cheq_mask_p: float = mixers.CHEQ_MASK_P
-    cheq_u_low: float = mixers.CHEQ_U_LOW
-    cheq_u_high: float = mixers.CHEQ_U_HIGH
-    cheq_lam_low: float = mixers.CHEQ_LAM_LOW
-    cheq_lam_high: float = mixers.CHEQ_LAM_HIGH
-    cheq_lam_start: float = mixers.CHEQ_LAM_START
-    cheq_lam_offline: float = mixers.CHEQ_LAM_OFFLINE
-    actor_burn_in_updates: int = 0  # gradient steps with actor and alpha frozen (residual RL's critic burn-in)
-    prior_hidden: tuple | None = None  # the BC prior's hidden widths (default: ``hidden``)
+class HybridSACConfig(SACConfig, HybridOptions):
+    """SAC plus the strategy-A/C options of one variant (``hybrid_parts.HybridOptions``; static, hashable)."""
 
     def __post_init__(self):
-        if self.mixer not in mixers.MIXERS:
-            raise ValueError(f"unknown mixer {self.mixer!r}; valid: {', '.join(mixers.MIXERS)}")
-        if self.bc_lambda not in BC_LAMBDA_FORMS:
-            raise ValueError(f"unknown aux-BC lambda form {self.bc_lambda!r}; valid: {', '.join(BC_LAMBDA_FORMS)}")
+        check_options(self)
 
 
 @struct.dataclass
@@ -93,7 +75,7 @@ class HybridSACState(SACState):
 
 
 @dataclasses.dataclass(frozen=True)
-class HybridSAC(SAC):
+class HybridSAC(HybridParts, SAC):
     """SAC with one variant's mixer losses and aux-BC; build with ``HybridSAC.build``."""
 
     prior_net: Any = None
@@ -110,31 +92,8 @@ class HybridSAC(SAC):
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0),
                    prior_net=prior)
 
-    # --- input sizes: CHEQ appends lambda to the state; the residual actor also sees a_il ----------
-    @property
-    def mixer_name(self) -> str:
-        return self.config.mixer
-
-    @property
-    def learning(self) -> mixers.Learning:
-        """The mixer's learning side (``mixers.LEARNING``): its hooks replace any test of the mixer's name."""
-        return mixers.learning(self.config.mixer)
-
-    @property
-    def critic_obs_size(self) -> int:
-        return self.obs_size + self.learning.obs_extra
-
-    @property
-    def actor_obs_size(self) -> int:
-        return self.critic_obs_size + (self.action_size if self.learning.residual else 0)
-
     def init(self, key) -> HybridSACState:
-        k_a, k_c, k_p = jax.random.split(key, 3)
-        actor_params = self.nets.actor.init(k_a, jnp.zeros((1, self.actor_obs_size)))
-        critic_params = self.nets.critic.init(k_c, jnp.zeros((1, self.critic_obs_size)),
-                                              jnp.zeros((1, self.action_size)))
-        prior_params = (self.prior_net.init(k_p, jnp.zeros((1, self.obs_size))) if self.learning.mixes
-                        else None)
+        actor_params, critic_params, prior_params = self.init_networks(key)
         log_alpha = jnp.asarray(jnp.log(self.config.init_alpha), jnp.float32)
         return HybridSACState(
             actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
@@ -143,14 +102,6 @@ class HybridSAC(SAC):
             steps=jnp.zeros((), jnp.int32), hparams=self.init_hparams(), prior_params=prior_params)
 
     # --- policies ------------------------------------------------------------------------------
-    def prior_action(self, prior_params, obs):
-        """a_il = the frozen deterministic prior's action, scaled to the box (gradients stopped)."""
-        mu = self.prior_net.apply(jax.lax.stop_gradient(prior_params), obs)
-        return scale_to_box(mu, self.nets.low, self.nets.high)
-
-    def q_values(self, critic_params, obs, action):
-        return self.nets.critic.apply(critic_params, obs, action)
-
     def _residual_dist(self, actor_params, prior_params, obs):
         a_il = self.prior_action(prior_params, obs)
         mean, log_std = self.nets.actor.apply(actor_params, mixers.residual_input(obs, a_il, self.nets.low,
@@ -187,14 +138,11 @@ class HybridSAC(SAC):
         - alpha log pi(a_rl'|s'); resrl: a' = a_il' + r', log pi of the residual.
         """
         rl = batch.rl
-        c = self.config
         k_act, k_sub, k_mask, k_k = jax.random.split(key, 4)
         next_obs = rl.obs[:, -1]
         a_next, logp_next = self.policy_action(state.actor_params, state.prior_params, next_obs, k_act)
         q_next = self.q_values(state.target_critic_params, next_obs, a_next)  # [N, B]
-        v, mask = self.learning.bootstrap(
-            q_next, lambda: self.q_values(state.target_critic_params, next_obs,
-                                          self.prior_action(state.prior_params, next_obs)), (k_sub, k_mask, k_k), c)
+        v, mask = self.mixer_bootstrap(state, q_next, next_obs, (k_sub, k_mask, k_k))
         bootstrap = v - jnp.exp(state.log_alpha) * logp_next
         targets = jax.lax.stop_gradient(h_step_targets(rl.reward, bootstrap, state.hparams["gamma"]))
         q = slice_q(self.nets, critic_params, rl)
@@ -217,16 +165,7 @@ class HybridSAC(SAC):
         q_pi = ensemble_min(self.q_values(state.critic_params, obs, action))
         alpha = jax.lax.stop_gradient(jnp.exp(state.log_alpha))
         if self.config.auxbc:
-            off = batch.offline
-            h = off.action.shape[1]
-            obs_off = off.obs[:, :h].reshape(-1, off.obs.shape[-1])
-            act_off = off.action.reshape(-1, off.action.shape[-1])
-            lam = bc_lambda(self.q_values(state.critic_params, obs_off, act_off), state.hparams["bc_alpha"],
-                            self.config.bc_lambda)
-            w = state.hparams["bc_weight"]
-            # Weight 0: lam is zeroed first so that an inf/NaN lam cannot reach the gradient as 0 * inf.
-            lam = jnp.where(w > 0, lam, 0.0)
-            pred, target = self.bc_prediction(actor_params, state.prior_params, obs_off, act_off)
+            lam, w, pred, target = self.aux_bc_terms(actor_params, state, batch)
             loss, extra = aux_bc_actor_loss(q_pi, logp, alpha, pred, target, lam)
             # w = 1: the aux-BC loss, w = 0: SAC's loss, exactly (x + 0 * y == x for finite y).
             loss = w * loss + (1.0 - w) * jnp.mean(alpha * logp - q_pi)
@@ -237,14 +176,6 @@ class HybridSAC(SAC):
     def alpha_log_prob(self, actor_params, state: HybridSACState, batch: HybridBatch, key):
         """log pi at the RL batch's positions under this variant's policy (residual RL: of r given [s, a_il])."""
         return self.policy_action(actor_params, state.prior_params, flatten_positions(batch.rl), key)[1]
-
-    def actor_step(self, state: HybridSACState, batch, key):
-        """SAC's actor + alpha step, frozen for the first ``actor_burn_in_updates`` gradient steps."""
-        new, aux = super().actor_step(state, batch, key)
-        if self.config.actor_burn_in_updates <= 0:
-            return new, aux
-        active = state.steps >= self.config.actor_burn_in_updates
-        return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, state), aux
 
 
 def burn_in_updates(burn_in_env_steps: int, learning_starts: int, steps_per_iteration: int,

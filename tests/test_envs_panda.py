@@ -1,7 +1,7 @@
 """Panda MJX ports vs ManiSkill 3.0.1 fixtures (envs/validation/fixtures), plus the env API contract.
 
 Compile time dominates on CPU, so every test shares one ``parity.Runner`` per task (one jitted
-``vmap(step)`` over a fixed batch of 12 envs) through module-scoped fixtures.
+``vmap(step)`` over a fixed batch of 12 envs) through the module-scoped fixtures of tests/conftest.py.
 """
 
 from __future__ import annotations
@@ -20,34 +20,7 @@ TASKS = ("PickCube", "PushCube", "StackCube")
 # own MJX compile on CPU, run with the slow tier (``pytest -m slow``) and in ``python -m envs.validation``.
 GATE_TASKS = ["PickCube"] + [pytest.param(t, marks=pytest.mark.slow) for t in TASKS[1:]]
 OBS = {"PickCube": 42, "PushCube": 35, "StackCube": 48}
-
-
-@pytest.fixture(scope="module")
-def runners():
-    cache = {}
-
-    def get(task):
-        if task not in cache:
-            cache[task] = parity.Runner(task, "panda")
-        return cache[task]
-
-    return get
-
-
-@pytest.fixture(scope="module")
-def pick(runners):
-    return runners("PickCube")
-
-
-def test_forward_kinematics_matches_maniskill():
-    r = parity.fk_errors("panda")
-    assert r["configs"] >= 100
-    links = {"panda_hand_tcp", "panda_leftfinger", "panda_rightfinger", "panda_leftfinger_pad"}
-    assert links <= set(r["links_compared"])
-    assert r["max_pos_err_m"] < 1e-3
-    assert r["max_rot_err_rad"] < 1e-3
-    # the TCP quaternion keeps ManiSkill's sign too (it is part of the observation)
-    assert r["tcp_quat_err_signed"] < 1e-4
+ROBOT = "panda"  # the runners / pick fixtures (tests/conftest.py); FK: tests/test_envs_fk.py
 
 
 @pytest.mark.parametrize("task", GATE_TASKS)

@@ -30,6 +30,7 @@ from envs.robots import xarm6 as X
 from envs.validation import parity
 
 FIX = parity.FIXTURES
+ROBOT = "xarm6"  # the runners / pick fixtures (tests/conftest.py); FK: tests/test_envs_fk.py
 pytestmark = pytest.mark.skipif(not (FIX / "fk_xarm6.npz").exists(), reason="xarm6 fixtures not generated")
 
 
@@ -197,31 +198,6 @@ def test_ungrasp_replacement_is_finite_and_means_open():
 
 
 # ----------------------------------------------------------------------------------------- envs
-@pytest.fixture(scope="module")
-def runners():
-    cache = {}
-
-    def get(task):
-        if task not in cache:
-            cache[task] = parity.Runner(task, "xarm6")
-        return cache[task]
-
-    return get
-
-
-@pytest.fixture(scope="module")
-def pick(runners):
-    return runners("PickCube")
-
-
-def test_fk_errors_shared_runner():
-    r = parity.fk_errors("xarm6")
-    links = {"eef", "left_inner_finger_pad", "right_inner_finger_pad", "robotiq_arg2f_base_link"}
-    assert links <= set(r["links_compared"])
-    assert r["max_pos_err_m"] < 1e-3 and r["max_rot_err_rad"] < 1e-3
-    assert r["tcp_quat_err_signed"] < 1e-4  # the observation's TCP quaternion keeps ManiSkill's sign
-
-
 @pytest.mark.parametrize("task,size", [("PickCube", 48), ("PushCube", 41), ("StackCube", 54)])
 def test_sizes_and_bad_action(runners, task, size):
     env = runners(task).env

@@ -125,12 +125,12 @@ class RobotSpec:
     # ``sum(qpos[-2:]) / gripper_width`` (finite only where the last joint's upper limit is > 0)
     ungrasp_fn: Optional[Callable[[jax.Array], jax.Array]] = None
     # drive_scheme: "resolve" (default) or "armature" (implicit drive damping as added joint inertia, so
-    # equality constraints such as closed linkages see it; see ``CubeTaskEnv._substep_armature``)
+    # equality constraints such as closed linkages see it; see ``envs.tasks.drives.JointDrives.armature``)
     drive_scheme: str = "resolve"
     # drive_solver_iterations: emulate PhysX's *unconverged* TGS drive solve on the arm joints (PhysX runs
     # ``solver_position_iterations`` substeps of dt/N, each one Gauss-Seidel pass over the joint drives);
     # None -> the exact (converged) implicit drive.  Only with drive_scheme="armature"; see
-    # ``CubeTaskEnv._tgs_free_velocity`` for why it matters (Panda's base joint lags more in PhysX)
+    # ``envs.tasks.drives.JointDrives.tgs_free_velocity`` for why it matters (Panda's base joint lags more in PhysX)
     drive_solver_iterations: Optional[int] = None
     # action_low / action_high: the action box the learners scale their outputs to; None -> ManiSkill's
     # normalised [-1, 1] on every dimension (the xArm6's gripper takes raw radians in [0, 0.81])

@@ -169,7 +169,7 @@ PANDA = RobotSpec(
     link_bodies=(("panda_link0",) + tuple(a[0] for a in _ARM)
                  + ("panda_link8", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
     extra_sites=("panda_hand_tcp", "panda_leftfinger_pad", "panda_rightfinger_pad"),
-    # the implicit drives enter the mass matrix the contact solver sees (``CubeTaskEnv._substep_armature``):
+    # the implicit drives enter the mass matrix the contact solver sees (``envs.tasks.drives.JointDrives.armature``):
     # with "resolve" the contact solve saw bare 15 g fingers under an explicit ~30 N drive force, and the
     # fingers sank ~2 cm into the cube (replayed grasps failed 12/12); with it they stop at 0.0183 m like PhysX
     drive_scheme="armature",

@@ -22,7 +22,7 @@ Model notes
     offset 0) to the same raw-radian target in [0, 0.81] with stiffness 1e5, damping 2000, force limit 0.1;
     the four inner joints are passive (damping 0, friction 0).  The spec carries exactly these numbers; the
     task physics integrates them as PhysX does (implicit, clamped), with ``drive_scheme="armature"`` so that
-    the four-bar constraints see the implicit drive (see ``CubeTaskEnv._substep_armature``).  This
+    the four-bar constraints see the implicit drive (see ``envs.tasks.drives.JointDrives.armature``).  This
     reproduces ManiSkill's gripper response: 0.1 N m-limited acceleration, then the implicit PD's
     first-order approach (v ~ kp / (kd + dt kp) * error), ~1-2 control steps per move.
   * Inertials.  Arm links and the gripper base: URDF ``<inertial>``.  The URDF has no inertial for the

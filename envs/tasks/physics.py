@@ -4,7 +4,7 @@ Why (issue 20; evidence in ``envs/validation/NOTES_xarm6_gripper.md``).  ManiSki
 one joint, the outer knuckle (stiffness 1e5, damping 2000, force limit 0.1 N m, PhysX joint friction 1), and closes
 the four-bar loop with a maximal-coordinate D6 joint.  CPU PhysX 5.3.1 solves that with TGS, 15 position
 iterations of h = dt / 15 and one velocity iteration, and three things in that solve set how fast the gripper
-moves; none of them is an exact implicit drive, which is what ``CubeTaskEnv._substep_armature`` integrates:
+moves; none of them is an exact implicit drive, which is what ``envs.tasks.drives.JointDrives.armature`` integrates:
 
   * **Joint friction** (``DyFeatherstoneArticulation.cpp``, ``setupInternalConstraintsRecursive`` and
     ``solveInternalJointConstraintRecursive``): every iteration, before the drive, a friction row tries to stop the
@@ -177,7 +177,7 @@ class PadGaps:
 
 
 class LinkageServo:
-    """Per-substep glue between ``LinkageDrive`` and ``CubeTaskEnv._substep_armature`` (built once per env)."""
+    """Per-substep glue between ``LinkageDrive`` and ``envs.tasks.drives.JointDrives.armature`` (built once per env)."""
 
     def __init__(self, spec: LinkageDrive, m: mujoco.MjModel, nr: int, kp, kd, force_limit, pads=None,
                  obstacles=()):

@@ -15,7 +15,7 @@ whose direction is scaled by the state's learning rate: the same arithmetic as `
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Sequence
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +23,7 @@ import optax
 from flax import struct
 
 from rdrl_jax import losses
+from rdrl_jax.agents.config import ActorCriticConfig
 from rdrl_jax.losses.common import flatten_positions
 from rdrl_jax.networks import CriticEnsemble, TanhGaussianActor, body_of, deterministic_tanh_gaussian
 from rdrl_jax.losses.sac import ActorCriticNets, sample_action
@@ -68,27 +69,12 @@ def scan_updates(update: Callable, state, sample_fn: Callable, key, num_steps: i
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
-    """Static settings: they fix shapes or the program, so they are hashable Python values."""
+class SACConfig(ActorCriticConfig):
+    """SAC's static settings: the shared ones (``agents.config``) plus the temperature and the actor's delay."""
 
-    hidden: Sequence[int] = (256, 256, 256)
-    num_critics: int = 2
-    gamma: float = 0.8
-    tau: float = 0.01
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
     alpha_lr: float = 3e-4
     init_alpha: float = 1.0
-    target_subset: int | None = None  # min over a random k-subset of target critics
-    batch_size: int = 1024
-    horizon: int = 3
     actor_delay: int = 1  # actor/alpha step every k critic steps
-    # Hidden layers (networks.Body): the paper's Mish + LayerNorm in float32 unless asked otherwise.
-    activation: str = "mish"
-    layer_norm: bool = True
-    compute_dtype: str = "float32"  # "bfloat16": mixed precision, parameters and outputs stay float32
-    fused_layer_norm: bool = False  # rdrl_jax.layers' recomputing LayerNorm + activation; slower on an H100
-    mlp_kernel: str = "xla"  # "pallas": each MLP as fused Pallas kernels (rdrl_jax.kernels.fused_mlp)
 
 
 @struct.dataclass

@@ -17,7 +17,7 @@ As SAC, the scalars in :data:`TD3.TRACED` (gamma, tau, the learning rates) are d
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Sequence
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +25,7 @@ import optax
 from flax import struct
 
 from rdrl_jax import losses
+from rdrl_jax.agents.config import ActorCriticConfig
 from rdrl_jax.agents.sac import every_k, make_nets, scaled_step, scan_updates
 from rdrl_jax.losses.sac import ActorCriticNets
 from rdrl_jax.losses.td3 import ACTOR_Q, NOISE_UNITS, deterministic_action, exploration_action
@@ -34,25 +35,14 @@ TARGET_UPDATES = ("every_step", "with_actor")
 
 
 @dataclasses.dataclass(frozen=True)
-class TD3Config:
-    hidden: Sequence[int] = (256, 256, 256)
-    num_critics: int = 2
-    gamma: float = 0.8
-    tau: float = 0.01
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
+class TD3Config(ActorCriticConfig):
+    """TD3's static settings: the shared ones (``agents.config``) plus target smoothing, exploration noise and
+    the policy delay, and the three points where the reference and the TD3 paper differ."""
+
     target_noise: float = 0.1
     noise_clip: float = 0.5
     exploration_noise: float = 0.1
     policy_delay: int = 2
-    target_subset: int | None = None
-    batch_size: int = 1024
-    horizon: int = 3
-    activation: str = "mish"  # hidden layers, as SACConfig
-    layer_norm: bool = True
-    compute_dtype: str = "float32"
-    fused_layer_norm: bool = False
-    mlp_kernel: str = "xla"
     actor_q: str = "min"  # "min" over critics (reference) | "q1" (TD3 paper)
     target_update: str = "every_step"  # Polyak after every update (reference) | "with_actor" (delayed)
     noise_units: str = "absolute"  # noise sigma / clip in action units (reference) | "half_width" of the box
