@@ -30,10 +30,10 @@ import argparse
 import os
 import pathlib
 
+from envs import ROBOTS as MP_ROBOTS  # ManiSkill has a motion-planning solution for every task on both robots
+from envs import TASKS as MP_TASKS
 from experiments.common import CliError
 
-MP_TASKS = ("PickCube", "PushCube", "StackCube")
-MP_ROBOTS = ("panda", "xarm6")
 REPO = pathlib.Path(__file__).resolve().parents[1]
 WORKER = REPO / "envs" / "validation" / "plan_demos.py"
 MS_VENV_HELP = ("python3 -m venv .venv-ms && WITH_MPLIB_NUMPY1=1 bash ../shared/tools/install-maniskill-cpu.sh "

@@ -3,9 +3,8 @@ robot module that is still being written (or absent) does not break the others."
 
 from __future__ import annotations
 
+from envs import ROBOTS  # the one list (envs/__init__.py)
 from envs.robots.base import RobotSpec
-
-ROBOTS = ("panda", "xarm6")
 
 
 def get_robot(name: str) -> RobotSpec:

@@ -3,13 +3,11 @@ calls; see ``envs.tasks.base.CubeTaskEnv`` for the options and the episode seman
 
 from __future__ import annotations
 
-from envs import physics_stack
+from envs import TASKS, physics_stack  # TASKS: the one list (envs/__init__.py)
 
 # Every module of this package imports mujoco.mjx; check the installed pair first (one clear line instead of
 # an AttributeError deep inside model loading) and keep mjx's warp notices off stdout.
 physics_stack.import_mjx()
-
-TASKS = ("PickCube", "PushCube", "StackCube")
 
 
 def make_task(task: str, robot: str = "panda", **options):
