@@ -26,6 +26,7 @@ import time
 import jax
 
 from benchmarks import kernel_profile
+from benchmarks.records import append
 from envs.tasks.scene import parse_physics
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "env_throughput.json"
@@ -171,9 +172,7 @@ def main(argv=None):
                         print(kernel_profile.format_profile(rec["profile"], unit="step"), flush=True)
                     records.append(rec)
                     if not a.no_save:
-                        a.out.parent.mkdir(parents=True, exist_ok=True)
-                        old = json.loads(a.out.read_text()) if a.out.exists() else []
-                        a.out.write_text(json.dumps(old + [rec], indent=1) + "\n")
+                        append([rec], a.out)
     return records
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
-import json
 import os
 import pathlib
 import statistics
@@ -28,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.records import append
 from rdrl_jax import networks as nw
 from rdrl_jax.kernels import KernelConfig, fused_mlp
 
@@ -148,11 +148,6 @@ def time_body(shape: str, seeds: int, body: str, config, steps: int, repeats: in
             "jax": jax.__version__,
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
 
-
-def append(records, path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    old = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps(old + records, indent=1) + "\n")
 
 
 def main(argv=None):

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import pathlib
 import statistics
@@ -33,6 +32,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from benchmarks.records import append
 from rdrl_jax import replay, variants
 from rdrl_jax.train import compiler_options
 
@@ -178,11 +178,6 @@ def measure(task: str, robot: str, variant: str, n_seeds: int, iterations: int, 
     return rec
 
 
-def append(record: dict, path: pathlib.Path = RESULTS) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    old = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps(old + [record], indent=1) + "\n")
-
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -211,7 +206,7 @@ def main(argv=None):
             rec = measure(args.task, args.robot, name, s, args.iterations, args.repeats, args.parts,
                           batch_size=args.batch_size, learning_starts=args.learning_starts,
                           hidden=tuple(args.hidden), buffer_capacity=args.buffer_capacity)
-            append(rec, args.out)  # at once: a job cut off by its lease keeps what it measured
+            append([rec], args.out)  # at once: a job cut off by its lease keeps what it measured
             records.append(rec)
     return records
 

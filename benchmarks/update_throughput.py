@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import math
 import os
 import pathlib
@@ -47,6 +46,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks import kernel_profile
+from benchmarks.records import append
 from rdrl_jax.agents import SAC, SACConfig
 from rdrl_jax.networks import ACTIVATIONS, Body
 from rdrl_jax.types import Slices
@@ -242,11 +242,6 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
         **({"profile": breakdown} if breakdown is not None else {}),
     }
 
-
-def append(records, path=RESULTS):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    old = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps(old + records, indent=1) + "\n")
 
 
 def main(argv=None):

@@ -18,7 +18,11 @@ import jax.numpy as jnp
 
 from rdrl_jax import mixers
 from rdrl_jax.losses import auxbc as auxbc_losses
-from rdrl_jax.networks import scale_to_box
+from rdrl_jax.networks import DeterministicActor, body_of, scale_to_box
+
+# The traced scalars the hybrids add to their algorithm's: bc_weight in [0, 1] blends the aux-BC actor loss with
+# the plain one, so prefill variants with and without aux-BC can share one program (weight 1 and 0).
+HYBRID_TRACED = ("bc_alpha", "bc_weight")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +51,11 @@ def check_options(config: HybridOptions) -> None:
     if config.bc_lambda not in auxbc_losses.BC_LAMBDA_FORMS:
         raise ValueError(f"unknown aux-BC lambda form {config.bc_lambda!r}; "
                          f"valid: {', '.join(auxbc_losses.BC_LAMBDA_FORMS)}")
+
+
+def prior_network(config: HybridOptions, action_size: int) -> DeterministicActor:
+    """The frozen control prior: a deterministic BC actor (the reference's ``BC_DET``) of ``prior_hidden``."""
+    return DeterministicActor(action_size, tuple(config.prior_hidden or config.hidden), body=body_of(config))
 
 
 class HybridParts:

@@ -36,13 +36,18 @@ from flax import struct
 from rdrl_jax import mixers
 from rdrl_jax.agents.sac import make_nets
 from rdrl_jax.agents.td3 import TD3, TD3Config, TD3State
-from rdrl_jax.hybrid_parts import HybridOptions, HybridParts, check_options
+from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import critic_regression_loss, flatten_positions, h_step_targets
 from rdrl_jax.losses.sac import slice_q
 from rdrl_jax.losses.td3 import deterministic_action, exploration_action, reduce_q, smoothed_action
-from rdrl_jax.networks import DeterministicActor, body_of, box_to_unit
+from rdrl_jax.networks import DeterministicActor, box_to_unit
 from rdrl_jax.types import HybridBatch
+
+
+@struct.dataclass
+class HybridTD3State(TD3State):
+    prior_params: Any = None  # the frozen control prior (deterministic BC actor); None without a mixer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,24 +59,19 @@ class HybridTD3Config(TD3Config, HybridOptions):
         check_options(self)
 
 
-@struct.dataclass
-class HybridTD3State(TD3State):
-    prior_params: Any = None  # the frozen control prior (deterministic BC actor); None without a mixer
-
-
 @dataclasses.dataclass(frozen=True)
 class HybridTD3(HybridParts, TD3):
     """TD3 with one variant's mixer targets, actor inputs and aux-BC; build with ``HybridTD3.build``."""
 
     prior_net: Any = None
 
-    TRACED = TD3.TRACED + ("bc_alpha", "bc_weight")
+    TRACED = TD3.TRACED + HYBRID_TRACED
 
     @classmethod
     def build(cls, config: HybridTD3Config, obs_size: int, action_size: int, low, high) -> "HybridTD3":
         nets = make_nets(config, action_size, low, high, actor=DeterministicActor,
                          zero_init_output=mixers.learning(config.mixer).residual)
-        prior = DeterministicActor(action_size, tuple(config.prior_hidden or config.hidden), body=body_of(config))
+        prior = prior_network(config, action_size)
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), prior_net=prior)
 
     def init(self, key) -> HybridTD3State:

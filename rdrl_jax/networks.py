@@ -138,7 +138,17 @@ class CriticEnsemble(nn.Module):
         return ensemble(self.hidden, self.body)(obs, action)
 
 
-class TanhGaussianActor(nn.Module):
+class ActorFields(nn.Module):
+    """The fields both actors take: action size, hidden widths, a zero-initialised output (residual RL: a zero
+    correction at the start) and the hidden-layer body."""
+
+    action_size: int
+    hidden: Sequence[int]
+    zero_init_output: bool = False
+    body: Body = Body()
+
+
+class TanhGaussianActor(ActorFields):
     """Outputs (mean, log_std) of a Gaussian that is squashed by tanh and scaled to the action box.
 
     The shape of the reference's ``GaussianActor`` (``agents/actors/gaussian_actor.py``): a backbone
@@ -152,11 +162,6 @@ class TanhGaussianActor(nn.Module):
     log-std head keeps its usual initialisation, as in the reference (``SACBaseResidualRLAgent`` zeroes only
     ``fc_mean``).
     """
-
-    action_size: int
-    hidden: Sequence[int]
-    zero_init_output: bool = False
-    body: Body = Body()
 
     @nn.compact
     def __call__(self, obs):
@@ -173,13 +178,8 @@ class TanhGaussianActor(nn.Module):
         return mean, log_std
 
 
-class DeterministicActor(nn.Module):
+class DeterministicActor(ActorFields):
     """a = tanh(MLP(s)) scaled to the action box (TD3 and the deterministic BC prior)."""
-
-    action_size: int
-    hidden: Sequence[int]
-    zero_init_output: bool = False
-    body: Body = Body()
 
     @nn.compact
     def __call__(self, obs):

@@ -43,11 +43,11 @@ from rdrl_jax import mixers, replay
 from rdrl_jax.offline_data import (OFFLINE_CAPACITY, ROLLOUT_STEPS, collect_rollouts, demo_buffer,  # noqa: F401
                                    stack_seeds, train_bc_prior)
 from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
-from rdrl_jax.hybrid_parts import HybridOptions, HybridParts, check_options
+from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import critic_regression_loss, ensemble_min, flatten_positions, h_step_targets
 from rdrl_jax.losses.sac import sample_action, slice_q
-from rdrl_jax.networks import (DeterministicActor, body_of, box_to_unit, deterministic_tanh_gaussian,
+from rdrl_jax.networks import (box_to_unit, deterministic_tanh_gaussian,
                                sample_tanh_gaussian)
 from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import HybridBatch, Slices
@@ -80,14 +80,12 @@ class HybridSAC(HybridParts, SAC):
 
     prior_net: Any = None
 
-    # SAC's traced scalars plus aux-BC's: bc_weight in [0, 1] blends the aux-BC actor loss with SAC's, so
-    # prefill variants with and without aux-BC can share one program (weight 1 and 0).
-    TRACED = SAC.TRACED + ("bc_alpha", "bc_weight")
+    TRACED = SAC.TRACED + HYBRID_TRACED
 
     @classmethod
     def build(cls, config: HybridSACConfig, obs_size: int, action_size: int, low, high) -> "HybridSAC":
         nets = make_nets(config, action_size, low, high, zero_init_output=mixers.learning(config.mixer).residual)
-        prior = DeterministicActor(action_size, tuple(config.prior_hidden or config.hidden), body=body_of(config))
+        prior = prior_network(config, action_size)
         # Unit step sizes: the learning rates are data in state.hparams (``SAC.TRACED``).
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0),
                    prior_net=prior)

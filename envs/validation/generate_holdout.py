@@ -206,26 +206,8 @@ def gen_demos(task, n_success=24, max_tries=120, max_steps=400, time_budget=6 * 
                 n_conversion_failed=np.int32((st == "conversion_failed").sum()),
                 n_too_long=np.int32((st == "too_long").sum()), max_demo_steps=np.int32(max_steps),
                 max_episode_steps=np.int32(1000), split=np.array("holdout"))
-    out = _stack_compact(eps, meta)
+    out = G.stack_episodes(eps, meta, compact=True)
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_demo.npz", out)
-
-
-def _stack_compact(eps, meta):
-    """Like ``stack_episodes`` but t = 0-only arrays ([1, ...] per episode) stay [E, 1, ...]."""
-    out = dict(meta)
-    T = np.array([len(e["actions"]) for e in eps], np.int32)
-    out["T"] = T
-    tmax = int(T.max())
-    for k in eps[0]:
-        arrs = [e[k] for e in eps]
-        lens = {a.shape[0] for a in arrs}
-        n = 1 if lens == {1} else (tmax + 1 if arrs[0].shape[0] == len(eps[0]["actions"]) + 1 else tmax)
-        fill = np.nan if np.issubdtype(arrs[0].dtype, np.floating) else 0
-        buf = np.full((len(eps), n) + arrs[0].shape[1:], fill, dtype=arrs[0].dtype)
-        for i, a in enumerate(arrs):
-            buf[i, : a.shape[0]] = a
-        out[k] = buf
-    return out
 
 
 def main(argv=None):

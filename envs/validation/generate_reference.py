@@ -234,15 +234,20 @@ class Recorder:
         return ep
 
 
-def stack_episodes(eps, meta):
-    """List of per-episode dicts (variable T) -> padded arrays [E, Tmax(+1), ...] plus T [E]."""
+def stack_episodes(eps, meta, compact: bool = False):
+    """List of per-episode dicts (variable T) -> padded arrays [E, Tmax(+1), ...] plus T [E].
+
+    ``compact``: arrays recorded at t = 0 only ([1, ...] in every episode) stay [E, 1, ...] (the held-out set)."""
     out = dict(meta)
     T = np.array([len(e["actions"]) for e in eps], np.int32)
     out["T"] = T
     tmax = int(T.max())
     for k in eps[0]:
         arrs = [e[k] for e in eps]
-        n = tmax + 1 if arrs[0].shape[0] == len(eps[0]["actions"]) + 1 else tmax
+        if compact and {a.shape[0] for a in arrs} == {1}:
+            n = 1
+        else:
+            n = tmax + 1 if arrs[0].shape[0] == len(eps[0]["actions"]) + 1 else tmax
         fill = np.nan if np.issubdtype(arrs[0].dtype, np.floating) else 0
         buf = np.full((len(eps), n) + arrs[0].shape[1:], fill, dtype=arrs[0].dtype)
         for i, a in enumerate(arrs):

@@ -61,6 +61,13 @@ def offline_config(method: str, **overrides) -> OfflineConfig:
 # --- critic-learning agents -------------------------------------------------------------------------
 
 
+def _loss_inputs(agent, state: SACState) -> dict:
+    """What every offline critic loss reads besides its batch and key: the nets, the target critics, the actor
+    (for its sampled actions) and the state's traced discount."""
+    return dict(nets=agent.nets, target_critic_params=state.target_critic_params, actor_params=state.actor_params,
+                gamma=state.hparams["gamma"])
+
+
 @dataclasses.dataclass(frozen=True)
 class CQLH(SAC):
     """CQL with the importance-sampled log-sum-exp penalty (CQL-H)."""
@@ -69,10 +76,8 @@ class CQLH(SAC):
 
     def critic_objective(self, critic_params, state: SACState, batch, key):
         c = self.config
-        return losses.cql_critic_loss(
-            critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, gamma=state.hparams["gamma"], variant=self.variant, weight=c.cql_weight,
-            num_actions=c.cql_num_actions)
+        return losses.cql_critic_loss(critic_params, batch, key, **_loss_inputs(self, state), variant=self.variant,
+                                      weight=c.cql_weight, num_actions=c.cql_num_actions)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,10 +93,8 @@ class CalQL(SAC):
 
     def critic_objective(self, critic_params, state: SACState, batch, key):
         c = self.config
-        return losses.calql_critic_loss(
-            critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, gamma=state.hparams["gamma"], weight=c.cql_weight,
-            num_actions=c.cql_num_actions)
+        return losses.calql_critic_loss(critic_params, batch, key, **_loss_inputs(self, state), weight=c.cql_weight,
+                                        num_actions=c.cql_num_actions)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,10 +102,8 @@ class MCQ(SAC):
     """Monte-Carlo Q regression (TD with probability eps_b) and an entropy-free actor."""
 
     def critic_objective(self, critic_params, state: SACState, batch, key):
-        c = self.config
-        return losses.mcq_critic_loss(
-            critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, gamma=state.hparams["gamma"], bootstrap_prob=c.mcq_bootstrap_prob)
+        return losses.mcq_critic_loss(critic_params, batch, key, **_loss_inputs(self, state),
+                                      bootstrap_prob=self.config.mcq_bootstrap_prob)
 
     def actor_objective(self, actor_params, state: SACState, batch, key):
         return losses.sac_actor_loss(actor_params, batch, key, nets=self.nets, critic_params=state.critic_params,
