@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import json
 import os
 import pathlib
@@ -154,25 +155,23 @@ def main(argv=None):
     p.add_argument("--profile", action="store_true",
                    help="add a per-kernel breakdown of one traced run, per batched env step (on a GPU set "
                         "XLA_FLAGS=--xla_gpu_enable_command_buffer= to see kernels, not CUDA graphs)")
-    p.add_argument("--no-save", action="store_true")
-    p.add_argument("--out", type=pathlib.Path, default=RESULTS)
+    p.add_argument("--no-save", action="store_true", help="print the records only (default: append them to --out)")
+    p.add_argument("--out", type=pathlib.Path, default=RESULTS, help="the JSON list of records (default %(default)s)")
     a = p.parse_args(argv)
+    # XLA:CPU's fusion pass is a CPU-only switch: on a GPU one setting is measured
+    fusions = {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion] if jax.default_backend() == "cpu" \
+        else [False]
     records = []
-    for robot in a.robots:
-        for task in a.tasks:
-            for n in a.num_envs:
-                fusions = {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion]
-                if jax.default_backend() != "cpu":
-                    fusions = [False]
-                for fusion, drive, physics in [(f, d, s) for f in fusions for d in a.drive for s in a.physics]:
-                    rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive,
-                                profile=a.profile)
-                    print(json.dumps({k: v for k, v in rec.items() if k != "profile"}), flush=True)
-                    if "profile" in rec:
-                        print(kernel_profile.format_profile(rec["profile"], unit="step"), flush=True)
-                    records.append(rec)
-                    if not a.no_save:
-                        append([rec], a.out)
+    for robot, task, n, fusion, drive, physics in itertools.product(a.robots, a.tasks, a.num_envs, fusions, a.drive,
+                                                                    a.physics):
+        rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive,
+                    profile=a.profile)
+        print(json.dumps({k: v for k, v in rec.items() if k != "profile"}), flush=True)
+        if "profile" in rec:
+            print(kernel_profile.format_profile(rec["profile"], unit="step"), flush=True)
+        records.append(rec)
+        if not a.no_save:
+            append([rec], a.out)
     return records
 
 

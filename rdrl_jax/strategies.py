@@ -45,8 +45,8 @@ from rdrl_jax.offline_data import (OFFLINE_CAPACITY, ROLLOUT_STEPS, collect_roll
 from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
 from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
 from rdrl_jax.losses import auxbc as auxbc_losses
-from rdrl_jax.losses.common import critic_regression_loss, ensemble_min, flatten_positions, h_step_targets
-from rdrl_jax.losses.sac import sample_action, slice_q
+from rdrl_jax.losses.common import ensemble_min, flatten_positions
+from rdrl_jax.losses.sac import sample_action
 from rdrl_jax.networks import (box_to_unit, deterministic_tanh_gaussian,
                                sample_tanh_gaussian)
 from rdrl_jax.train import SeedState, Trainer
@@ -77,8 +77,6 @@ class HybridSACState(SACState):
 @dataclasses.dataclass(frozen=True)
 class HybridSAC(HybridParts, SAC):
     """SAC with one variant's mixer losses and aux-BC; build with ``HybridSAC.build``."""
-
-    prior_net: Any = None
 
     TRACED = SAC.TRACED + HYBRID_TRACED
 
@@ -142,10 +140,7 @@ class HybridSAC(HybridParts, SAC):
         q_next = self.q_values(state.target_critic_params, next_obs, a_next)  # [N, B]
         v, mask = self.mixer_bootstrap(state, q_next, next_obs, (k_sub, k_mask, k_k))
         bootstrap = v - jnp.exp(state.log_alpha) * logp_next
-        targets = jax.lax.stop_gradient(h_step_targets(rl.reward, bootstrap, state.hparams["gamma"]))
-        q = slice_q(self.nets, critic_params, rl)
-        loss = critic_regression_loss(q, targets, mask)
-        return loss, {"critic_loss": loss, "q_mean": q.mean(), "target_mean": targets.mean()}
+        return self.regress(critic_params, rl, bootstrap, mask, state.hparams["gamma"])
 
     def bc_prediction(self, actor_params, prior_params, obs, action):
         """(prediction, target) of aux-BC: (pi_det(s), a) or, for residual RL, (r_det([s, a_il]), a_raw - a_il_raw)."""

@@ -18,8 +18,6 @@ class PickCube(CubeTaskEnv):
     """Observation (42): qpos 9, qvel 9, is_grasped 1, tcp_pose 7, goal_pos 3, obj_pose 7,
     tcp_to_obj_pos 3, obj_to_goal_pos 3.  Dense reward max 5."""
 
-    cubes = ("cube",)
-    has_goal = True
     max_reward = 5.0
     task_name = "PickCube"
     _obs_extra_size = 24  # + qpos, qvel: 42 for the Panda (9 joints), 48 for the xArm6 (12)

@@ -16,8 +16,6 @@ class PushCube(CubeTaskEnv):
     """Observation (35): qpos 9, qvel 9, tcp_pose 7, goal_pos 3, obj_pose 7.  Dense reward max 4.
     ``info["is_grasped"]`` is reported too (not part of ManiSkill's PushCube info)."""
 
-    cubes = ("cube",)
-    has_goal = True
     max_reward = 4.0
     task_name = "PushCube"
     _obs_extra_size = 17  # + qpos, qvel: 35 for the Panda (9 joints), 41 for the xArm6 (12)
