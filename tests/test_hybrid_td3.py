@@ -37,7 +37,7 @@ def make_agent(env, **kw) -> HybridTD3:
 
 def pad(slices, agent):
     """CHEQ's critics and actor read [s, lambda]: the offline lambda (0) appended, as HybridTrainer does."""
-    return slices._replace(obs=mixers.augment(slices.obs, 0.0)) if agent.mixer_name == "cheq" else slices
+    return slices._replace(obs=mixers.augment(slices.obs, 0.0)) if agent.learning.obs_extra else slices
 
 
 def hybrid_batch(agent, dataset, key, prefill=False):
