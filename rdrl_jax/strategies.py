@@ -47,8 +47,7 @@ from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, che
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import ensemble_min, flatten_positions
 from rdrl_jax.losses.sac import sample_action
-from rdrl_jax.networks import (box_to_unit, deterministic_tanh_gaussian,
-                               sample_tanh_gaussian)
+from rdrl_jax.networks import box_to_unit, deterministic_tanh_gaussian, sample_tanh_gaussian
 from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import HybridBatch, Slices
 
