@@ -19,8 +19,6 @@ import jax.numpy as jnp
 
 from rdrl_jax import mixers
 from rdrl_jax.losses import auxbc as auxbc_losses
-from rdrl_jax.losses.common import critic_regression_loss, h_step_targets
-from rdrl_jax.losses.sac import slice_q
 from rdrl_jax.networks import DeterministicActor, body_of, scale_to_box
 
 # The traced scalars the hybrids add to their algorithm's: bc_weight in [0, 1] blends the aux-BC actor loss with
@@ -113,14 +111,6 @@ class HybridParts:
             return self.q_values(state.target_critic_params, next_obs, self.prior_action(state.prior_params, next_obs))
 
         return self.learning.bootstrap(q_next, q_prior, keys, self.config)
-
-    def regress(self, critic_params, rl, bootstrap, mask, gamma):
-        """(loss, metrics) of the critics' h-step regression onto r_0 + ... + gamma^h ``bootstrap`` (gradients
-        stopped), each critic's loss weighted by ``mask`` (CHEQ's Bernoulli mask; None: all 1)."""
-        targets = jax.lax.stop_gradient(h_step_targets(rl.reward, bootstrap, gamma))
-        q = slice_q(self.nets, critic_params, rl)
-        loss = critic_regression_loss(q, targets, mask)
-        return loss, {"critic_loss": loss, "q_mean": q.mean(), "target_mean": targets.mean()}
 
     def aux_bc_terms(self, actor_params, state, batch):
         """(lambda, weight, prediction, target) of aux-BC on the batch's offline slices (``losses.auxbc``)."""

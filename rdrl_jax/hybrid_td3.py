@@ -39,6 +39,7 @@ from rdrl_jax.agents.td3 import TD3, TD3Config, TD3State
 from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import flatten_positions
+from rdrl_jax.losses.sac import h_step_critic_loss
 from rdrl_jax.losses.td3 import deterministic_action, exploration_action, reduce_q, smoothed_action
 from rdrl_jax.networks import DeterministicActor, box_to_unit
 from rdrl_jax.types import HybridBatch
@@ -126,7 +127,7 @@ class HybridTD3(HybridParts, TD3):
         a_next = self.target_action(state.target_actor_params, state.prior_params, next_obs, k_act)
         q_next = self.q_values(state.target_critic_params, next_obs, a_next)  # [N, B]
         v, mask = self.mixer_bootstrap(state, q_next, next_obs, (k_sub, k_mask, k_k))
-        return self.regress(critic_params, rl, v, mask, state.hparams["gamma"])
+        return h_step_critic_loss(self.nets, critic_params, rl, v, state.hparams["gamma"], mask)
 
     def bc_prediction(self, actor_params, prior_params, obs, action):
         """(prediction, target) of aux-BC: (mu(s), a) or, for residual RL, (r([s, a_il_raw]), a_raw - a_il_raw)."""

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from rdrl_jax import replay, strategies, variants
-from rdrl_jax.run import abstract_seeds, schedule
+from rdrl_jax.run import abstract_seeds, schedule, schedule_of
 from rdrl_jax.train import Curves, TrainConfig, Trainer, action_bounds
 
 
@@ -91,8 +91,7 @@ def scheduled_steps(trainer: Trainer, steps: int) -> int:
 
 def scheduled_steps_of(train_cfg: TrainConfig, steps: int) -> int:
     """``scheduled_steps`` from a TrainConfig alone (whole evaluation intervals), without building a trainer."""
-    per_eval = train_cfg.iterations_per_eval * train_cfg.steps_per_iteration
-    return -(-int(steps) // per_eval) * per_eval
+    return schedule_of(train_cfg, steps)[2]
 
 
 def lanes_of(curves: Curves, i: int, seeds: int) -> Curves:

@@ -81,10 +81,15 @@ class EvalRecord:
 
 def schedule(trainer: Trainer, total_steps: int) -> tuple[int, int, int]:
     """(iterations per evaluation, number of chunks, scheduled total steps): ``total_steps`` rounded up to whole
-    evaluation intervals."""
-    n = trainer.config.iterations_per_eval
-    chunks = -(-int(total_steps) // (n * trainer.config.steps_per_iteration))
-    return n, chunks, chunks * n * trainer.config.steps_per_iteration
+    evaluation intervals (``schedule_of`` the trainer's config)."""
+    return schedule_of(trainer.config, total_steps)
+
+
+def schedule_of(config, total_steps: int) -> tuple[int, int, int]:
+    """``schedule`` from a TrainConfig alone, without building a trainer (``rdrl plan``'s estimates)."""
+    n = config.iterations_per_eval
+    chunks = -(-int(total_steps) // (n * config.steps_per_iteration))
+    return n, chunks, chunks * n * config.steps_per_iteration
 
 
 def updates_in_chunk(end_step: int, iterations: int, steps_per_iteration: int, learning_starts: int,

@@ -46,7 +46,7 @@ from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
 from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import ensemble_min, flatten_positions
-from rdrl_jax.losses.sac import sample_action
+from rdrl_jax.losses.sac import h_step_critic_loss, sample_action
 from rdrl_jax.networks import box_to_unit, deterministic_tanh_gaussian, sample_tanh_gaussian
 from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import HybridBatch, Slices
@@ -139,7 +139,7 @@ class HybridSAC(HybridParts, SAC):
         q_next = self.q_values(state.target_critic_params, next_obs, a_next)  # [N, B]
         v, mask = self.mixer_bootstrap(state, q_next, next_obs, (k_sub, k_mask, k_k))
         bootstrap = v - jnp.exp(state.log_alpha) * logp_next
-        return self.regress(critic_params, rl, bootstrap, mask, state.hparams["gamma"])
+        return h_step_critic_loss(self.nets, critic_params, rl, bootstrap, state.hparams["gamma"], mask)
 
     def bc_prediction(self, actor_params, prior_params, obs, action):
         """(prediction, target) of aux-BC: (pi_det(s), a) or, for residual RL, (r_det([s, a_il]), a_raw - a_il_raw)."""

@@ -52,6 +52,21 @@ def slice_q(nets: ActorCriticNets, critic_params, slices: Slices):
     return nets.critic.apply(critic_params, slices.obs[:, :-1], slices.action)
 
 
+def h_step_critic_loss(nets: ActorCriticNets, critic_params, batch: Slices, bootstrap, gamma, critic_mask=None):
+    """(loss, metrics) of the critics' h-step regression onto a given value of s_h (every critic loss but the
+    offline ones ends here: SAC, TD3 and the hybrid agents' mixer bootstraps).
+
+    R[h-1] = r_{h-1} + gamma bootstrap,  R[t] = r_t + gamma R[t+1] (gradients stopped),
+    L = sum_j w_j mean_{b,t} (Q_j(s_t, a_t) - R[t])^2 with w = ``critic_mask`` (None: all 1).
+    """
+    chex.assert_rank(batch.reward, 2)
+    chex.assert_shape(bootstrap, batch.reward.shape[:1])
+    targets = jax.lax.stop_gradient(h_step_targets(batch.reward, bootstrap, gamma))
+    q = slice_q(nets, critic_params, batch)
+    loss = critic_regression_loss(q, targets, critic_mask)
+    return loss, {"critic_loss": loss, "q_mean": q.mean(), "target_mean": targets.mean()}
+
+
 def sac_critic_loss(
     critic_params, batch: Slices, key, *, nets, target_critic_params, actor_params, log_alpha,
     gamma: float, target_subset=None, critic_mask=None,
@@ -66,10 +81,7 @@ def sac_critic_loss(
         target_critic_params, batch.obs[:, -1], key, nets=nets, actor_params=actor_params,
         log_alpha=log_alpha, target_subset=target_subset,
     )
-    targets = jax.lax.stop_gradient(h_step_targets(batch.reward, bootstrap, gamma))
-    q = slice_q(nets, critic_params, batch)
-    loss = critic_regression_loss(q, targets, critic_mask)
-    return loss, {"critic_loss": loss, "q_mean": q.mean(), "target_mean": targets.mean()}
+    return h_step_critic_loss(nets, critic_params, batch, bootstrap, gamma, critic_mask)
 
 
 def sac_actor_loss(actor_params, batch: Slices, key, *, nets, critic_params, log_alpha, use_entropy=True):

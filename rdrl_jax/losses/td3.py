@@ -11,8 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from rdrl_jax.losses.common import critic_regression_loss, ensemble_min, flatten_positions, h_step_targets
-from rdrl_jax.losses.sac import slice_q
+from rdrl_jax.losses.common import ensemble_min, flatten_positions
+from rdrl_jax.losses.sac import h_step_critic_loss
 from rdrl_jax.types import Slices
 
 NOISE_UNITS = ("absolute", "half_width")
@@ -64,10 +64,7 @@ def td3_critic_loss(critic_params, batch: Slices, key, *, nets, target_critic_pa
     bootstrap = td3_bootstrap(target_critic_params, batch.obs[:, -1], key, nets=nets,
                               target_actor_params=target_actor_params, noise=noise, noise_clip=noise_clip,
                               target_subset=target_subset, noise_units=noise_units)
-    targets = jax.lax.stop_gradient(h_step_targets(batch.reward, bootstrap, gamma))
-    q = slice_q(nets, critic_params, batch)
-    loss = critic_regression_loss(q, targets, critic_mask)
-    return loss, {"critic_loss": loss, "q_mean": q.mean(), "target_mean": targets.mean()}
+    return h_step_critic_loss(nets, critic_params, batch, bootstrap, gamma, critic_mask)
 
 
 def deterministic_action(nets, actor_params, obs):
