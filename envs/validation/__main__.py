@@ -81,6 +81,12 @@ def main(argv=None):
             if dm is not None:
                 print(f"  demo replay: {dm['succeeded_any']}/{dm['demos']} succeed at some step, "
                       f"{dm['success_final']:.2f} at the end")
+                ct = dm.get("cube_track")
+                if ct is not None:  # holdout demos with ManiSkill's cube poses (generate_holdout.py tracks)
+                    left = sorted(r["left_at_step"] for r in ct["episodes"] if r["left_at_step"] is not None)
+                    print(f"  cube on ManiSkill's path until its success: {ct['within_tol']:.2f} of episodes within "
+                          f"{1000 * ct['tol_m']:.0f} mm (median worst {1000 * ct['median_max_err_m']:.1f} mm); "
+                          f"left at steps {left}")
     out = a.out or pathlib.Path(__file__).parent / f"parity_{a.robot}.json"
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"wrote {out}")

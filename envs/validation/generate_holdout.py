@@ -15,6 +15,8 @@ What it records (CPU PhysX, ``pd_joint_vel``, ``obs_mode="state"``, every episod
              into a fresh pd_joint_vel env, and with the arm still the gripper closes on the cube, opens, closes
     demo     {task}_xarm6_demo.npz    >= 24 motion-planned episodes per task (``plan_and_convert``, seeds from
              5000), stored compactly: actions, qpos, flags, and the state dict at t = 0 only
+    tracks   adds ``track__<cube>`` to the demo files: ManiSkill's cube poses at every step, from a replay of the
+             stored actions (``add_tracks``; ``demos`` and ``all`` run it too)
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/generate_holdout.py all
 
@@ -210,22 +212,55 @@ def gen_demos(task, n_success=24, max_tries=120, max_steps=400, time_budget=6 * 
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_demo.npz", out)
 
 
+def add_tracks(task):
+    """Adds ManiSkill's cube poses at every step to a recorded demo file (``track__<cube>``, [E, T+1, 7], NaN after
+    an episode's end), so that a replay can say *when* the MJX cube leaves ManiSkill's path, not only whether the
+    episode still succeeds.  The actions are replayed from each episode's reset seed in a fresh env (the demo
+    files were recorded that way); a replay whose joint positions differ from the stored ones raises instead of
+    writing tracks of another trajectory."""
+    path = OUT / f"{G.TASK_SHORT[task]}_{ROBOT}_demo.npz"
+    with np.load(path, allow_pickle=False) as f:
+        d = {k: f[k] for k in f.files}
+    names = [str(n) for n in d["actor_names"] if str(n).startswith("cube")]  # the task's cubes, as MJX names them
+    E, T1 = d["qpos"].shape[:2]
+    tracks = {n: np.full((E, T1, 7), np.nan, np.float32) for n in names}
+    for e in range(E):
+        env = G.make_env(task, ROBOT, max_episode_steps=int(d["max_episode_steps"]))
+        env.reset(seed=int(d["seed"][e]))
+        u = env.unwrapped
+        for t in range(int(d["T"][e]) + 1):
+            if t:
+                env.step(torch.as_tensor(d["actions"][e, t - 1])[None])
+            err = float(np.abs(G.np1(u.agent.robot.get_qpos()) - d["qpos"][e, t]).max())
+            if err > 1e-5:
+                raise RuntimeError(f"{path.name} episode {e} step {t}: replayed qpos differs from the stored one by "
+                                   f"{err:.3g}; not writing tracks")
+            for n in names:
+                tracks[n][e, t] = G.pose7(u.scene.actors[n].pose)
+        env.close()
+    d.update({f"track__{n}": v for n, v in tracks.items()})
+    save(path.name, d)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["gsweep", "gstep", "gcube", "rollouts", "demos", "all"])
+    ap.add_argument("what", choices=["gsweep", "gstep", "gcube", "rollouts", "demos", "tracks", "all"])
     ap.add_argument("--tasks", nargs="+", default=TASKS, choices=TASKS)
     ap.add_argument("--n-demos", type=int, default=24)
     ap.add_argument("--max-tries", type=int, default=120)
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     kinds = {"gsweep": ["gsweep"], "gstep": ["gstep"], "gcube": ["gcube"], "rollouts": ["gsweep", "gstep", "gcube"],
-             "all": ["gsweep", "gstep", "gcube"], "demos": []}[a.what]
+             "all": ["gsweep", "gstep", "gcube"], "demos": [], "tracks": []}[a.what]
     for kind in kinds:
         for task in (a.tasks if kind == "gsweep" else ["PickCube-v1"]):
             gen_rollouts(task, kind)
     if a.what in ("demos", "all"):
         for task in a.tasks:
             gen_demos(task, n_success=a.n_demos, max_tries=a.max_tries)
+    if a.what in ("demos", "tracks", "all"):
+        for task in a.tasks:
+            add_tracks(task)
     return 0
 
 

@@ -84,6 +84,8 @@ class Runner:
             return s, dense
 
         self.from_ms = jax.jit(jax.vmap(from_ms))
+        m = env.mj_model
+        self._cube_adr = [int(m.jnt_qposadr[m.joint(c).id]) for c in env.cubes]  # each cube's free joint
 
     def _cpu_step(self, s, a):
         """Batched step on XLA:CPU as one single-env call per env. With XLA's default fusion the batched MJX
@@ -147,21 +149,24 @@ class Runner:
     def replay(self, kind: str):
         """Replays a fixture's actions open-loop from its initial ManiSkill states.  Returns per-step
         MJX robot qpos [E, T+1, dof], success [E, T], is_grasped [E, T] (NaN-padded like the fixture).
-        Fixtures with more than ``BATCH`` episodes (the held-out demos) run in chunks of ``BATCH``."""
+        Fixtures with more than ``BATCH`` episodes (the held-out demos) run in chunks of ``BATCH``.
+        ``self.cube_xyz`` keeps the last replay's cube positions, [E, T+1, n_cubes, 3]."""
         env = self.env
         fx = load(self.task, self.robot, kind, self.fixtures)
         E = fx["obs"].shape[0]
-        qs, succ, grasp = [], [], []
+        qs, succ, grasp, cubes = [], [], [], []
+        cube_xyz = lambda s: np.stack([np.asarray(s.pipeline_state.qpos[:, a:a + 3]) for a in self._cube_adr], 1)  # noqa: E731
         for lo in range(0, E, BATCH):
             idx = np.arange(lo, min(lo + BATCH, E))
             T = int(fx["T"][idx].max())
             sd0 = jax.tree.map(lambda x: _pad(np.asarray(x)[idx, 0]), state_dicts(fx, env))
             s, _ = self.from_ms(sd0, np.zeros(BATCH, np.float32))
             acts = _pad(np.nan_to_num(fx["actions"][idx]))
-            q_c, su_c, g_c = [np.asarray(s.obs[:, : env.robot.nq])], [], []
+            q_c, su_c, g_c, c_c = [np.asarray(s.obs[:, : env.robot.nq])], [], [], [cube_xyz(s)]
             for t in range(T):
                 s = self.step(s, jnp.asarray(acts[:, t]))
                 q_c.append(np.asarray(s.obs[:, : env.robot.nq]))
+                c_c.append(cube_xyz(s))
                 su_c.append(np.asarray(s.info["success"]))
                 g_c.append(np.asarray(s.info["is_grasped"]))
             pad = int(fx["T"].max()) - T  # chunks end at their own longest episode; pad to the file's
@@ -169,6 +174,8 @@ class Runner:
             qs.append(np.pad(np.stack(q_c, 1)[:k], ((0, 0), (0, pad), (0, 0)), constant_values=np.nan))
             succ.append(np.pad(np.stack(su_c, 1)[:k], ((0, 0), (0, pad))))
             grasp.append(np.pad(np.stack(g_c, 1)[:k], ((0, 0), (0, pad))))
+            cubes.append(np.pad(np.stack(c_c, 1)[:k], ((0, 0), (0, pad), (0, 0), (0, 0)), constant_values=np.nan))
+        self.cube_xyz = np.concatenate(cubes)
         return fx, np.concatenate(qs), np.concatenate(succ), np.concatenate(grasp)
 
     def joint_tracking(self, kind: str = "sweep"):
@@ -201,8 +208,31 @@ class Runner:
         if gkey is not None:
             ag = [np.mean((grasp[e, : T[e]] > 0.5) == fx[gkey][e, : T[e]]) for e in range(E)]
             agree = float(np.mean(ag))
-        return {"demos": E, "success_any": float(any_succ.mean()), "success_final": float(end_succ.mean()),
-                "grasp_flag_agreement": agree, "succeeded_any": int(any_succ.sum())}
+        out = {"demos": E, "success_any": float(any_succ.mean()), "success_final": float(end_succ.mean()),
+               "grasp_flag_agreement": agree, "succeeded_any": int(any_succ.sum())}
+        if all(f"track__{c}" in fx for c in self.env.cubes):
+            out["cube_track"] = cube_track(fx, self.cube_xyz, self.env.cubes)
+        return out
+
+
+def cube_track(fx, cube_xyz, cubes, tol: float = 0.01):
+    """How far the replayed cubes stay on ManiSkill's path (``track__<cube>``, from ``generate_holdout.py tracks``),
+    up to the step where ManiSkill's episode first succeeds (what comes after no longer decides the outcome).
+
+    Per episode: the worst |p_mjx - p_ms| over cubes and steps in that window, and the first step at which it
+    exceeds ``tol``.  Returns their median and worst over episodes, the fraction of episodes within ``tol``, and
+    the per-episode rows (so a failing replay can be traced to the step where the cube left)."""
+    ref = np.stack([fx[f"track__{c}"][..., :3] for c in cubes], 2)  # [E, T+1, n_cubes, 3]
+    rows = []
+    for e, T in enumerate(fx["T"]):
+        ms_succ = np.flatnonzero(fx["success"][e, :T])
+        end = (int(ms_succ[0]) if len(ms_succ) else int(T) - 1) + 2  # states 0 .. first success step + 1
+        err = np.linalg.norm(cube_xyz[e, :end] - ref[e, :end], axis=-1).max(-1)
+        left = np.flatnonzero(err > tol)
+        rows.append({"max_err_m": float(err.max()), "left_at_step": int(left[0]) if len(left) else None})
+    worst = np.array([r["max_err_m"] for r in rows])
+    return {"tol_m": tol, "within_tol": float(np.mean(worst <= tol)), "median_max_err_m": float(np.median(worst)),
+            "worst_max_err_m": float(worst.max()), "episodes": rows}
 
 
 def fk_errors(robot: str = "panda"):
