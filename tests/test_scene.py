@@ -19,7 +19,8 @@ def test_parse_physics_reads_each_field_type():
 
 @pytest.mark.parametrize("text, match", [("iterations", "NAME=VALUE"), ("speed=3", "NAME one of"),
                                          ("iterations=two", "takes a int"),
-                                         ("table_contacts_for_gripper=maybe", "takes a bool")])
+                                         ("table_contacts_for_gripper=maybe", "takes a bool"),
+                                         ("impratio=0", "ratio > 0"), ("cone=round", "pyramidal")])
 def test_parse_physics_rejects_bad_settings_with_the_valid_names(text, match):
     with pytest.raises(ValueError, match=match):
         parse_physics(text)
@@ -31,6 +32,12 @@ def test_env_throughput_turns_bad_physics_into_an_argument_error():
     assert physics_setting("iterations=2,ls_iterations=2") == {"iterations": 2, "ls_iterations": 2}
     with pytest.raises(argparse.ArgumentTypeError, match="bad physics setting"):
         physics_setting("iterations=0.5")
+
+
+def test_impratio_reaches_the_model():
+    assert envs.make("PickCube", "panda").mj_model.opt.impratio == 1.0  # MuJoCo's default: the scene is unchanged
+    env = envs.make("PickCube", "panda", physics={"cone": "elliptic", "impratio": 10.0})
+    assert env.mj_model.opt.impratio == 10.0 and env.mj_model.opt.cone == 1  # mjCONE_ELLIPTIC
 
 
 def test_max_contact_points_limits_the_contacts_mjx_allocates():

@@ -43,6 +43,9 @@ class PhysicsOptions:
       iterations / ls_iterations: Newton solver iterations and line-search iterations.
       solver: "Newton" or "CG".
       cone: "pyramidal" (cheaper in MJX) or "elliptic".
+      impratio: MuJoCo's ratio of frictional to normal constraint impedance (elliptic cones only). Above 1 it
+        makes friction stiffer than the soft normal contact, i.e. less creep of a held cube through the pads
+        (PhysX friction does not creep; see envs/validation/NOTES_xarm6_gripper.md, session 11).
       finger_condim: 3 (sliding friction) or 4 (adds torsional friction, cf. PhysX patch friction on the
         Panda fingers: ``patch_radius=0.1``).
       torsional: torsional friction length for condim 4.
@@ -59,12 +62,19 @@ class PhysicsOptions:
     ls_iterations: int = 2
     solver: str = "Newton"
     cone: str = "pyramidal"
+    impratio: float = 1.0
     finger_condim: int = 3
     torsional: float = 0.005
     solref: tuple = (0.02, 1.0)
     solimp: tuple = (0.95, 0.99, 0.001, 0.5, 2.0)
     table_contacts_for_gripper: bool = True
     max_contact_points: int = 24
+
+    def __post_init__(self):
+        if self.cone not in ("pyramidal", "elliptic"):
+            raise ValueError(f"bad physics setting cone={self.cone!r}: want 'pyramidal' or 'elliptic'")
+        if not self.impratio > 0:
+            raise ValueError(f"bad physics setting impratio={self.impratio!r}: want a ratio > 0")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -136,7 +146,7 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
     return f"""<mujoco model="{robot.name}_{'_'.join(cubes)}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{SIM_DT}" integrator="Euler" solver="{opts.solver}" iterations="{opts.iterations}"
-          ls_iterations="{opts.ls_iterations}" cone="{opts.cone}" gravity="0 0 -9.81">
+          ls_iterations="{opts.ls_iterations}" cone="{opts.cone}" impratio="{opts.impratio:g}" gravity="0 0 -9.81">
     <flag eulerdamp="disable" frictionloss="disable" actuation="disable"
           clampctrl="disable" refsafe="enable" contact="enable"/>
   </option>
