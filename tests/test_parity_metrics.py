@@ -47,3 +47,16 @@ def test_per_joint_tracking_is_relative_to_each_joints_motion():
     q[0, 1, 1] += 0.01
     rows = per_joint_tracking(q, ref, ["a", "b"])
     assert np.isclose(rows["a"]["max_rel"], 0.1) and np.isclose(rows["b"]["max_rel"], 0.2)
+
+
+def test_holdout_demo_tracks_start_at_the_recorded_state_and_end_with_the_episode():
+    from envs.validation import parity
+
+    for task, cubes in (("PickCube", ["cube"]), ("PushCube", ["cube"]), ("StackCube", ["cubeA", "cubeB"])):
+        fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+        for c in cubes:
+            track = fx[f"track__{c}"]
+            assert track.shape[:2] == fx["qpos"].shape[:2]
+            np.testing.assert_allclose(track[:, 0], fx[f"actor__{c}"][:, 0, :7], atol=1e-6)
+            for e, T in enumerate(fx["T"]):  # finite through the episode's last state, NaN after it
+                assert np.isfinite(track[e, : T + 1]).all() and np.isnan(track[e, T + 1:]).all()
