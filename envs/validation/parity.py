@@ -84,8 +84,6 @@ class Runner:
             return s, dense
 
         self.from_ms = jax.jit(jax.vmap(from_ms))
-        m = env.mj_model
-        self._cube_adr = [int(m.jnt_qposadr[m.joint(c).id]) for c in env.cubes]  # each cube's free joint
 
     def _cpu_step(self, s, a):
         """Batched step on XLA:CPU as one single-env call per env. With XLA's default fusion the batched MJX
@@ -155,7 +153,8 @@ class Runner:
         fx = load(self.task, self.robot, kind, self.fixtures)
         E = fx["obs"].shape[0]
         qs, succ, grasp, cubes = [], [], [], []
-        cube_xyz = lambda s: np.stack([np.asarray(s.pipeline_state.qpos[:, a:a + 3]) for a in self._cube_adr], 1)  # noqa: E731
+        adr = [env.cube_qadr[c] for c in env.cubes]  # each cube's free joint: position first
+        cube_xyz = lambda s: np.stack([np.asarray(s.pipeline_state.qpos[:, a:a + 3]) for a in adr], 1)  # noqa: E731
         for lo in range(0, E, BATCH):
             idx = np.arange(lo, min(lo + BATCH, E))
             T = int(fx["T"][idx].max())
