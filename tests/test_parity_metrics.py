@@ -60,3 +60,37 @@ def test_holdout_demo_tracks_start_at_the_recorded_state_and_end_with_the_episod
             np.testing.assert_allclose(track[:, 0], fx[f"actor__{c}"][:, 0, :7], atol=1e-6)
             for e, T in enumerate(fx["T"]):  # finite through the episode's last state, NaN after it
                 assert np.isfinite(track[e, : T + 1]).all() and np.isnan(track[e, T + 1:]).all()
+
+
+def _held_demo(T=6, dt=0.05):
+    fx = {"T": np.array([T]), "qpos": np.zeros((1, T + 1, 3)), "is_grasped": np.zeros((1, T), bool)}
+    v_cmd = np.zeros((1, T, 3))
+    v_cmd[0, :, 1] = 0.2  # joint 1 commanded at 0.2 rad/s throughout
+    fx["qpos"][0, :, 1] = 0.2 * dt * np.arange(T + 1)  # ... and ManiSkill follows it exactly
+    return fx, v_cmd
+
+
+def test_command_drift_is_zero_where_maniskill_follows_its_command():
+    from envs.validation.parity import command_drift
+
+    fx, v_cmd = _held_demo()
+    fx["is_grasped"][:] = True
+    out = command_drift(fx, v_cmd, arm_dofs=2, control_dt=0.05)
+    assert out["episodes_drifting"] == [] and np.isclose(out["episodes"][0]["drift_rad"], 0.0, atol=1e-9)
+
+
+def test_command_drift_integrates_only_the_held_steps_and_only_arm_joints():
+    from envs.validation.parity import command_drift
+
+    fx, v_cmd = _held_demo()
+    q = fx["qpos"][0]
+    q[4:, 0] += 0.03  # joint 0 jumps by 0.03 rad during step 3 (states 3 -> 4)
+    q[2:, 2] += 1.0  # joint 2 is not an arm joint here: ignored
+    out = command_drift(fx, v_cmd, arm_dofs=2, control_dt=0.05, tol=0.01)
+    assert out["episodes_drifting"] == []  # the jump happened while the cube was not held
+    fx["is_grasped"][0, 3] = True
+    out = command_drift(fx, v_cmd, arm_dofs=2, control_dt=0.05, tol=0.01)
+    assert out["episodes_drifting"] == [0] and np.isclose(out["episodes"][0]["drift_rad"], 0.03)
+    v_cmd[0, 3, 0] = 0.5  # ... unless the command changed at that step: a drive's transient, not counted
+    out = command_drift(fx, v_cmd, arm_dofs=2, control_dt=0.05, tol=0.01)
+    assert out["episodes_drifting"] == [] and out["episodes"][0]["drift_rad"] < 1e-9

@@ -211,7 +211,45 @@ class Runner:
                "grasp_flag_agreement": agree, "succeeded_any": int(any_succ.sum())}
         if all(f"track__{c}" in fx for c in self.env.cubes):
             out["cube_track"] = cube_track(fx, self.cube_xyz, self.env.cubes)
+        if gkey is not None:
+            acts = np.nan_to_num(fx["actions"])
+            v_cmd = np.asarray(jax.vmap(jax.vmap(self.env.robot.action_to_targets))(jnp.asarray(acts))[1])
+            control_dt = self.env.substeps * float(self.env.sys.opt.timestep)
+            drift = command_drift(fx, v_cmd, self.env.robot.arm_dofs, control_dt)
+            keep = [e for e in range(E) if e not in drift["episodes_drifting"]]
+            drift["success_final_where_maniskill_follows"] = (float(end_succ[keep].mean()) if keep else None)
+            out["maniskill_command_drift"] = drift
         return out
+
+
+def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: float = 0.01,
+                  steady_tol: float = 1e-3):
+    """How far ManiSkill's *own* arm leaves its velocity command while it holds the cube, from the recording alone.
+
+    ``pd_joint_vel`` drives the arm with a 1000 N m s/rad damper, so in free space PhysX's arm joints move at the
+    commanded velocity (to ~1e-3 rad/s).  While the gripper holds a cube, CPU PhysX 5.3.1 departs from it by up
+    to ~0.008 rad/s and the wrist's world orientation stays put instead (envs/validation/NOTES_xarm6_gripper.md,
+    session 12); no physical load of a 0.064 kg cube explains that, and an MJX replay that follows the command
+    carries the cube along another path.  Per episode: the arm's position drift integrated over the *steady* steps
+    (command within ``steady_tol`` rad/s of the step before) where ManiSkill's ``is_grasped`` holds (the worst
+    joint, rad), and whether it exceeds ``tol``.
+
+    ``v_cmd``: the arm's velocity targets per step, [E, T, >= arm_dofs] (the env's ``action_to_targets``)."""
+    T = np.asarray(fx["T"])
+    q = np.asarray(fx["qpos"])[..., :arm_dofs]
+    held = np.asarray(fx.get("is_grasped", np.zeros(q.shape[:2], bool)))
+    rows = []
+    for e, n in enumerate(T):
+        n = int(n)
+        v_ms = (q[e, 1:n + 1] - q[e, :n]) / control_dt
+        cmd = v_cmd[e, :n, :arm_dofs]
+        # steady steps only (command as in the step before): while the drive accelerates, MJX's and PhysX's
+        # drives both lag the command, and that transient is modelled
+        steady = np.r_[False, np.abs(np.diff(cmd, axis=0)).max(-1, initial=0) < steady_tol]
+        dev = np.where(((held[e, :n] > 0.5) & steady)[:, None], v_ms - cmd, 0.0)
+        drift = float(np.abs(dev.sum(0)).max() * control_dt) if n else 0.0
+        rows.append({"drift_rad": drift, "drifts": drift > tol})
+    return {"tol_rad": tol, "episodes_drifting": [e for e, r in enumerate(rows) if r["drifts"]], "episodes": rows}
 
 
 def cube_track(fx, cube_xyz, cubes, tol: float = 0.01):
