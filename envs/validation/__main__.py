@@ -87,6 +87,12 @@ def main(argv=None):
                     print(f"  cube on ManiSkill's path until its success: {ct['within_tol']:.2f} of episodes within "
                           f"{1000 * ct['tol_m']:.0f} mm (median worst {1000 * ct['median_max_err_m']:.1f} mm); "
                           f"left at steps {left}")
+                cd = dm.get("maniskill_command_drift")
+                if cd is not None and cd["episodes_drifting"]:  # ManiSkill's arm off its command while holding
+                    keep = dm["demos"] - len(cd["episodes_drifting"])
+                    print(f"  ManiSkill's arm leaves its command by > {1000 * cd['tol_rad']:.0f} mrad while holding "
+                          f"the cube in episodes {cd['episodes_drifting']}; success at the end in the other {keep}: "
+                          f"{cd['success_final_where_maniskill_follows']:.2f} (NOTES_xarm6_gripper.md, session 12)")
     out = a.out or pathlib.Path(__file__).parent / f"parity_{a.robot}.json"
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"wrote {out}")
