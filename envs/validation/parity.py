@@ -228,8 +228,8 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
 
     ``pd_joint_vel`` drives the arm with a 1000 N m s/rad damper, so in free space PhysX's arm joints move at the
     commanded velocity (to ~1e-3 rad/s).  While the gripper holds a cube, CPU PhysX 5.3.1 departs from it by up
-    to ~0.008 rad/s and the wrist's world orientation stays put instead (envs/validation/NOTES_xarm6_gripper.md,
-    session 12); no physical load of a 0.064 kg cube explains that, and an MJX replay that follows the command
+    to ~0.008 rad/s, and where the command turns the gripper slowly (< 0.01 rad/s) its world orientation stays put
+    instead (envs/validation/NOTES_xarm6_gripper.md, session 12: PhysX's unconverged 15-iteration solve); no physical load of a 0.064 kg cube explains that, and an MJX replay that follows the command
     carries the cube along another path.  Per episode: the arm's position drift integrated over the *steady* steps
     (command within ``steady_tol`` rad/s of the step before) where ManiSkill's ``is_grasped`` holds (the worst
     joint, rad), and whether it exceeds ``tol``.
@@ -241,13 +241,16 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
     rows = []
     for e, n in enumerate(T):
         n = int(n)
+        if n == 0:
+            rows.append({"drift_rad": 0.0, "drifts": False})
+            continue
         v_ms = (q[e, 1:n + 1] - q[e, :n]) / control_dt
         cmd = v_cmd[e, :n, :arm_dofs]
         # steady steps only (command as in the step before): while the drive accelerates, MJX's and PhysX's
         # drives both lag the command, and that transient is modelled
         steady = np.r_[False, np.abs(np.diff(cmd, axis=0)).max(-1, initial=0) < steady_tol]
         dev = np.where(((held[e, :n] > 0.5) & steady)[:, None], v_ms - cmd, 0.0)
-        drift = float(np.abs(dev.sum(0)).max() * control_dt) if n else 0.0
+        drift = float(np.abs(dev.sum(0)).max() * control_dt)
         rows.append({"drift_rad": drift, "drifts": drift > tol})
     return {"tol_rad": tol, "episodes_drifting": [e for e, r in enumerate(rows) if r["drifts"]], "episodes": rows}
 
