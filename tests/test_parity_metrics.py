@@ -99,17 +99,13 @@ def test_command_drift_integrates_only_the_held_steps_and_only_arm_joints():
 def test_command_drift_on_the_held_out_recordings_separates_two_kinds_of_episode():
     # ManiSkill's arm either follows its command while holding the cube (<= 2 mrad over a whole episode) or, in
     # some StackCube episodes, leaves it by tens of mrad (NOTES_xarm6_gripper.md, session 12); nothing in between
-    import jax
-    import jax.numpy as jnp
-
     from envs.robots import get_robot
     from envs.validation import parity
 
     robot = get_robot("xarm6")
-    to_v = jax.jit(jax.vmap(jax.vmap(robot.action_to_targets)))
     for task, some_drift in (("PickCube", False), ("StackCube", True)):
         fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
-        v_cmd = np.asarray(to_v(jnp.asarray(np.nan_to_num(fx["actions"])))[1])
+        v_cmd = parity.velocity_targets(robot, fx["actions"])
         drift = np.array([r["drift_rad"] for r in parity.command_drift(fx, v_cmd, robot.arm_dofs, 0.05)["episodes"]])
         assert np.all((drift < 0.002) | (drift > 0.02)), (task, drift)
         assert bool(np.any(drift > 0.02)) == some_drift and np.any(drift < 0.002), (task, drift)

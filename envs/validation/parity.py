@@ -212,14 +212,19 @@ class Runner:
         if all(f"track__{c}" in fx for c in self.env.cubes):
             out["cube_track"] = cube_track(fx, self.cube_xyz, self.env.cubes)
         if gkey is not None:
-            acts = np.nan_to_num(fx["actions"])
-            v_cmd = np.asarray(jax.vmap(jax.vmap(self.env.robot.action_to_targets))(jnp.asarray(acts))[1])
+            v_cmd = velocity_targets(self.env.robot, fx["actions"])
             control_dt = self.env.substeps * float(self.env.sys.opt.timestep)
             drift = command_drift(fx, v_cmd, self.env.robot.arm_dofs, control_dt)
             keep = [e for e in range(E) if e not in drift["episodes_drifting"]]
             drift["success_final_where_maniskill_follows"] = (float(end_succ[keep].mean()) if keep else None)
             out["maniskill_command_drift"] = drift
         return out
+
+
+def velocity_targets(robot, actions: np.ndarray) -> np.ndarray:
+    """The drives' velocity targets of recorded actions [E, T, action_size] (NaN padding -> 0): [E, T, nq]."""
+    to_v = jax.vmap(jax.vmap(lambda a: robot.action_to_targets(a)[1]))
+    return np.asarray(to_v(jnp.asarray(np.nan_to_num(actions))))
 
 
 def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: float = 0.01,
@@ -235,7 +240,7 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
     (command within ``steady_tol`` rad/s of the step before) where ManiSkill's ``is_grasped`` holds (the worst
     joint, rad), and whether it exceeds ``tol``.
 
-    ``v_cmd``: the arm's velocity targets per step, [E, T, >= arm_dofs] (the env's ``action_to_targets``)."""
+    ``v_cmd``: the arm's velocity targets per step, [E, T, >= arm_dofs] (``velocity_targets``)."""
     T = np.asarray(fx["T"])
     q = np.asarray(fx["qpos"])[..., :arm_dofs]
     held = np.asarray(fx.get("is_grasped", np.zeros(q.shape[:2], bool)))
