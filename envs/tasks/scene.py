@@ -43,9 +43,11 @@ class PhysicsOptions:
       iterations / ls_iterations: Newton solver iterations and line-search iterations.
       solver: "Newton" or "CG".
       cone: "pyramidal" (cheaper in MJX) or "elliptic".
-      impratio: MuJoCo's ratio of frictional to normal constraint impedance (elliptic cones only). Above 1 it
+      impratio: MuJoCo's ratio of frictional to normal constraint impedance. With elliptic cones, above 1 it
         makes friction stiffer than the soft normal contact, i.e. less creep of a held cube through the pads
-        (PhysX friction does not creep; see envs/validation/NOTES_xarm6_gripper.md, session 11).
+        (PhysX friction does not creep; see envs/validation/NOTES_xarm6_gripper.md, session 11).  With
+        pyramidal cones MJX divides every pyramid edge's regulariser by it (``_efc_contact_pyramidal``), so the
+        normal direction stiffens with the friction (measured: session 13 of those notes).
       finger_condim: 3 (sliding friction) or 4 (adds torsional friction, cf. PhysX patch friction on the
         Panda fingers: ``patch_radius=0.1``).
       torsional: torsional friction length for condim 4.

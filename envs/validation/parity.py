@@ -233,10 +233,10 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
 
     ``pd_joint_vel`` drives the arm with a 1000 N m s/rad damper, so in free space PhysX's arm joints move at the
     commanded velocity (to ~1e-3 rad/s).  While the gripper holds a cube, CPU PhysX 5.3.1 departs from it by up
-    to ~0.008 rad/s, and where the command turns the gripper slowly (< 0.01 rad/s) its world orientation stays put
-    instead (envs/validation/NOTES_xarm6_gripper.md, session 12: PhysX's unconverged 15-iteration solve).  No
-    physical load of a 0.064 kg cube explains that, and an MJX replay that follows the command carries the cube
-    along another path.  Per episode: the arm's position drift integrated over the *steady* steps
+    to ~0.008 rad/s, in proportion to the gripper drive's force limit, i.e. the squeeze (ten times the limit, ten
+    times the drift), whatever the cube's mass or inertia (envs/validation/NOTES_xarm6_gripper.md, sessions 12
+    and 13: PhysX's unconverged 15-iteration solve; ``probe_grasp_drift.py`` reproduces it).  No physical load
+    of a 0.064 kg cube explains that.  Per episode: the arm's position drift integrated over the *steady* steps
     (command within ``steady_tol`` rad/s of the step before) where ManiSkill's ``is_grasped`` holds (the worst
     joint, rad), and whether it exceeds ``tol``.
 
