@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from envs.validation.parity import cube_track, per_joint_tracking
+from envs.validation.parity import cube_track, held_cube_slip, per_joint_tracking
 
 
 def _demo(T, success_from):
@@ -109,3 +109,40 @@ def test_command_drift_on_the_held_out_recordings_separates_two_kinds_of_episode
         drift = np.array([r["drift_rad"] for r in parity.command_drift(fx, v_cmd, robot.arm_dofs, 0.05)["episodes"]])
         assert np.all((drift < 0.002) | (drift > 0.02)), (task, drift)
         assert bool(np.any(drift > 0.02)) == some_drift and np.any(drift < 0.002), (task, drift)
+
+
+def _turning_tcp(q):
+    """A TCP at (q0, 0, 0.5) turned by q1 about z: enough to tell the gripper's frame from the world's."""
+    c, s = np.cos(q[1]), np.sin(q[1])
+    return np.array([q[0], 0.0, 0.5]), np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_held_cube_slip_is_zero_for_a_cube_that_moves_with_the_gripper_and_measures_one_that_slides():
+    T, E = 12, 2
+    q = np.zeros((E, T + 1, 2))
+    q[:, :, 0] = np.linspace(0.0, 0.3, T + 1)  # the gripper moves +x and turns while it holds the cube
+    q[:, :, 1] = np.linspace(0.0, 1.0, T + 1)
+    held = np.zeros((E, T), bool)
+    held[:, 2:10] = True
+    cube = np.zeros((E, T + 1, 2, 3))
+    for e in range(E):
+        for t in range(T + 1):
+            pos, rot = _turning_tcp(q[e, t])
+            cube[e, t, 0] = pos + rot @ np.array([0.0, 0.0, -0.03])  # 3 cm below the TCP, in its frame
+    slid = cube.copy()
+    slid[1, 10:, 0] += np.array([0.0, 0.0, -0.004])  # the second episode's cube slips 4 mm down
+    fx = {"T": np.array([T, T]), "is_grasped": held, "qpos": q, "track__cubeA": np.concatenate(
+        [cube[:, :, 0], np.ones((E, T + 1, 4))], -1)}
+    out = held_cube_slip(fx, q, slid, _turning_tcp, "cubeA", settle=1)
+    first, second = out["episodes"]
+    assert first["held_steps"] == 6 and first["replay_norm_m"] < 1e-12  # states 4 .. 10: rigid with the gripper
+    assert np.allclose(second["replay_m"], [0.0, 0.0, -0.004]) and out["maniskill_worst_m"] < 1e-12
+    assert np.isclose(out["replay_worst_m"], 0.004) and np.isclose(out["replay_median_m"], 0.002)
+
+
+def test_held_cube_slip_skips_episodes_without_a_settled_grasp():
+    q = np.zeros((2, 6, 2))
+    fx = {"T": np.array([5, 5]), "is_grasped": np.array([[0, 0, 0, 0, 0], [0, 1, 1, 0, 0]], bool), "qpos": q,
+          "track__cube": np.zeros((2, 6, 7))}
+    out = held_cube_slip(fx, q, np.zeros((2, 6, 1, 3)), _turning_tcp, "cube", settle=5)
+    assert out == {"episodes": [None, None]}

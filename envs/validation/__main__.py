@@ -93,6 +93,11 @@ def main(argv=None):
                     print(f"  ManiSkill's arm leaves its command by > {1000 * cd['tol_rad']:.0f} mrad while holding "
                           f"the cube in episodes {cd['episodes_drifting']}; success at the end in the other {keep}: "
                           f"{cd['success_final_where_maniskill_follows']:.2f} (NOTES_xarm6_gripper.md, session 12)")
+                hs = dm.get("held_cube_slip")
+                if hs is not None and "replay_worst_m" in hs:  # the held cube's motion in the gripper's frame
+                    print(f"  held cube moves in the gripper's frame: ManiSkill <= {1000 * hs['maniskill_worst_m']:.1f}"
+                          f" mm, replay median {1000 * hs['replay_median_m']:.1f} mm, worst "
+                          f"{1000 * hs['replay_worst_m']:.1f} mm (NOTES_xarm6_gripper.md, session 13)")
     out = a.out or pathlib.Path(__file__).parent / f"parity_{a.robot}.json"
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"wrote {out}")

@@ -85,6 +85,17 @@ class Runner:
 
         self.from_ms = jax.jit(jax.vmap(from_ms))
 
+    def tcp_frame(self, q):
+        """TCP position and rotation matrix of robot joint angles ``q`` (ManiSkill's order), by MuJoCo.  Only the
+        arm joints move the TCP; they come first in both orders."""
+        import mujoco
+
+        m, n = self.env.mj_model, self.env.robot.arm_dofs
+        d = mujoco.MjData(m)
+        d.qpos[:n] = np.asarray(q)[:n]
+        mujoco.mj_kinematics(m, d)
+        return d.site_xpos[self.env.tcp_site].copy(), d.site_xmat[self.env.tcp_site].reshape(3, 3).copy()
+
     def _cpu_step(self, s, a):
         """Batched step on XLA:CPU as one single-env call per env. With XLA's default fusion the batched MJX
         step is ~100x slower per env (``envs.tasks.base.CubeTaskEnv.xla_cpu_options`` gives the cause and the
@@ -218,6 +229,9 @@ class Runner:
             keep = [e for e in range(E) if e not in drift["episodes_drifting"]]
             drift["success_final_where_maniskill_follows"] = (float(end_succ[keep].mean()) if keep else None)
             out["maniskill_command_drift"] = drift
+            if "cube_track" in out:
+                # the grasped cube is the task's first (PickCube's cube, StackCube's cubeA)
+                out["held_cube_slip"] = held_cube_slip(fx, q, self.cube_xyz, self.tcp_frame, self.env.cubes[0])
         return out
 
 
@@ -259,6 +273,40 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
         drift = float(np.abs(dev.sum(0)).max() * control_dt)
         rows.append({"drift_rad": drift, "drifts": drift > tol})
     return {"tol_rad": tol, "episodes_drifting": [e for e, r in enumerate(rows) if r["drifts"]], "episodes": rows}
+
+
+def held_cube_slip(fx, robot_q, cube_xyz, tcp_frame, cube: str, index: int = 0, settle: int = 5):
+    """How far the held cube moves in the gripper's frame while ManiSkill's ``is_grasped`` holds, in ManiSkill
+    and in the replay (PhysX's friction sticks, MuJoCo's soft friction creeps: NOTES_xarm6_gripper.md, session 13).
+
+    Per episode with a grasp: the cube's displacement in the TCP frame from ``settle`` steps after ManiSkill's
+    first held step to its last one, ManiSkill's (``qpos`` + ``track__<cube>``) and the replay's (``robot_q``
+    [E, T+1, >= nq], ``cube_xyz[..., index, :]`` of [E, T+1, n_cubes, 3]).  ``tcp_frame(q) -> (position, rotation
+    matrix)``."""
+    name = f"track__{cube}"
+
+    def in_tcp(q, p):
+        pos, rot = tcp_frame(q)
+        return rot.T @ (p - pos)
+
+    rows = []
+    for e, n in enumerate(fx["T"]):
+        held = np.flatnonzero(np.asarray(fx["is_grasped"][e, :int(n)]) > 0.5)
+        if len(held) == 0 or held[-1] <= held[0] + settle:
+            rows.append(None)
+            continue
+        a, b = held[0] + settle + 1, held[-1] + 1  # states after those steps
+        ms = in_tcp(fx["qpos"][e, b], fx[name][e, b, :3]) - in_tcp(fx["qpos"][e, a], fx[name][e, a, :3])
+        mj = in_tcp(robot_q[e, b], cube_xyz[e, b, index]) - in_tcp(robot_q[e, a], cube_xyz[e, a, index])
+        rows.append({"held_steps": int(b - a), "maniskill_m": [float(x) for x in ms],
+                     "replay_m": [float(x) for x in mj], "maniskill_norm_m": float(np.linalg.norm(ms)),
+                     "replay_norm_m": float(np.linalg.norm(mj))})
+    done = [r for r in rows if r is not None]
+    if not done:
+        return {"episodes": rows}
+    return {"episodes": rows, "maniskill_worst_m": max(r["maniskill_norm_m"] for r in done),
+            "replay_median_m": float(np.median([r["replay_norm_m"] for r in done])),
+            "replay_worst_m": max(r["replay_norm_m"] for r in done)}
 
 
 def cube_track(fx, cube_xyz, cubes, tol: float = 0.01):
