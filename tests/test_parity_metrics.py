@@ -146,3 +146,26 @@ def test_held_cube_slip_skips_episodes_without_a_settled_grasp():
           "track__cube": np.zeros((2, 6, 7))}
     out = held_cube_slip(fx, q, np.zeros((2, 6, 1, 3)), _turning_tcp, "cube", settle=5)
     assert out == {"episodes": [None, None]}
+
+
+def test_maniskill_arm_actions_command_maniskills_own_arm_velocity_only_on_held_steady_steps():
+    from envs.robots import get_robot
+    from envs.validation import parity
+    from envs.validation.what_if import maniskill_arm_actions
+
+    robot = get_robot("xarm6")
+    T, n, dt = 8, robot.arm_dofs, 0.05
+    acts = np.zeros((1, T, robot.action_size), np.float32)
+    acts[0, :, :n] = 0.2  # a steady command ...
+    v_cmd = parity.velocity_targets(robot, acts)[0, 0, :n]
+    v_ms = v_cmd + 0.01  # ... that ManiSkill's arm leaves by 0.01 rad/s
+    qpos = np.zeros((1, T + 1, robot.nq))
+    qpos[0, :, :n] = np.arange(T + 1)[:, None] * dt * v_ms
+    held = np.zeros((1, T), bool)
+    held[0, 3:6] = True
+    fx = {"T": np.array([T]), "actions": acts, "qpos": qpos, "is_grasped": held}
+    out = maniskill_arm_actions(fx, robot, dt)
+    v_new = parity.velocity_targets(robot, out)[0, :, :n]
+    assert np.allclose(v_new[3:6], v_ms, atol=1e-5)  # held and steady: ManiSkill's realised velocity
+    assert np.allclose(v_new[:3], v_cmd) and np.allclose(v_new[6:], v_cmd)  # elsewhere: the recorded command
+    assert np.array_equal(out[..., n:], acts[..., n:])  # the gripper's action is untouched

@@ -1,0 +1,117 @@
+"""What-if replays of the held-out xArm6 demos (issue 20, NOTES_xarm6_gripper.md, session 13): which changes to the
+MJX port would close the replay gap, measured before anyone models them.
+
+    python -m envs.validation.what_if --task StackCube --sticking --maniskill-arm
+
+``--sticking``: after every substep in which both pads touch the task's first cube, the cube is put back at its
+pose relative to the gripper base of the substep before and moves rigidly with it (PhysX's friction sticks,
+MuJoCo's soft friction creeps; no friction-cone limit, so it is an upper bound for a sticking model).
+``--maniskill-arm``: on every held, steady step (the steps ``parity.command_drift`` integrates) the arm's velocity
+target is ManiSkill's realised arm velocity instead of the recorded command (PhysX's squeeze-driven arm drift,
+replayed rather than modelled).  Prints success at the end, ``cube_track`` and ``held_cube_slip``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import tempfile
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco.mjx._src import math as mjx_math
+
+from envs.tasks import scene
+from envs.validation import parity
+
+
+def maniskill_arm_actions(fx, robot, control_dt: float, steady_tol: float = 1e-3) -> np.ndarray:
+    """The recorded actions with the arm's part replaced, on held steady steps, by the action whose velocity target
+    is ManiSkill's realised arm velocity ``(q[t+1] - q[t]) / control_dt`` (``pd_joint_vel`` is affine per joint)."""
+    n = robot.arm_dofs
+    zero = np.asarray(robot.action_to_targets(jnp.zeros(robot.action_size))[1])[:n]
+    scale = np.asarray(robot.action_to_targets(jnp.ones(robot.action_size))[1])[:n] - zero
+    acts = np.array(fx["actions"], copy=True)
+    v_cmd = parity.velocity_targets(robot, acts)
+    for e, T in enumerate(fx["T"]):
+        T = int(T)
+        cmd = v_cmd[e, :T, :n]
+        v_ms = (fx["qpos"][e, 1:T + 1, :n] - fx["qpos"][e, :T, :n]) / control_dt
+        steady = np.r_[False, np.abs(np.diff(cmd, axis=0)).max(-1, initial=0) < steady_tol]
+        use = (np.asarray(fx["is_grasped"][e, :T]) > 0.5) & steady
+        acts[e, :T, :n] = np.where(use[:, None], (v_ms - zero) / scale, acts[e, :T, :n])
+    return acts
+
+
+def make_sticking(env):
+    """A substep that keeps the task's first cube rigid with the gripper base while both pads touch it."""
+    m = env.mj_model
+    pads = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_inner_finger_pad") for side in ("left", "right")]
+    if min(pads) < 0:
+        raise ValueError("--sticking needs the xArm6's Robotiq pads (left/right_inner_finger_pad)")
+    cube = env.cubes[0]
+    geom, a = env.cube_geom[cube], env.cube_qadr[cube]
+    v = int(m.jnt_dofadr[list(m.jnt_qposadr).index(a)])
+    dt, base, substep = float(env.sys.opt.timestep), env.tcp_body, env._substep
+
+    def touching(d, pad):
+        c = d._impl.contact
+        hit = ((c.geom[:, 0] == pad) & (c.geom[:, 1] == geom)) | ((c.geom[:, 0] == geom) & (c.geom[:, 1] == pad))
+        return jnp.any(hit & (c.dist < 0))
+
+    def sticking(d, q_t, v_t):
+        h0p, h0q = env.fk(d.qpos)[base]
+        c0p, c0q = d.qpos[a:a + 3], d.qpos[a + 3:a + 7]
+        d2 = substep(d, q_t, v_t)
+        h1p, h1q = env.fk(d2.qpos)[base]
+        inv0 = mjx_math.quat_inv(h0q)
+        c1p = h1p + mjx_math.rotate(mjx_math.rotate(c0p - h0p, inv0), h1q)
+        c1q = mjx_math.quat_mul(h1q, mjx_math.quat_mul(inv0, c0q))
+        axis, angle = mjx_math.quat_to_axis_angle(mjx_math.quat_mul(h1q, inv0))
+        w_local = mjx_math.rotate(axis * angle / dt, mjx_math.quat_inv(c1q))  # free joints: angular in the body
+        qpos = d2.qpos.at[a:a + 3].set(c1p).at[a + 3:a + 7].set(c1q)
+        qvel = d2.qvel.at[v:v + 3].set((c1p - c0p) / dt).at[v + 3:v + 6].set(w_local)
+        held = touching(d2, pads[0]) & touching(d2, pads[1])
+        return d2.replace(qpos=jnp.where(held, qpos, d2.qpos), qvel=jnp.where(held, qvel, d2.qvel))
+
+    return sticking
+
+
+def run(task, sticking=False, maniskill_arm=False, physics=""):
+    fixtures = parity.HOLDOUT
+    with tempfile.TemporaryDirectory() as tmp:
+        if maniskill_arm:
+            env = parity.Runner(task, "xarm6").env
+            fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+            if "is_grasped" not in fx:
+                raise SystemExit(f"--maniskill-arm needs a task with a grasp; {task}'s demos record none")
+            raw = dict(np.load(parity.HOLDOUT / f"{task}_xarm6_demo.npz"))
+            raw["actions"] = maniskill_arm_actions(fx, env.robot, env.substeps * float(env.sys.opt.timestep))
+            fixtures = pathlib.Path(tmp)
+            np.savez(fixtures / f"{task}_xarm6_demo.npz", **raw)
+        opts = {"physics": scene.parse_physics(physics)} if physics else {}
+        r = parity.Runner(task, "xarm6", fixtures=fixtures, **opts)
+        if sticking:
+            r.env._substep = make_sticking(r.env)  # before the first (jitted) step traces it
+        return r.demo_replay()
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="StackCube", choices=["PickCube", "PushCube", "StackCube"])
+    p.add_argument("--sticking", action="store_true")
+    p.add_argument("--maniskill-arm", action="store_true")
+    p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
+    a = p.parse_args(argv)
+    out = run(a.task, a.sticking, a.maniskill_arm, a.physics)
+    nan = float("nan")
+    ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
+    print(f"{a.task} sticking={a.sticking} maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}: "
+          f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
+          f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} mm, "
+          f"worst {1000 * hs.get('replay_worst_m', nan):.1f} mm")
+
+
+if __name__ == "__main__":
+    main()
