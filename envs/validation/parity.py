@@ -241,6 +241,18 @@ def velocity_targets(robot, actions: np.ndarray) -> np.ndarray:
     return np.asarray(to_v(jnp.asarray(np.nan_to_num(actions))))
 
 
+def held_steady_steps(fx, v_cmd: np.ndarray, e: int, arm_dofs: int, control_dt: float, steady_tol: float = 1e-3):
+    """Episode ``e`` of a recording: ManiSkill's realised arm velocities [T, arm_dofs], the commanded ones, and the
+    steps where ManiSkill's ``is_grasped`` holds and the command equals the step before's (within ``steady_tol``:
+    while the drive accelerates, MJX's and PhysX's drives both lag the command, and that transient is modelled)."""
+    n = int(fx["T"][e])
+    q = np.asarray(fx["qpos"])[e, :n + 1, :arm_dofs]
+    held = np.asarray(fx["is_grasped"])[e, :n] > 0.5 if "is_grasped" in fx else np.zeros(n, bool)
+    cmd = v_cmd[e, :n, :arm_dofs]
+    steady = np.r_[False, np.abs(np.diff(cmd, axis=0)).max(-1, initial=0) < steady_tol]
+    return (q[1:] - q[:-1]) / control_dt, cmd, held & steady
+
+
 def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: float = 0.01,
                   steady_tol: float = 1e-3):
     """How far ManiSkill's *own* arm leaves its velocity command while it holds the cube, from the recording alone.
@@ -255,21 +267,14 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
     joint, rad), and whether it exceeds ``tol``.
 
     ``v_cmd``: the arm's velocity targets per step, [E, T, >= arm_dofs] (``velocity_targets``)."""
-    T = np.asarray(fx["T"])
-    q = np.asarray(fx["qpos"])[..., :arm_dofs]
-    held = np.asarray(fx.get("is_grasped", np.zeros(q.shape[:2], bool)))
     rows = []
-    for e, n in enumerate(T):
+    for e, n in enumerate(np.asarray(fx["T"])):
         n = int(n)
         if n == 0:
             rows.append({"drift_rad": 0.0, "drifts": False})
             continue
-        v_ms = (q[e, 1:n + 1] - q[e, :n]) / control_dt
-        cmd = v_cmd[e, :n, :arm_dofs]
-        # steady steps only (command as in the step before): while the drive accelerates, MJX's and PhysX's
-        # drives both lag the command, and that transient is modelled
-        steady = np.r_[False, np.abs(np.diff(cmd, axis=0)).max(-1, initial=0) < steady_tol]
-        dev = np.where(((held[e, :n] > 0.5) & steady)[:, None], v_ms - cmd, 0.0)
+        v_ms, cmd, use = held_steady_steps(fx, v_cmd, e, arm_dofs, control_dt, steady_tol)
+        dev = np.where(use[:, None], v_ms - cmd, 0.0)
         drift = float(np.abs(dev.sum(0)).max() * control_dt)
         rows.append({"drift_rad": drift, "drifts": drift > tol})
     return {"tol_rad": tol, "episodes_drifting": [e for e, r in enumerate(rows) if r["drifts"]], "episodes": rows}

@@ -35,12 +35,8 @@ def maniskill_arm_actions(fx, robot, control_dt: float, steady_tol: float = 1e-3
     acts = np.array(fx["actions"], copy=True)
     v_cmd = parity.velocity_targets(robot, acts)
     for e, T in enumerate(fx["T"]):
-        T = int(T)
-        cmd = v_cmd[e, :T, :n]
-        v_ms = (fx["qpos"][e, 1:T + 1, :n] - fx["qpos"][e, :T, :n]) / control_dt
-        steady = np.r_[False, np.abs(np.diff(cmd, axis=0)).max(-1, initial=0) < steady_tol]
-        use = (np.asarray(fx["is_grasped"][e, :T]) > 0.5) & steady
-        acts[e, :T, :n] = np.where(use[:, None], (v_ms - zero) / scale, acts[e, :T, :n])
+        v_ms, _, use = parity.held_steady_steps(fx, v_cmd, e, n, control_dt, steady_tol)
+        acts[e, :int(T), :n] = np.where(use[:, None], (v_ms - zero) / scale, acts[e, :int(T), :n])
     return acts
 
 
@@ -79,21 +75,19 @@ def make_sticking(env):
 
 
 def run(task, sticking=False, maniskill_arm=False, physics=""):
-    fixtures = parity.HOLDOUT
+    opts = {"physics": scene.parse_physics(physics)} if physics else {}
+    r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
+    if sticking:
+        r.env._substep = make_sticking(r.env)  # before the first (jitted) step traces it
     with tempfile.TemporaryDirectory() as tmp:
         if maniskill_arm:
-            env = parity.Runner(task, "xarm6").env
             fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
             if "is_grasped" not in fx:
                 raise SystemExit(f"--maniskill-arm needs a task with a grasp; {task}'s demos record none")
-            raw = dict(np.load(parity.HOLDOUT / f"{task}_xarm6_demo.npz"))
-            raw["actions"] = maniskill_arm_actions(fx, env.robot, env.substeps * float(env.sys.opt.timestep))
-            fixtures = pathlib.Path(tmp)
-            np.savez(fixtures / f"{task}_xarm6_demo.npz", **raw)
-        opts = {"physics": scene.parse_physics(physics)} if physics else {}
-        r = parity.Runner(task, "xarm6", fixtures=fixtures, **opts)
-        if sticking:
-            r.env._substep = make_sticking(r.env)  # before the first (jitted) step traces it
+            control_dt = r.env.substeps * float(r.env.sys.opt.timestep)
+            fx["actions"] = maniskill_arm_actions(fx, r.env.robot, control_dt)
+            r.fixtures = pathlib.Path(tmp)  # the replay reads the rewritten demos from here
+            np.savez(r.fixtures / f"{task}_xarm6_demo.npz", **fx)
         return r.demo_replay()
 
 
