@@ -294,3 +294,97 @@ def test_demo_replay_slow(runners, task, record_property):
     r = runners(task).demo_replay()
     record_property("demo_replay", r)
     assert r["success_any"] >= 0.8, r
+
+
+# ---- sticking grasp (envs.tasks.grasp; issue 20) ----------------------------------------------------------------
+def _held_states(pick, after=5, lifted=None):
+    """Every PickCube demo's MJX state ``after`` steps into ManiSkill's grasp (or, with ``lifted``, at its first
+    grasped step with the cube that high above its rest height, m), and those steps' indices."""
+    fx = parity.load("PickCube", ROBOT, "demo")
+    E = len(fx["T"])
+    ts = np.argmax(fx["is_grasped"] > 0.5, axis=1) + after
+    if lifted is not None:
+        z = fx["actor__cube"][:, :-1, 2]
+        ts = np.argmax((fx["is_grasped"] > 0.5) & (z > z[:, :1] + lifted), axis=1)
+    sd = jax.tree.map(lambda x: parity._pad(np.asarray(x)[np.arange(E), ts]), parity.state_dicts(fx, pick.env))
+    s, _ = pick.from_ms(sd, np.ones(parity.BATCH, np.float32))
+    return fx, ts, s
+
+
+def _cube_in_grasp(env, s):
+    """The cube's position in the grasp's anchor frame (``CubeTaskEnv.grasp_anchor``: the pads' midpoint), [B, 3]."""
+    from envs.tasks.base import quat_to_mat
+
+    def one(d):
+        p, q = env.grasp_anchor(d.qpos)
+        return quat_to_mat(q).T @ (env.cube_pose(d, "cube")[:3] - p)
+
+    return np.asarray(jax.vmap(one)(s.pipeline_state))
+
+
+def test_sticky_grasp_holds_the_cube_between_the_pads(pick):
+    """From ManiSkill's state where each PickCube demo has lifted the cube 5 mm, 10 recorded steps in MJX: the cube
+    does not move between the pads (< 0.2 mm; PhysX's anchored friction holds it).  Without the model MJX's soft
+    friction lets it slide 1.7-1.9 mm over these steps (measured with ``physics={"sticky_grasp": False}``)."""
+    assert pick.env.sticky is not None  # the xArm6 default
+    fx, ts, s = _held_states(pick, lifted=0.005)
+    E, ar = len(ts), np.arange(len(ts))
+    start = _cube_in_grasp(pick.env, s)[:E]
+    held = np.ones(E, bool)
+    for k in range(10):
+        t = np.minimum(ts + k, fx["T"] - 1)
+        s = pick.step(s, jnp.asarray(parity._pad(np.nan_to_num(fx["actions"][ar, t]))))
+        held &= fx["is_grasped"][ar, t] > 0.5
+    moved = np.linalg.norm(_cube_in_grasp(pick.env, s)[:E] - start, axis=-1)
+    assert held.sum() >= 8, held
+    assert moved[held].max() < 2e-4, moved
+
+
+def test_sticky_grasp_respects_the_friction_cone(pick):
+    """``StickyGrasp`` under jit and vmap, on pairs (d0, d1) where d1 is d0 with the cube nudged: a nudge the pads'
+    friction can undo is undone (the cube back at its pose in the still gripper, at rest); a cube moving at 1 m/s
+    (0.064 kg * 1 m/s / 0.01 s = 6.4 N, more than mu (F_L + F_R) ~ 4.4 N) slides on; a cube no pad touches
+    is left alone."""
+    env = pick.env
+    fx, ts, s = _held_states(pick, lifted=0.005)  # demos 0, 2, 3: held there, clear of the table
+    s = pick.step(s, jnp.zeros((parity.BATCH, 7)).at[:, 6].set(0.81))  # contacts of a substep, pads closed
+    d0 = jax.tree.map(lambda x: np.asarray(x)[[0, 2, 3]], s.pipeline_state)
+    a, v = env.cube_qadr["cube"], env.cube_dadr["cube"]
+    nudge = np.asarray(d0.qpos).copy()
+    nudge[:, a:a + 3] += np.array([2e-4, 0.0, -2e-4])
+    vel = np.asarray(d0.qvel).copy()
+    vel[:, v:v + 3] = np.array([[0.0, 0.0, -0.02], [1.0, 0.0, 0.0], [0.0, 0.0, -0.02]])
+    d1 = d0.replace(qpos=nudge, qvel=vel)
+    dist = np.asarray(d0._impl.contact.dist).copy()
+    dist[2] = 1.0  # episode 2: no contact at all
+    d1 = d1.tree_replace({"_impl.contact.dist": dist})
+    d0 = d0.tree_replace({"_impl.contact.dist": dist})
+    out = jax.jit(jax.vmap(lambda x0, x1: env.sticky(x0, x1, env.grasp_anchor)))(d0, d1)
+    q0, q1, qo, vo = np.asarray(d0.qpos), np.asarray(d1.qpos), np.asarray(out.qpos), np.asarray(out.qvel)
+    # episode 0: stuck back (the gripper did not move between d0 and d1, so the cube's pose is d0's)
+    assert np.abs(qo[0, a:a + 7] - q0[0, a:a + 7]).max() < 1e-6 and np.abs(vo[0, v:v + 6]).max() < 1e-6
+    # episodes 1 and 2: untouched
+    for e in (1, 2):
+        assert np.array_equal(qo[e], q1[e]) and np.array_equal(vo[e], vel[e])
+
+
+def test_grasp_drift_moves_the_arm_as_maniskills(pick):
+    """PhysX's squeeze-driven arm drift (``xarm6.GRASP_DRIFT``, fitted to the fixtures' joint 5): from the held
+    states above, 10 recorded steps; on the steps where ManiSkill's command is steady, MJX's joint 5 leaves its
+    velocity command as ManiSkill's does (mean within 35 %: ~-0.0055 rad/s; without the model ~0)."""
+    assert pick.env._drift is not None
+    fx, ts, s = _held_states(pick)
+    E, ar, n = len(ts), np.arange(len(ts)), pick.env.robot.arm_dofs
+    v_cmd = parity.velocity_targets(pick.env.robot, fx["actions"])
+    ours, theirs = [], []
+    for k in range(10):
+        t = np.minimum(ts + k, fx["T"] - 1)
+        q0 = np.asarray(s.obs[:E, :n])
+        s = pick.step(s, jnp.asarray(parity._pad(np.nan_to_num(fx["actions"][ar, t]))))
+        steady = (np.abs(v_cmd[ar, t, :n] - v_cmd[ar, t - 1, :n]).max(-1) < 1e-3) & (fx["is_grasped"][ar, t] > 0.5)
+        ours.append(np.where(steady, (np.asarray(s.obs[:E, 4]) - q0[:, 4]) / 0.05 - v_cmd[ar, t, 4], np.nan))
+        theirs.append(np.where(steady, (fx["qpos"][ar, t + 1, 4] - fx["qpos"][ar, t, 4]) / 0.05 - v_cmd[ar, t, 4],
+                               np.nan))
+    ours, theirs = np.nanmean(ours), np.nanmean(theirs)
+    assert np.isfinite(ours) and theirs < -0.003, (ours, theirs)
+    assert abs(ours - theirs) < 0.35 * abs(theirs), (ours, theirs)

@@ -140,6 +140,15 @@ class RobotSpec:
     # friction, accumulated force limit, substeps) is emulated per side; None -> the implicit drive on every joint.
     # Only with drive_scheme="armature"; see ``envs.tasks.physics``
     linkage_drive: Optional["LinkageDrive"] = None
+    # sticky_grasp: a cube held between both pads moves rigidly with the gripper while the pads' friction can
+    # hold it (PhysX's anchored patch friction; MuJoCo's soft friction creeps); see ``envs.tasks.grasp``.  The
+    # pads are the first geom of each ``finger_geoms`` entry.  PhysicsOptions.sticky_grasp can switch it off.
+    sticky_grasp: bool = False
+    # grasp_drift: a torque on each robot joint per newton of the pads' squeeze on a cube (``StickyGrasp.squeeze``),
+    # [nq], applied every substep: PhysX's unconverged solve leaks a held cube's squeeze into the arm (the xArm6's
+    # joint 5; evidence at ``envs.robots.xarm6.GRASP_DRIFT``).  None -> no such load.  PhysicsOptions.grasp_drift
+    # can switch it off.  Needs drive_scheme="armature".
+    grasp_drift: Optional[Tuple[float, ...]] = None
 
     @property
     def nq(self) -> int:

@@ -67,6 +67,14 @@ GRIPPER_DAMPING = 2000.0
 GRIPPER_FORCE_LIMIT = 0.1
 GRIPPER_FRICTION = 1.0  # PhysX joint friction on the outer knuckles: modelled by LINKAGE_DRIVE (issue 20)
 PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
+# PhysX's squeeze-driven arm drift (issue 20; envs/validation/NOTES_xarm6_gripper.md, sessions 12-14).  While the
+# pads squeeze a cube, CPU PhysX's arm leaves its pd_joint_vel command as if a load acted on it: read through the
+# 1000 N m s/rad drives (tau = kd (v - v_cmd)) over the held, steady steps of the 24 fixture demos (PickCube and
+# StackCube, 271 steps), joint 5 carries -5.64 N m (sd 0.91; the held-out set's 1068 steps: -5.53, sd 1.02)
+# whatever the arm's pose or the cube's mass; joints 1, 2, 6 < 0.15 N m; joints 3 and 4 vary in sign with the pose
+# (+-1-2 N m; fixtures and held-out set disagree on their mean) and are left out.  ManiSkill's probe: ten times the
+# gripper's force limit, ten times the drift.  So: -5.64 N m / 1.94 N (ManiSkill's squeeze per pad) per newton.
+GRASP_DRIFT = (0.0, 0.0, 0.0, 0.0, -5.64 / 1.94, 0.0) + (0.0,) * 6
 
 # ---- kinematics (xarm6_robotiq.urdf) ----------------------------------------------------------------------------
 # name, origin xyz, origin rpy, (lower, upper) or None for the +-2 pi joints, inertial com, mass,
@@ -357,7 +365,8 @@ def _spec_kwargs():
     )
     optional = dict(mjcf_equality=mjcf_equality, ungrasp_fn=ungrasp_fraction, static_reward_dofs=12,
                     drive_scheme="armature", action_low=(-ARM_VEL_LIMIT,) * 6 + (GRIPPER_LOW,),
-                    action_high=(ARM_VEL_LIMIT,) * 6 + (GRIPPER_HIGH,), linkage_drive=LINKAGE_DRIVE)
+                    action_high=(ARM_VEL_LIMIT,) * 6 + (GRIPPER_HIGH,), linkage_drive=LINKAGE_DRIVE,
+                    sticky_grasp=True, grasp_drift=GRASP_DRIFT)
     fields = {f.name for f in dataclasses.fields(RobotSpec)}
     kw.update({k: v for k, v in optional.items() if k in fields})
     return kw

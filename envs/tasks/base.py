@@ -29,6 +29,7 @@ from mujoco.mjx._src.support import contact_force_dim  # not re-exported by mjx
 from envs.robots.base import RobotSpec
 from envs.tasks import scene
 from envs.tasks.drives import JointDrives
+from envs.tasks.grasp import StickyGrasp
 from envs.tasks.kinematics import ChainFK, quat_rotate
 
 REWARD_MODES = ("normalized_dense", "dense", "sparse")
@@ -133,6 +134,17 @@ class CubeTaskEnv(Env):
         self.drives = JointDrives(self.sys, robot, pads=[name(G, gs[0]) for gs in robot.finger_geoms],
                                   obstacles=[self.cube_geom[c] for c in self.cubes], mj_model=m)
         self.fk = ChainFK(m, [self.tcp_body, *self.finger_body])
+        stick = robot.sticky_grasp and self.physics.sticky_grasp
+        drift = robot.grasp_drift is not None and self.physics.grasp_drift
+        grasp = None
+        if stick or drift:
+            cubes = [(self.cube_geom[c], self.cube_qadr[c], self.cube_dadr[c], self.cube_body[c]) for c in self.cubes]
+            grasp = StickyGrasp(self.sys, m, [name(G, gs[0]) for gs in robot.finger_geoms], cubes)
+        self.sticky = grasp if stick else None  # the pads' contacts with the cubes: sticking friction, squeeze
+        self._squeeze = grasp.squeeze if drift else None
+        self._drift = None if not drift else jnp.asarray(robot.grasp_drift, jnp.float32)
+        if drift and self._drift.shape != (self.nr,):
+            raise ValueError(f"grasp_drift needs one torque per robot joint ({self.nr}), got {self._drift.shape}")
         self._tcp_offset = np.array(m.site_pos[self.tcp_site])
         if (np.any(m.site_quat[self.tcp_site] != np.array([1.0, 0, 0, 0]))
                 or m.site_bodyid[self.tcp_site] != self.tcp_body):
@@ -210,7 +222,21 @@ class CubeTaskEnv(Env):
 
     # ------------------------------------------------------------------ physics
     def _substep(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array) -> mjx.Data:
-        return self.drives.substep(d, q_t, v_t)
+        # the squeeze of the substep before (its contacts and solve): PhysX's arm drift while a cube is held
+        f_ext = None if self._drift is None else self._drift * self._squeeze(d)
+        d1 = self.drives.substep(d, q_t, v_t, f_ext)
+        if self.sticky is None:
+            return d1
+        with jax.named_scope("sticky_grasp"):
+            return self.sticky(d, d1, self.grasp_anchor)
+
+    def grasp_anchor(self, qpos: jax.Array) -> Tuple[jax.Array, jax.Array]:
+        """The frame a held cube moves with: the midpoint of the two finger (pad) bodies, oriented as the TCP
+        body.  The pads, not the gripper base: with both finger drives saturated the grasp's sideways position is
+        neutral and the fingers wander together; a cube pinned to the base would leave one pad behind."""
+        fk = self.fk(qpos)
+        mid = 0.5 * (fk[self.finger_body[0]][0] + fk[self.finger_body[1]][0])
+        return mid, fk[self.tcp_body][1]
 
     def _reset_data(self, key: jax.Array) -> mjx.Data:
         k_q, k_task = jax.random.split(key)

@@ -49,13 +49,16 @@ class JointDrives:
             self.linkage = LinkageServo(robot.linkage_drive, mj_model, self.nr, robot.drive_kp, robot.drive_kd,
                                         robot.drive_force_limit, pads=pads, obstacles=obstacles)
 
-    def substep(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array) -> mjx.Data:
-        """One physics substep of the whole scene under the drives' position / velocity targets."""
+    def substep(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array, f_ext: jax.Array | None = None) -> mjx.Data:
+        """One physics substep of the whole scene under the drives' position / velocity targets.  ``f_ext``: an
+        extra generalised force on the robot joints [nq] for this substep (``armature`` only)."""
         if self.scheme == "armature":
-            return self.armature(d, q_t, v_t)
+            return self.armature(d, q_t, v_t, f_ext)
+        if f_ext is not None:
+            raise ValueError("f_ext needs drive_scheme='armature'")
         return self.resolve(d, q_t, v_t)
 
-    def armature(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array) -> mjx.Data:
+    def armature(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array, f_ext: jax.Array | None = None) -> mjx.Data:
         """The same clamped implicit drive, written so that *equality constraints* see it (xArm6/Robotiq).
 
         ``resolve`` re-solves the velocity update with the constraint forces of the explicit
@@ -94,7 +97,8 @@ class JointDrives:
             f_sat = jnp.sign(f_exp) * flim
             if forced is not None:  # linkage sides whose emulated drive saturates: their net force, no damping
                 sat, f_sat = sat | forced, jnp.where(forced, f_forced, f_sat)
-            return jnp.where(sat, f_sat, f_exp), jnp.where(sat, 0.0, dt * D)
+            f = jnp.where(sat, f_sat, f_exp)
+            return (f if f_ext is None else f + f_ext), jnp.where(sat, 0.0, dt * D)
 
         def solve(sat, f_extra=0.0, warm=None):
             f, added = drive(sat)

@@ -58,6 +58,11 @@ class PhysicsOptions:
         ``max_contact_points`` numeric; -1 keeps all). Fewer contacts mean fewer constraint rows to solve;
         contacts beyond the ones touching are inactive anyway, so a limit above the number that can
         touch at once changes nothing.
+      sticky_grasp: apply the robot's sticking-friction model for a cube held between both pads where the robot
+        has one (``RobotSpec.sticky_grasp``: the xArm6's Robotiq; ``envs.tasks.grasp``); False: MuJoCo's
+        soft friction alone.
+      grasp_drift: apply the robot's squeeze-driven arm load where it has one (``RobotSpec.grasp_drift``: the
+        xArm6); False: none.
     """
 
     iterations: int = 2
@@ -71,6 +76,8 @@ class PhysicsOptions:
     solimp: tuple = (0.95, 0.99, 0.001, 0.5, 2.0)
     table_contacts_for_gripper: bool = True
     max_contact_points: int = 24
+    sticky_grasp: bool = True
+    grasp_drift: bool = True
 
     def __post_init__(self):
         if self.cone not in ("pyramidal", "elliptic"):

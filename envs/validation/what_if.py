@@ -9,6 +9,9 @@ MuJoCo's soft friction creeps; no friction-cone limit, so it is an upper bound f
 ``--maniskill-arm``: on every held, steady step (the steps ``parity.command_drift`` integrates) the arm's velocity
 target is ManiSkill's realised arm velocity instead of the recorded command (PhysX's squeeze-driven arm drift,
 replayed rather than modelled).  Prints success at the end, ``cube_track`` and ``held_cube_slip``.
+
+Since session 14 the default physics models both (``envs.tasks.grasp.StickyGrasp`` and ``xarm6.GRASP_DRIFT``);
+``--physics sticky_grasp=0,grasp_drift=0`` gives the port these what-ifs were first measured against.
 """
 
 from __future__ import annotations
