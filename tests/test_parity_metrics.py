@@ -169,3 +169,18 @@ def test_maniskill_arm_actions_command_maniskills_own_arm_velocity_only_on_held_
     assert np.allclose(v_new[3:6], v_ms, atol=1e-5)  # held and steady: ManiSkill's realised velocity
     assert np.allclose(v_new[:3], v_cmd) and np.allclose(v_new[6:], v_cmd)  # elsewhere: the recorded command
     assert np.array_equal(out[..., n:], acts[..., n:])  # the gripper's action is untouched
+
+
+def test_perturbed_moves_only_the_initial_joint_angles_and_repeats_per_seed():
+    from envs.validation.what_if import perturbed
+
+    art = np.zeros((3, 4, 13 + 2 * 12), np.float32)
+    fx = {"articulation__xarm6_robotiq": art, "actions": np.ones((3, 3, 7), np.float32)}
+    a = perturbed(fx, "xarm6_robotiq", 12, 1e-3, seed=0)
+    d = a["articulation__xarm6_robotiq"] - art
+    assert np.abs(d[:, 0, 13:25]).max() > 1e-4 and np.abs(d[:, 0, 13:25]).max() < 1e-2  # ~N(0, 1e-3)
+    d[:, 0, 13:25] = 0
+    assert not d.any()  # nothing else: later steps, root pose and velocities
+    assert a["actions"] is fx["actions"] and not fx["articulation__xarm6_robotiq"].any()  # the input is not changed
+    b, c = (perturbed(fx, "xarm6_robotiq", 12, 1e-3, seed=s)["articulation__xarm6_robotiq"] for s in (0, 1))
+    assert np.array_equal(b, a["articulation__xarm6_robotiq"]) and not np.array_equal(b, c)

@@ -77,21 +77,41 @@ def make_sticking(env):
     return sticking
 
 
-def run(task, sticking=False, maniskill_arm=False, physics=""):
+def perturbed(fx, robot_name: str, nq: int, scale: float, seed: int):
+    """The demos with every episode's initial robot joint angles moved by N(0, scale) rad (ManiSkill's articulation
+    state: root pose 7, root velocity 6, then qpos), for a replay count's spread under tiny changes."""
+    fx = dict(fx)
+    key = f"articulation__{robot_name}"
+    art = np.array(fx[key], copy=True)
+    rng = np.random.default_rng(seed)
+    art[:, 0, 13:13 + nq] += scale * rng.standard_normal((art.shape[0], nq)).astype(art.dtype)
+    fx[key] = art
+    return fx
+
+
+def run(task, sticking=False, maniskill_arm=False, physics="", perturb=0, scale=1e-6):
+    """One replay of the held-out demos, or with ``perturb`` > 0 that many replays from initial states moved by
+    ``scale`` rad (seeds 0..perturb-1): a list of reports."""
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
     r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
     if sticking:
         r.env._substep = make_sticking(r.env)  # before the first (jitted) step traces it
+    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
     with tempfile.TemporaryDirectory() as tmp:
         if maniskill_arm:
-            fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
             if "is_grasped" not in fx:
                 raise SystemExit(f"--maniskill-arm needs a task with a grasp; {task}'s demos record none")
             control_dt = r.env.substeps * float(r.env.sys.opt.timestep)
             fx["actions"] = maniskill_arm_actions(fx, r.env.robot, control_dt)
-            r.fixtures = pathlib.Path(tmp)  # the replay reads the rewritten demos from here
-            np.savez(r.fixtures / f"{task}_xarm6_demo.npz", **fx)
-        return r.demo_replay()
+        if not (maniskill_arm or perturb):
+            return [r.demo_replay()]
+        r.fixtures = pathlib.Path(tmp)  # the replay reads the rewritten demos from here
+        outs = []
+        for seed in range(max(perturb, 1)):
+            out = perturbed(fx, r.env.robot.name, r.env.robot.nq, scale, seed) if perturb else fx
+            np.savez(r.fixtures / f"{task}_xarm6_demo.npz", **out)
+            outs.append(r.demo_replay())
+        return outs
 
 
 def main(argv=None):
@@ -100,14 +120,25 @@ def main(argv=None):
     p.add_argument("--sticking", action="store_true")
     p.add_argument("--maniskill-arm", action="store_true")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
+    p.add_argument("--perturb", type=int, default=0, metavar="K",
+                   help="replay K times from initial joint angles moved by --scale rad (the count's spread)")
+    p.add_argument("--scale", type=float, default=1e-6)
     a = p.parse_args(argv)
-    out = run(a.task, a.sticking, a.maniskill_arm, a.physics)
+    if a.perturb < 0 or not a.scale >= 0:
+        p.error("--perturb takes a count >= 0 and --scale a size >= 0")
+    outs = run(a.task, a.sticking, a.maniskill_arm, a.physics, a.perturb, a.scale)
     nan = float("nan")
-    ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
-    print(f"{a.task} sticking={a.sticking} maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}: "
-          f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
-          f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} mm, "
-          f"worst {1000 * hs.get('replay_worst_m', nan):.1f} mm")
+    for i, out in enumerate(outs):
+        ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
+        tag = f" perturbed (seed {i}, {a.scale:g} rad)" if a.perturb else ""
+        print(f"{a.task} sticking={a.sticking} maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
+              f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
+              f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} "
+              f"mm, worst {1000 * hs.get('replay_worst_m', nan):.1f} mm", flush=True)
+    if len(outs) > 1:
+        counts = sorted(round(o["success_final"] * o["demos"]) for o in outs)
+        print(f"success at the end over {len(outs)} replays: min {counts[0]}, median {counts[len(counts) // 2]}, "
+              f"max {counts[-1]} of {outs[0]['demos']}")
 
 
 if __name__ == "__main__":
