@@ -322,6 +322,7 @@ def _cube_in_grasp(env, s):
     return np.asarray(jax.vmap(one)(s.pipeline_state))
 
 
+@pytest.mark.slow  # CI's 20-minute budget (fresh-clone run at 1d610b7: 1073 s)
 def test_sticky_grasp_holds_the_cube_between_the_pads(pick):
     """From ManiSkill's state where each PickCube demo has lifted the cube 5 mm, 10 recorded steps in MJX: the cube
     does not move between the pads (< 0.2 mm; PhysX's anchored friction holds it).  Without the model MJX's soft
@@ -340,6 +341,7 @@ def test_sticky_grasp_holds_the_cube_between_the_pads(pick):
     assert moved[held].max() < 2e-4, moved
 
 
+@pytest.mark.slow  # CI's 20-minute budget (fresh-clone run at 1d610b7: 1073 s)
 def test_sticky_grasp_respects_the_friction_cone(pick):
     """``StickyGrasp`` under jit and vmap, on pairs (d0, d1) where d1 is d0 with the cube nudged: a nudge the pads'
     friction can undo is undone (the cube back at its pose in the still gripper, at rest); a cube moving at 1 m/s
@@ -368,6 +370,7 @@ def test_sticky_grasp_respects_the_friction_cone(pick):
         assert np.array_equal(qo[e], q1[e]) and np.array_equal(vo[e], vel[e])
 
 
+@pytest.mark.slow  # CI's 20-minute budget (fresh-clone run at 1d610b7: 1073 s)
 def test_grasp_drift_moves_the_arm_as_maniskills(pick):
     """PhysX's squeeze-driven arm drift (``xarm6.GRASP_DRIFT``, fitted to the fixtures' joint 5): from the held
     states above, 10 recorded steps; on the steps where ManiSkill's command is steady, MJX's joint 5 leaves its
