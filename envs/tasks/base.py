@@ -24,12 +24,11 @@ import mujoco
 import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
-from mujoco.mjx._src.support import contact_force_dim  # not re-exported by mjx
 
 from envs.robots.base import RobotSpec
 from envs.tasks import scene
 from envs.tasks.drives import JointDrives
-from envs.tasks.grasp import StickyGrasp
+from envs.tasks.grasp import ContactForces, StickyGrasp, contact_forces
 from envs.tasks.kinematics import ChainFK, quat_rotate
 
 REWARD_MODES = ("normalized_dense", "dense", "sparse")
@@ -195,10 +194,11 @@ class CubeTaskEnv(Env):
         q_t, v_t = self.robot.action_to_targets(action)
         d = state.pipeline_state
 
-        def body(d, _):
-            return self._substep(d, q_t, v_t), None
+        def body(carry, _):
+            return self._substep(*carry, q_t, v_t), None
 
-        d, _ = jax.lax.scan(body, d, None, length=self.substeps)
+        squeeze = jnp.zeros(()) if self._drift is None else self._squeeze(d)
+        (d, _), _ = jax.lax.scan(body, (d, squeeze), None, length=self.substeps)
         ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         rng, key = jax.random.split(state.info["rng"])
         d = jax.lax.cond(ok, lambda: d, lambda: self._reset_from(d, key))
@@ -221,14 +221,17 @@ class CubeTaskEnv(Env):
                              metrics=metrics, info=merged)
 
     # ------------------------------------------------------------------ physics
-    def _substep(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array) -> mjx.Data:
-        # the squeeze of the substep before (its contacts and solve): PhysX's arm drift while a cube is held
-        f_ext = None if self._drift is None else self._drift * self._squeeze(d)
+    def _substep(self, d: mjx.Data, squeeze: jax.Array, q_t: jax.Array, v_t: jax.Array):
+        """One physics substep: ``(d, squeeze(d)) -> (d1, squeeze(d1))``.  ``squeeze``, the pads' grip on a cube
+        in the substep before (its contacts and solve), drives PhysX's arm drift while a cube is held; it is
+        carried so that the contact forces are evaluated once per substep."""
+        f_ext = None if self._drift is None else self._drift * squeeze
         d1 = self.drives.substep(d, q_t, v_t, f_ext)
         if self.sticky is None:
-            return d1
+            return d1, (squeeze if self._drift is None else self._squeeze(d1))
         with jax.named_scope("sticky_grasp"):
-            return self.sticky(d, d1, self.grasp_anchor)
+            d1, squeeze1 = self.sticky.hold(d, d1, self.grasp_anchor)
+        return d1, (squeeze if self._drift is None else squeeze1)
 
     def grasp_anchor(self, qpos: jax.Array) -> Tuple[jax.Array, jax.Array]:
         """The frame a held cube moves with: the midpoint of the two finger (pad) bodies, oriented as the TCP
@@ -274,40 +277,40 @@ class CubeTaskEnv(Env):
         R = quat_to_mat(self.cube_pose(d, c)[3:])
         return d.qvel[a: a + 3], R @ d.qvel[a + 3: a + 6]
 
-    def pair_force(self, d: mjx.Data, geoms_a: np.ndarray, geom_b: int) -> jax.Array:
+    def pair_force(self, d: mjx.Data, geoms_a: np.ndarray, geom_b: int, forces: ContactForces | None = None
+                   ) -> jax.Array:
         """Net contact force (world frame, N) exerted *on* the geoms ``geoms_a`` by ``geom_b`` during the
-        last substep -- ManiSkill's ``get_pairwise_contact_forces(a, b)``."""
+        last substep -- ManiSkill's ``get_pairwise_contact_forces(a, b)``.  ``forces``: ``contact_forces(d)``
+        where the caller has them already."""
         con = d._impl.contact
         if con.dim.size == 0:
             return jnp.zeros(3)
-        total = jnp.zeros(3)
-        for dim in np.unique(con.dim):
-            forces, idx = contact_force_dim(self.sys, d, int(dim))
-            if idx.size == 0:
-                continue
-            frame = con.frame[idx]
-            f_world = jnp.einsum("ci,cij->cj", forces[:, :3], frame)  # force on geom[1] from geom[0]
-            g = con.geom[idx]
-            in_a0 = jnp.isin(g[:, 0], jnp.asarray(geoms_a))
-            in_a1 = jnp.isin(g[:, 1], jnp.asarray(geoms_a))
-            sign = jnp.where(in_a1 & (g[:, 0] == geom_b), 1.0, 0.0) - jnp.where(in_a0 & (g[:, 1] == geom_b), 1.0, 0.0)
-            total = total + jnp.sum(sign[:, None] * f_world, axis=0)
-        return total
+        forces = contact_forces(self.sys, d) if forces is None else forces
+        g = con.geom
+        in_a0 = jnp.isin(g[:, 0], jnp.asarray(geoms_a))
+        in_a1 = jnp.isin(g[:, 1], jnp.asarray(geoms_a))
+        sign = jnp.where(in_a1 & (g[:, 0] == geom_b), 1.0, 0.0) - jnp.where(in_a0 & (g[:, 1] == geom_b), 1.0, 0.0)
+        return jnp.sum(sign[:, None] * forces.world, axis=0)
 
-    def is_grasping(self, d: mjx.Data, cube: str, min_force: float = 0.5, max_angle: float = 85.0) -> jax.Array:
+    def is_grasping(self, d: mjx.Data, cube: str, min_force: float = 0.5, max_angle: float = 85.0,
+                    forces: ContactForces | None = None) -> jax.Array:
         """ManiSkill's ``Panda.is_grasping``: both fingers push on the cube with >= 0.5 N, each force
         within 85 degrees of that finger's opening direction."""
+        if forces is None and d._impl.contact.dim.size:
+            forces = contact_forces(self.sys, d)
         flags = []
         fingers = zip(self.finger_body, self.finger_geom_ids, self.robot.finger_open_axes, strict=True)
         for f_body, geoms, axis in fingers:
-            force = self.pair_force(d, geoms, self.cube_geom[cube])
+            force = self.pair_force(d, geoms, self.cube_geom[cube], forces)
             direction = quat_rotate(self.fk(d.qpos)[f_body][1], jnp.asarray(axis))
             angle = jnp.rad2deg(angle_between(direction, force))
             flags.append((jnp.linalg.norm(force) >= min_force) & (angle <= max_angle))
         return (flags[0] & flags[1]).astype(jnp.float32)
 
     def _grasp_flags(self, d: mjx.Data) -> Dict[str, jax.Array]:
-        return {c: self.is_grasping(d, c) for c in self.cubes}
+        # one evaluation of the contact forces for every finger and cube
+        forces = contact_forces(self.sys, d) if d._impl.contact.dim.size else None
+        return {c: self.is_grasping(d, c, forces=forces) for c in self.cubes}
 
     def _zero_grasp(self, d: mjx.Data) -> Dict[str, jax.Array]:
         return {c: jnp.zeros(()) for c in self.cubes}

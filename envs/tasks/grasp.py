@@ -32,7 +32,7 @@ cube shows, its squeeze-driven arm drift (``RobotSpec.grasp_drift``, applied by 
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -42,9 +42,38 @@ from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.support import contact_force_dim
 
 
+class ContactForces(NamedTuple):
+    """Per contact of ``d._impl.contact``, from the last solve (zero where inactive): ``normal`` its normal force
+    (N); ``normal_vec`` and ``tangent`` the normal and tangential forces and ``world`` their sum, as world
+    vectors acting on ``geom[1]`` (from ``geom[0]``)."""
+    normal: jax.Array
+    normal_vec: jax.Array
+    tangent: jax.Array
+    world: jax.Array
+
+
+def contact_forces(sys, d) -> ContactForces:
+    """Every contact's force in the world frame, one pass over MJX's per-dimension contact groups (the sticky
+    grasp, the squeeze and ``is_grasping``'s pairwise forces all read it)."""
+    c = d._impl.contact
+    n = c.dist.shape[0]
+    normal, normal_vec, tangent, world = jnp.zeros(n), jnp.zeros((n, 3)), jnp.zeros((n, 3)), jnp.zeros((n, 3))
+    for dim in np.unique(np.asarray(c.dim)):
+        f, idx = contact_force_dim(sys, d, int(dim))
+        if idx.size == 0:
+            continue
+        frame = c.frame[idx]  # rows: normal (from geom[0] to geom[1]), two tangents
+        normal = normal.at[idx].set(f[:, 0])
+        normal_vec = normal_vec.at[idx].set(f[:, :1] * frame[:, 0])
+        tangent = tangent.at[idx].set(jnp.einsum("ci,cij->cj", f[:, 1:3], frame[:, 1:3]))
+        world = world.at[idx].set(jnp.einsum("ci,cij->cj", f[:, :3], frame))
+    return ContactForces(normal, normal_vec, tangent, world)
+
+
 class StickyGrasp:
     """``__call__(d0, d1, anchor_pose) -> d1``: the substep ``d0 -> d1`` with every held cube stuck to the gripper;
-    ``squeeze(d)``: the pads' grip on a cube (for PhysX's squeeze-driven arm drift, ``RobotSpec.grasp_drift``).
+    ``hold`` also returns ``squeeze(d1)``; ``squeeze(d)``: the pads' grip on a cube (for PhysX's squeeze-driven arm
+    drift, ``RobotSpec.grasp_drift``).
 
     ``pads``: the two pad geoms; ``cubes``: per cube its (geom, free-joint qpos address, dof address, body);
     ``anchor_pose(qpos) -> (pos, quat)``: the world pose of the frame a held cube moves with."""
@@ -68,21 +97,8 @@ class StickyGrasp:
         # grasp (held-out gripper-on-cube steps: outer knuckle 10 % -> 29 % off ManiSkill's motion)
         self.clearance = 1e-3
 
-    def contact_forces(self, d):
-        """Per contact: its normal force (N), and its normal and tangential forces as world vectors on ``geom[1]``
-        (zero where inactive)."""
-        c = d._impl.contact
-        n = c.dist.shape[0]
-        normal, normal_vec, tangent = jnp.zeros(n), jnp.zeros((n, 3)), jnp.zeros((n, 3))
-        for dim in np.unique(np.asarray(c.dim)):
-            f, idx = contact_force_dim(self.sys, d, int(dim))
-            if idx.size == 0:
-                continue
-            frame = c.frame[idx]  # rows: normal (from geom[0] to geom[1]), two tangents
-            normal = normal.at[idx].set(f[:, 0])
-            normal_vec = normal_vec.at[idx].set(f[:, :1] * frame[:, 0])
-            tangent = tangent.at[idx].set(jnp.einsum("ci,cij->cj", f[:, 1:3], frame[:, 1:3]))
-        return normal, normal_vec, tangent
+    def contact_forces(self, d) -> ContactForces:
+        return contact_forces(self.sys, d)
 
     def _pinch(self, d, forces, geom):
         """For one cube: each pad's normal force on it, the pads' summed tangential force on it, whether the two
@@ -90,7 +106,7 @@ class StickyGrasp:
         PushCube's closed gripper presses one face with both pads), and whether anything else touches it (within
         ``clearance``)."""
         c = d._impl.contact
-        normal, normal_vec, tangent = forces
+        normal, normal_vec, tangent, _ = forces
         on_cube = (c.dist < 0) & ((c.geom[:, 0] == geom) | (c.geom[:, 1] == geom))
         sign = jnp.where(c.geom[:, 1] == geom, 1.0, -1.0)[:, None]  # the forces as they act on the cube
         on_pad = [on_cube & ((c.geom[:, 0] == p) | (c.geom[:, 1] == p)) for p in self.pads]
@@ -105,12 +121,13 @@ class StickyGrasp:
         mu = jnp.max(jnp.where(either, c.friction[:, 0], 0.0))
         return f, f_t, pinched, others, mu
 
-    def squeeze(self, d) -> jax.Array:
+    def squeeze(self, d, forces=None) -> jax.Array:
         """How hard the pads pinch a cube in ``d``'s last solve: per pinched cube the smaller of the two pads'
-        normal forces on it (0 where not pinched), the largest over cubes (N)."""
+        normal forces on it (0 where not pinched), the largest over cubes (N).  ``forces``: ``contact_forces(d)``
+        where the caller has them already."""
         if d._impl.contact.dist.shape[0] == 0:
             return jnp.zeros(())
-        forces = self.contact_forces(d)
+        forces = self.contact_forces(d) if forces is None else forces
         out = jnp.zeros(())
         for geom, _, _, _ in self.cubes:
             f, _, pinched, _, _ = self._pinch(d, forces, geom)
@@ -118,8 +135,14 @@ class StickyGrasp:
         return out
 
     def __call__(self, d0, d1, anchor_pose):
+        return self.hold(d0, d1, anchor_pose)[0]
+
+    def hold(self, d0, d1, anchor_pose):
+        """``(d1 with every held cube stuck, squeeze(d1))`` from one evaluation of the contact forces: the env's
+        substep needs both, and the forces are most of the model's cost.  (The squeeze reads contact fields and
+        the solve's forces, which the transport leaves alone, so it is that of the returned data too.)"""
         if d1._impl.contact.dist.shape[0] == 0:
-            return d1
+            return d1, jnp.zeros(())
         forces = self.contact_forces(d1)
         h0p, h0q = anchor_pose(d0.qpos)
         h1p, h1q = anchor_pose(d1.qpos)
@@ -142,5 +165,5 @@ class StickyGrasp:
                      & (jnp.linalg.norm(torque) <= cap * self.radius))
             qpos = jnp.where(stick, qpos.at[a:a + 3].set(c1p).at[a + 3:a + 7].set(c1q), qpos)
             qvel = jnp.where(stick, qvel.at[v:v + 3].set(v_rig).at[v + 3:v + 6].set(w_rig), qvel)
-        return d1.replace(qpos=qpos, qvel=qvel)
+        return d1.replace(qpos=qpos, qvel=qvel), self.squeeze(d1, forces)
 

@@ -1,16 +1,14 @@
 """What-if replays of the held-out xArm6 demos (issue 20, NOTES_xarm6_gripper.md, session 13): which changes to the
 MJX port would close the replay gap, measured before anyone models them.
 
-    python -m envs.validation.what_if --task StackCube --sticking --maniskill-arm
+    python -m envs.validation.what_if --task StackCube --maniskill-arm --physics grasp_drift=0
 
-``--sticking``: after every substep in which both pads touch the task's first cube, the cube is put back at its
-pose relative to the gripper base of the substep before and moves rigidly with it (PhysX's friction sticks,
-MuJoCo's soft friction creeps; no friction-cone limit, so it is an upper bound for a sticking model).
 ``--maniskill-arm``: on every held, steady step (the steps ``parity.command_drift`` integrates) the arm's velocity
 target is ManiSkill's realised arm velocity instead of the recorded command (PhysX's squeeze-driven arm drift,
 replayed rather than modelled).  Prints success at the end, ``cube_track`` and ``held_cube_slip``.
 
-Since session 14 the default physics models both (``envs.tasks.grasp.StickyGrasp`` and ``xarm6.GRASP_DRIFT``);
+Session 13's other what-if, a cube kept rigid with the gripper base while both pads touch it (no friction cone), is
+now a model of the port (``envs.tasks.grasp.StickyGrasp``, session 14), as is the arm drift (``xarm6.GRASP_DRIFT``);
 ``--physics sticky_grasp=0,grasp_drift=0`` gives the port these what-ifs were first measured against.
 """
 
@@ -21,9 +19,7 @@ import pathlib
 import tempfile
 
 import jax.numpy as jnp
-import mujoco
 import numpy as np
-from mujoco.mjx._src import math as mjx_math
 
 from envs.tasks import scene
 from envs.validation import parity
@@ -43,40 +39,6 @@ def maniskill_arm_actions(fx, robot, control_dt: float, steady_tol: float = 1e-3
     return acts
 
 
-def make_sticking(env):
-    """A substep that keeps the task's first cube rigid with the gripper base while both pads touch it."""
-    m = env.mj_model
-    pads = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_inner_finger_pad") for side in ("left", "right")]
-    if min(pads) < 0:
-        raise ValueError("--sticking needs the xArm6's Robotiq pads (left/right_inner_finger_pad)")
-    cube = env.cubes[0]
-    geom, a = env.cube_geom[cube], env.cube_qadr[cube]
-    v = int(m.jnt_dofadr[list(m.jnt_qposadr).index(a)])
-    dt, base, substep = float(env.sys.opt.timestep), env.tcp_body, env._substep
-
-    def touching(d, pad):
-        c = d._impl.contact
-        hit = ((c.geom[:, 0] == pad) & (c.geom[:, 1] == geom)) | ((c.geom[:, 0] == geom) & (c.geom[:, 1] == pad))
-        return jnp.any(hit & (c.dist < 0))
-
-    def sticking(d, q_t, v_t):
-        h0p, h0q = env.fk(d.qpos)[base]
-        c0p, c0q = d.qpos[a:a + 3], d.qpos[a + 3:a + 7]
-        d2 = substep(d, q_t, v_t)
-        h1p, h1q = env.fk(d2.qpos)[base]
-        inv0 = mjx_math.quat_inv(h0q)
-        c1p = h1p + mjx_math.rotate(mjx_math.rotate(c0p - h0p, inv0), h1q)
-        c1q = mjx_math.quat_mul(h1q, mjx_math.quat_mul(inv0, c0q))
-        axis, angle = mjx_math.quat_to_axis_angle(mjx_math.quat_mul(h1q, inv0))
-        w_local = mjx_math.rotate(axis * angle / dt, mjx_math.quat_inv(c1q))  # free joints: angular in the body
-        qpos = d2.qpos.at[a:a + 3].set(c1p).at[a + 3:a + 7].set(c1q)
-        qvel = d2.qvel.at[v:v + 3].set((c1p - c0p) / dt).at[v + 3:v + 6].set(w_local)
-        held = touching(d2, pads[0]) & touching(d2, pads[1])
-        return d2.replace(qpos=jnp.where(held, qpos, d2.qpos), qvel=jnp.where(held, qvel, d2.qvel))
-
-    return sticking
-
-
 def perturbed(fx, robot_name: str, nq: int, scale: float, seed: int):
     """The demos with every episode's initial robot joint angles moved by N(0, scale) rad (ManiSkill's articulation
     state: root pose 7, root velocity 6, then qpos), for a replay count's spread under tiny changes."""
@@ -89,13 +51,11 @@ def perturbed(fx, robot_name: str, nq: int, scale: float, seed: int):
     return fx
 
 
-def run(task, sticking=False, maniskill_arm=False, physics="", perturb=0, scale=1e-6):
+def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6):
     """One replay of the held-out demos, or with ``perturb`` > 0 that many replays from initial states moved by
     ``scale`` rad (seeds 0..perturb-1): a list of reports."""
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
     r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
-    if sticking:
-        r.env._substep = make_sticking(r.env)  # before the first (jitted) step traces it
     fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
     with tempfile.TemporaryDirectory() as tmp:
         if maniskill_arm:
@@ -117,7 +77,6 @@ def run(task, sticking=False, maniskill_arm=False, physics="", perturb=0, scale=
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", default="StackCube", choices=["PickCube", "PushCube", "StackCube"])
-    p.add_argument("--sticking", action="store_true")
     p.add_argument("--maniskill-arm", action="store_true")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
     p.add_argument("--perturb", type=int, default=0, metavar="K",
@@ -126,12 +85,12 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.perturb < 0 or not a.scale >= 0:
         p.error("--perturb takes a count >= 0 and --scale a size >= 0")
-    outs = run(a.task, a.sticking, a.maniskill_arm, a.physics, a.perturb, a.scale)
+    outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale)
     nan = float("nan")
     for i, out in enumerate(outs):
         ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
         tag = f" perturbed (seed {i}, {a.scale:g} rad)" if a.perturb else ""
-        print(f"{a.task} sticking={a.sticking} maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
+        print(f"{a.task} maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
               f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
               f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} "
               f"mm, worst {1000 * hs.get('replay_worst_m', nan):.1f} mm", flush=True)
