@@ -36,8 +36,10 @@ LEARN_STEPS = 5_000  # SAC at batch 64: success 0.92 at 4,000 steps and 0.96 at 
 LEARN_THRESHOLD = 0.6  # mean over 2 seeds of the best of the last two evaluations
 
 
-# SAC's learning check runs in the default tier (CI), TD3's (about as long) with the slow tier.
-@pytest.mark.parametrize("algo", ["sac", pytest.param("td3", marks=pytest.mark.slow)])
+# The learning checks run with the slow tier (about two minutes each on CI's two cores); the default tier checks
+# the losses' behaviour (tests/test_losses_*.py) and the loop's mechanics below.
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_learns_point_reach(algo):
     trainer = make_trainer(algo, LEARN, hidden=(64, 64), batch=64, env_options={"success_radius": 0.1},
                            lr=1e-3)  # a faster learning rate than the paper's: the toy task must learn in ~2 min
@@ -51,15 +53,40 @@ def test_learns_point_reach(algo):
     assert not bool(curves.diverged.any())
 
 
-def test_vmapped_seeds_equal_separate_runs():
+# One trainer and one set of its programs for the tests below: on CI's CPU a chunk program takes 20-40 s to compile,
+# so they share it, calling it with 3 seeds or 1 seed and CHUNK iterations (pyproject's --dist loadscope keeps a
+# module's tests on one xdist worker, so the module fixture is built once).
+CHUNK = 5
+
+
+@pytest.fixture(scope="module")
+def default_programs():
     trainer = make_trainer()
+    return (trainer, *make_programs(trainer))
+
+
+def test_vmapped_seeds_equal_separate_runs(default_programs):
+    trainer, init, chunk, evaluate = default_programs
     keys = jax.random.split(jax.random.key(7), 3)
-    _, _, together = train(trainer, keys, 480)
+
+    eval_keys = [jax.random.split(jax.random.key(100 + i), 3) for i in range(3)]
+
+    def run(lanes):  # 3 chunks of 5 iterations x 32 env steps, learning from env step 96; evaluated after each chunk
+        seeds, clock, returns = init(keys[lanes]), trainer.init_clock(), []
+        for i in range(3):
+            seeds, clock, _ = chunk(seeds, clock, CHUNK)
+            returns.append(evaluate(seeds, eval_keys[i][lanes])[1])
+        return seeds, np.stack(returns, 1)
+
+    together, ret = run(slice(0, 3))
+    assert int(together.agent.steps[0]) > 0  # updates happened
     for i in range(3):
-        _, _, alone = train(trainer, keys[i:i + 1], 480)
-        np.testing.assert_allclose(alone.ret[0], together.ret[i], rtol=1e-4, atol=1e-4)
-        np.testing.assert_array_equal(alone.success[0], together.success[i])
-    assert together.env_step.tolist() == [0, 160, 320, 480]
+        alone, ret_alone = run(slice(i, i + 1))
+        np.testing.assert_allclose(ret_alone[0], ret[i], rtol=1e-4, atol=1e-4)
+        for x, y in zip(jax.tree.leaves(alone.agent.critic_params), jax.tree.leaves(together.agent.critic_params),
+                        strict=True):
+            np.testing.assert_allclose(x[0], y[i], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(alone.buffer.action[0], together.buffer.action[i], atol=1e-5)  # rounding
 
 
 def test_same_seed_same_result():
@@ -72,16 +99,16 @@ def test_same_seed_same_result():
         np.testing.assert_array_equal(x, y)
 
 
-def test_nan_seed_is_marked_diverged_and_frozen_others_go_on():
-    trainer = make_trainer()
-    init, chunk, _ = make_programs(trainer)
+def test_nan_seed_is_marked_diverged_and_frozen_others_go_on(default_programs):
+    trainer, init, chunk, _ = default_programs
     keys = jax.random.split(jax.random.key(3), 3)
     clean = init(keys)
     poisoned = clean.replace(agent=clean.agent.replace(critic_params=jax.tree.map(
         lambda x: x.at[1].set(jnp.nan), clean.agent.critic_params)))
     clock = trainer.init_clock()
-    out_clean, _, _ = chunk(clean, clock, 6)
-    out_bad, _, metrics = chunk(poisoned, clock, 6)
+    clock = chunk(clean, clock, CHUNK)[1]  # past learning_starts
+    out_clean, _, _ = chunk(clean, clock, CHUNK)
+    out_bad, _, metrics = chunk(poisoned, clock, CHUNK)
     assert out_bad.diverged.tolist() == [False, True, False]
     assert not bool(out_clean.diverged.any())
     for before, after in zip(jax.tree.leaves(poisoned.agent), jax.tree.leaves(out_bad.agent), strict=True):
@@ -92,24 +119,26 @@ def test_nan_seed_is_marked_diverged_and_frozen_others_go_on():
     assert np.isnan(np.asarray(metrics["critic_loss"][1])) and np.isfinite(np.asarray(metrics["critic_loss"][0]))
 
 
-def test_chunk_compiles_once():
-    trainer = make_trainer()
-    init, chunk, evaluate = make_programs(trainer)
-    seeds = init(jax.random.split(jax.random.key(0), 2))
+def test_chunk_compiles_once(default_programs):
+    trainer, init, chunk, evaluate = default_programs
+    seeds = init(jax.random.split(jax.random.key(0), 3))
     clock = trainer.init_clock()
+    sizes = []
     for _ in range(4):
-        seeds, clock, _ = chunk(seeds, clock, 3)
-        evaluate(seeds, jax.random.split(jax.random.key(1), 2))
-    assert chunk._cache_size() == 1 and evaluate._cache_size() == 1
-    assert int(clock.env_step) == 4 * 3 * TINY.steps_per_iteration
+        seeds, clock, _ = chunk(seeds, clock, CHUNK)
+        evaluate(seeds, jax.random.split(jax.random.key(1), 3))
+        sizes.append((chunk._cache_size(), evaluate._cache_size()))
+    assert sizes[1:] == sizes[:1] * 3  # no call after the first compiled anything
+    assert int(clock.env_step) == 4 * CHUNK * TINY.steps_per_iteration
 
 
-def test_episodes_reach_the_buffer_with_the_final_observation():
-    trainer = make_trainer()
-    init, chunk, _ = make_programs(trainer)
-    seeds, clock, _ = chunk(init(jax.random.split(jax.random.key(0), 1)), trainer.init_clock(), 14)
+def test_episodes_reach_the_buffer_with_the_final_observation(default_programs):
+    trainer, init, chunk, _ = default_programs
+    seeds, clock = init(jax.random.split(jax.random.key(0), 1)), trainer.init_clock()
+    for _ in range(3):
+        seeds, clock, _ = chunk(seeds, clock, CHUNK)
     buf = jax.tree.map(lambda x: x[0], seeds.buffer)
-    # 14 iterations x 4 steps = 56 steps: one finished episode of 50 for each of the 8 envs
+    # 15 iterations x 4 steps = 60 steps: one finished episode of 50 for each of the 8 envs
     assert int(buf.count) == 8
     ep = np.asarray(buf.obs[0])
     np.testing.assert_allclose(ep[1:, :2] - ep[:-1, :2], 0.1 * np.clip(np.asarray(buf.action[0]), -1, 1), atol=1e-5)
@@ -271,7 +300,7 @@ def test_evaluation_records_success_once_and_at_end(stay, at_end):
     np.testing.assert_array_equal(ret, 10.0)
 
 
-def test_run_once_programs_compile_at_llvm_level_0_on_the_cpu():
+def test_run_once_programs_compile_at_llvm_level_0_on_the_cpu(default_programs):
     """Initialisation compiles with ``RUN_ONCE_CPU_OPTIONS`` on the CPU, on top of the env's own options."""
     from rdrl_jax.train import RUN_ONCE_CPU_OPTIONS, compiler_options
 
@@ -286,9 +315,8 @@ def test_run_once_programs_compile_at_llvm_level_0_on_the_cpu():
     # and the trainer's init program (built with them) gives the state of an init compiled at XLA's default level,
     # up to rounding (LLVM's -O2 contracts some multiply-adds that -O0 leaves apart: a few values differ in the last
     # bits). This checks the values only: which options a compiled program used is not visible from jax.
-    trainer = make_trainer()
-    keys = jax.random.split(jax.random.key(4), 2)
-    init, _, _ = make_programs(trainer)
+    trainer, init, _, _ = default_programs
+    keys = jax.random.split(jax.random.key(4), 3)
     fresh = init(keys)
     default = jax.jit(jax.vmap(trainer.init_seed))(keys)
     def data(x):

@@ -18,12 +18,16 @@ TINY = dict(hidden=(16,), batch_size=16, num_envs=4, learning_starts=128, eval_e
 
 # Every mixer, usage and data source, in four programs (two of them stacking two variants). The pretraining
 # methods left out here (MCQ, CQL-H) are run by tests/test_pretrain.py and, in the grid, by the slow test below.
-REPRESENTATIVE = [
-    "none-none-calql-cheq",
-    "demos-prefill-none-none", "rollout-prefill-cql-rho-none",
-    "demos-auxbc-none-resrl",
-    "demos-prefill-auxbc-bc-ibrl", "rollout-prefill-auxbc-calql-ibrl",
-]
+# Two programs run in the default tier (each takes one to two minutes on CI's CPU, mostly compiling): between them
+# every mixer but residual RL, prefill, aux-BC and both data sources; the other two with the slow tier (residual
+# RL's updates stay in the default tier through tests/test_hybrid_td3.py and tests/test_strategies.py).
+REPRESENTATIVE = {
+    "calql-cheq": ["none-none-calql-cheq"],
+    "rollout-prefill-auxbc-ibrl": ["demos-prefill-auxbc-bc-ibrl", "rollout-prefill-auxbc-calql-ibrl"],
+    "prefill-cql-rho": ["demos-prefill-none-none", "rollout-prefill-cql-rho-none"],
+    "auxbc-resrl": ["demos-auxbc-none-resrl"],
+}
+SLOW_GROUPS = {"prefill-cql-rho", "auxbc-resrl"}
 
 
 def expert_dataset(env, key, episodes=16, gamma=0.8):
@@ -209,16 +213,20 @@ def test_motion_planned_files_give_every_use_all_episodes(env, dataset):
     assert variants.demo_sets(traj, gamma=0.8, filter="top10", max_transitions=None).filters["bc"] == "top10"
 
 
-def test_representative_variants_run(env, dataset):
-    results, n_programs = run_grouped(REPRESENTATIVE, env, dataset)
-    assert n_programs == 4
-    check_ran(results, REPRESENTATIVE)
-    cheq = results["none-none-calql-cheq"][2]
-    assert cheq.buffer.obs.shape[-1] == env.observation_size + 1  # lambda stored with the state
-    lam = np.asarray(cheq.extras)
-    assert np.all((lam >= 0.2 - 1e-6) & (lam <= 1.0 + 1e-6))
-    rollout = results["rollout-prefill-cql-rho-none"][2]
-    assert int(rollout.offline.count[0]) > 0  # the rollout ring was filled
+@pytest.mark.parametrize("group", [pytest.param(g, marks=pytest.mark.slow) if g in SLOW_GROUPS else g
+                                   for g in REPRESENTATIVE])
+def test_representative_variants_run(env, dataset, group):
+    names = REPRESENTATIVE[group]
+    results, n_programs = run_grouped(names, env, dataset)
+    assert n_programs == 1  # a group's variants share one program, stacked along the seed axis
+    check_ran(results, names)
+    if "none-none-calql-cheq" in results:
+        cheq = results["none-none-calql-cheq"][2]
+        assert cheq.buffer.obs.shape[-1] == env.observation_size + 1  # lambda stored with the state
+        lam = np.asarray(cheq.extras)
+        assert np.all((lam >= 0.2 - 1e-6) & (lam <= 1.0 + 1e-6))
+    for name in (n for n in names if n.startswith("rollout-")):
+        assert int(results[name][2].offline.count[0]) > 0, name  # the rollout ring was filled
 
 
 @pytest.mark.slow
