@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 from envs.robots import xarm6 as X
+from envs.tasks import grasp
 from envs.validation import parity
 
 FIX = parity.FIXTURES
@@ -361,7 +362,13 @@ def test_sticky_grasp_respects_the_friction_cone(pick):
     dist[2] = 1.0  # episode 2: no contact at all
     d1 = d1.tree_replace({"_impl.contact.dist": dist})
     d0 = d0.tree_replace({"_impl.contact.dist": dist})
-    out = jax.jit(jax.vmap(lambda x0, x1: env.sticky(x0, x1, env.grasp_anchor)))(d0, d1)
+    out, squeeze = jax.jit(jax.vmap(lambda x0, x1: env.sticky.hold(x0, x1, env.grasp_anchor)))(d0, d1)
+    # hold's squeeze is squeeze() of what it returns (the transport leaves contacts and forces alone): the env
+    # carries it to the next substep's drift instead of evaluating the contact forces again
+    np.testing.assert_array_equal(squeeze, jax.jit(jax.vmap(env.sticky.squeeze))(out))
+    assert squeeze[0] > 0.5 and squeeze[2] == 0  # pinched (about 2 N a pad); no contact
+    forces = jax.jit(jax.vmap(lambda d: grasp.contact_forces(env.sys, d)))(d1)
+    np.testing.assert_allclose(forces.world, forces.normal_vec + forces.tangent, atol=1e-5)
     q0, q1, qo, vo = np.asarray(d0.qpos), np.asarray(d1.qpos), np.asarray(out.qpos), np.asarray(out.qvel)
     # episode 0: stuck back (the gripper did not move between d0 and d1, so the cube's pose is d0's)
     assert np.abs(qo[0, a:a + 7] - q0[0, a:a + 7]).max() < 1e-6 and np.abs(vo[0, v:v + 6]).max() < 1e-6

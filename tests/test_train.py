@@ -89,14 +89,21 @@ def test_vmapped_seeds_equal_separate_runs(default_programs):
         np.testing.assert_allclose(alone.buffer.action[0], together.buffer.action[i], atol=1e-5)  # rounding
 
 
-def test_same_seed_same_result():
-    trainer = make_trainer("td3")
-    keys = jax.random.split(jax.random.key(1), 2)
-    a, _, ca = train(trainer, keys, 320)
-    b, _, cb = train(trainer, keys, 320)
-    np.testing.assert_array_equal(ca.ret, cb.ret)
+def test_same_seed_same_result(default_programs):
+    trainer, init, chunk, _ = default_programs
+    keys = jax.random.split(jax.random.key(1), 3)
+
+    def run():
+        seeds, clock = init(keys), trainer.init_clock()
+        for _ in range(2):
+            seeds, clock, _ = chunk(seeds, clock, CHUNK)
+        return seeds
+
+    a, b = run(), run()
+    assert int(a.agent.steps[0]) > 0
     for x, y in zip(jax.tree.leaves(a.agent), jax.tree.leaves(b.agent), strict=True):
         np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.buffer.obs, b.buffer.obs)
 
 
 def test_nan_seed_is_marked_diverged_and_frozen_others_go_on(default_programs):

@@ -18,16 +18,16 @@ TINY = dict(hidden=(16,), batch_size=16, num_envs=4, learning_starts=128, eval_e
 
 # Every mixer, usage and data source, in four programs (two of them stacking two variants). The pretraining
 # methods left out here (MCQ, CQL-H) are run by tests/test_pretrain.py and, in the grid, by the slow test below.
-# Two programs run in the default tier (each takes one to two minutes on CI's CPU, mostly compiling): between them
-# every mixer but residual RL, prefill, aux-BC and both data sources; the other two with the slow tier (residual
-# RL's updates stay in the default tier through tests/test_hybrid_td3.py and tests/test_strategies.py).
+# One program runs in the default tier (one to two minutes on CI's CPU, mostly compiling): prefill, aux-BC, IBRL,
+# BC and CalQL priors and both data sources; the other three with the slow tier (CHEQ's and residual RL's acting
+# and updates stay in the default tier through tests/test_mixers.py, test_strategies.py and test_hybrid_td3.py).
 REPRESENTATIVE = {
     "calql-cheq": ["none-none-calql-cheq"],
     "rollout-prefill-auxbc-ibrl": ["demos-prefill-auxbc-bc-ibrl", "rollout-prefill-auxbc-calql-ibrl"],
     "prefill-cql-rho": ["demos-prefill-none-none", "rollout-prefill-cql-rho-none"],
     "auxbc-resrl": ["demos-auxbc-none-resrl"],
 }
-SLOW_GROUPS = {"prefill-cql-rho", "auxbc-resrl"}
+SLOW_GROUPS = {"calql-cheq", "prefill-cql-rho", "auxbc-resrl"}
 
 
 def expert_dataset(env, key, episodes=16, gamma=0.8):
