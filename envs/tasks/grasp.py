@@ -97,9 +97,6 @@ class StickyGrasp:
         # grasp (held-out gripper-on-cube steps: outer knuckle 10 % -> 29 % off ManiSkill's motion)
         self.clearance = 1e-3
 
-    def contact_forces(self, d) -> ContactForces:
-        return contact_forces(self.sys, d)
-
     def _pinch(self, d, forces, geom):
         """For one cube: each pad's normal force on it, the pads' summed tangential force on it, whether the two
         pads pinch it (both press, from roughly opposite sides: their pushes within 60 degrees of antiparallel;
@@ -123,11 +120,11 @@ class StickyGrasp:
 
     def squeeze(self, d, forces=None) -> jax.Array:
         """How hard the pads pinch a cube in ``d``'s last solve: per pinched cube the smaller of the two pads'
-        normal forces on it (0 where not pinched), the largest over cubes (N).  ``forces``: ``contact_forces(d)``
+        normal forces on it (0 where not pinched), the largest over cubes (N).  ``forces``: ``contact_forces(sys, d)``
         where the caller has them already."""
         if d._impl.contact.dist.shape[0] == 0:
             return jnp.zeros(())
-        forces = self.contact_forces(d) if forces is None else forces
+        forces = contact_forces(self.sys, d) if forces is None else forces
         out = jnp.zeros(())
         for geom, _, _, _ in self.cubes:
             f, _, pinched, _, _ = self._pinch(d, forces, geom)
@@ -143,7 +140,7 @@ class StickyGrasp:
         the solve's forces, which the transport leaves alone, so it is that of the returned data too.)"""
         if d1._impl.contact.dist.shape[0] == 0:
             return d1, jnp.zeros(())
-        forces = self.contact_forces(d1)
+        forces = contact_forces(self.sys, d1)
         h0p, h0q = anchor_pose(d0.qpos)
         h1p, h1q = anchor_pose(d1.qpos)
         inv0 = mjx_math.quat_inv(h0q)
