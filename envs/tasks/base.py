@@ -280,7 +280,7 @@ class CubeTaskEnv(Env):
     def pair_force(self, d: mjx.Data, geoms_a: np.ndarray, geom_b: int, forces: ContactForces | None = None
                    ) -> jax.Array:
         """Net contact force (world frame, N) exerted *on* the geoms ``geoms_a`` by ``geom_b`` during the
-        last substep -- ManiSkill's ``get_pairwise_contact_forces(a, b)``.  ``forces``: ``contact_forces(d)``
+        last substep -- ManiSkill's ``get_pairwise_contact_forces(a, b)``.  ``forces``: ``contact_forces(sys, d)``
         where the caller has them already."""
         con = d._impl.contact
         if con.dim.size == 0:
