@@ -213,6 +213,14 @@ def test_motion_planned_files_give_every_use_all_episodes(env, dataset):
     assert variants.demo_sets(traj, gamma=0.8, filter="top10", max_transitions=None).filters["bc"] == "top10"
 
 
+def test_representative_variants_form_four_programs():
+    """The grouping the runs below rely on: the six names make four programs, each group of the table one."""
+    names = [n for g in REPRESENTATIVE.values() for n in g]
+    configs = variants.harmonise([variants.make_config(n, **TINY) for n in names])
+    got = sorted(sorted(configs[i].name for i in g) for g in variants.stack_groups(configs))
+    assert got == sorted(sorted(g) for g in REPRESENTATIVE.values())
+
+
 @pytest.mark.parametrize("group", [pytest.param(g, marks=pytest.mark.slow) if g in SLOW_GROUPS else g
                                    for g in REPRESENTATIVE])
 def test_representative_variants_run(env, dataset, group):
