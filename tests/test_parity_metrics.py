@@ -184,3 +184,30 @@ def test_perturbed_moves_only_the_initial_joint_angles_and_repeats_per_seed():
     assert a["actions"] is fx["actions"] and not fx["articulation__xarm6_robotiq"].any()  # the input is not changed
     b, c = (perturbed(fx, "xarm6_robotiq", 12, 1e-3, seed=s)["articulation__xarm6_robotiq"] for s in (0, 1))
     assert np.array_equal(b, a["articulation__xarm6_robotiq"]) and not np.array_equal(b, c)
+
+
+def test_cube_heights_reads_the_first_cube_over_the_window_of_control_steps():
+    from envs.validation.what_if import cube_heights
+
+    xyz = np.full((2, 7, 2, 3), 0.02)  # 2 demos, 6 control steps (+ the initial state), 2 cubes
+    xyz[0, 3, 0, 2] = 0.008  # pressed into the table after step 2 (state 3)
+    xyz[0, 6, 0, 2] = 0.09  # thrown after step 5: outside the window 1:4
+    xyz[1, 2, 1, 2] = 0.001  # the second cube does not count
+    xyz[1, 5:, 0, 2] = np.nan  # a shorter episode's padding
+    h = cube_heights(xyz, 1, 4)
+    assert h["steps"] == [1, 4]
+    assert np.allclose(h["min_m"], [0.008, 0.02]) and np.allclose(h["max_m"], [0.02, 0.02])
+
+
+def test_contact_rows_list_only_forceful_contacts_on_the_geom_deepest_first():
+    from envs.validation.trace_contacts import contact_rows
+
+    names = ["table", "pad", "cube", "other"]
+    g1, g2 = np.array([0, 1, 1, 3, 0]), np.array([2, 2, 2, 0, 2])
+    dist = np.array([-0.001, -0.004, -0.002, -0.05, -0.03])
+    force = np.array([5.0, 12.0, 0.0, 99.0, 2.4])  # the third is inactive; the fourth does not touch the cube
+    normal = np.tile([0.0, 0.0, 1.0], (5, 1))
+    rows = contact_rows(names, g1, g2, dist, force, normal, geom=2)
+    assert rows == ["table-cube d=-30.0mm F=2N n=(0.00,0.00,1.00)", "pad-cube d=-4.0mm F=12N n=(0.00,0.00,1.00)",
+                    "table-cube d=-1.0mm F=5N n=(0.00,0.00,1.00)"]
+    assert contact_rows(names, g1, g2, dist, force, normal, geom=2, min_force=10.0) == [rows[1]]

@@ -5,7 +5,9 @@ MJX port would close the replay gap, measured before anyone models them.
 
 ``--maniskill-arm``: on every held, steady step (the steps ``parity.command_drift`` integrates) the arm's velocity
 target is ManiSkill's realised arm velocity instead of the recorded command (PhysX's squeeze-driven arm drift,
-replayed rather than modelled).  Prints success at the end, ``cube_track`` and ``held_cube_slip``.
+replayed rather than modelled).  Prints success at the end, ``cube_track`` and ``held_cube_slip``; ``--heights
+LO:HI`` also each demo's lowest and highest cube-centre height over those control steps (PushCube's descent,
+steps 15:50: where the pads press the cube into the table, session 16).
 
 Session 13's other what-if, a cube kept rigid with the gripper base while both pads touch it (no friction cone), is
 now a model of the port (``envs.tasks.grasp.StickyGrasp``, session 14), as is the arm drift (``xarm6.GRASP_DRIFT``);
@@ -51,9 +53,18 @@ def perturbed(fx, robot_name: str, nq: int, scale: float, seed: int):
     return fx
 
 
-def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6):
+def cube_heights(cube_xyz, lo: int, hi: int) -> dict:
+    """Per demo, the first cube's lowest and highest centre height (m) over control steps ``lo .. hi-1`` of a
+    replay (``cube_xyz`` [E, T+1, n_cubes, 3], NaN-padded): a cube resting on the table sits at 0.02, one the pads
+    press into it lower (session 16 of the notes)."""
+    z = np.asarray(cube_xyz)[:, lo + 1:hi + 1, 0, 2]
+    return {"steps": [lo, hi], "min_m": np.nanmin(z, 1).tolist(), "max_m": np.nanmax(z, 1).tolist()}
+
+
+def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=None):
     """One replay of the held-out demos, or with ``perturb`` > 0 that many replays from initial states moved by
-    ``scale`` rad (seeds 0..perturb-1): a list of reports."""
+    ``scale`` rad (seeds 0..perturb-1): a list of reports.  ``heights=(lo, hi)`` adds ``cube_heights`` over
+    those control steps to each report."""
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
     r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
     fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
@@ -63,14 +74,20 @@ def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6):
                 raise SystemExit(f"--maniskill-arm needs a task with a grasp; {task}'s demos record none")
             control_dt = r.env.substeps * float(r.env.sys.opt.timestep)
             fx["actions"] = maniskill_arm_actions(fx, r.env.robot, control_dt)
+        def replay():
+            out = r.demo_replay()
+            if heights is not None:
+                out["cube_heights"] = cube_heights(r.cube_xyz, *heights)
+            return out
+
         if not (maniskill_arm or perturb):
-            return [r.demo_replay()]
+            return [replay()]
         r.fixtures = pathlib.Path(tmp)  # the replay reads the rewritten demos from here
         outs = []
         for seed in range(max(perturb, 1)):
             out = perturbed(fx, r.env.robot.name, r.env.robot.nq, scale, seed) if perturb else fx
             np.savez(r.fixtures / f"{task}_xarm6_demo.npz", **out)
-            outs.append(r.demo_replay())
+            outs.append(replay())
         return outs
 
 
@@ -82,10 +99,20 @@ def main(argv=None):
     p.add_argument("--perturb", type=int, default=0, metavar="K",
                    help="replay K times from initial joint angles moved by --scale rad (the count's spread)")
     p.add_argument("--scale", type=float, default=1e-6)
+    p.add_argument("--heights", metavar="LO:HI", default=None,
+                   help="also print each demo's lowest / highest cube-centre height over control steps LO .. HI-1")
     a = p.parse_args(argv)
     if a.perturb < 0 or not a.scale >= 0:
         p.error("--perturb takes a count >= 0 and --scale a size >= 0")
-    outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale)
+    heights = None
+    if a.heights is not None:
+        try:
+            heights = tuple(int(x) for x in a.heights.split(":"))
+        except ValueError:
+            heights = ()
+        if len(heights) != 2 or not 0 <= heights[0] < heights[1]:
+            p.error(f"--heights takes LO:HI with 0 <= LO < HI, got {a.heights!r}")
+    outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights)
     nan = float("nan")
     for i, out in enumerate(outs):
         ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
@@ -94,6 +121,12 @@ def main(argv=None):
               f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
               f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} "
               f"mm, worst {1000 * hs.get('replay_worst_m', nan):.1f} mm", flush=True)
+        if "cube_heights" in out:
+            h = out["cube_heights"]
+            lo_mm = " ".join(f"{1000 * z:.1f}" for z in h["min_m"])
+            hi_mm = " ".join(f"{1000 * z:.0f}" for z in h["max_m"])
+            print(f"  cube centre over steps {h['steps'][0]}:{h['steps'][1]}, lowest (mm): {lo_mm}\n"
+                  f"  highest (mm): {hi_mm}", flush=True)
     if len(outs) > 1:
         counts = sorted(round(o["success_final"] * o["demos"]) for o in outs)
         print(f"success at the end over {len(outs)} replays: min {counts[0]}, median {counts[len(counts) // 2]}, "

@@ -1,0 +1,94 @@
+"""Per-substep contact trace of one held-out xArm6 demo (issue 20, NOTES_xarm6_gripper.md, session 16): where a
+replay leaves ManiSkill's path, which contacts act on the cube, how deep, and with what normal force.
+
+    python -m envs.validation.trace_contacts --task PushCube --demo 22 --steps 22:29 --physics iterations=30
+
+The demo is stepped from its recorded initial state with the recorded actions up to the window's first step, then
+one physics substep at a time through the window.  Per substep: the task's first cube's centre height, ManiSkill's
+at the control step's end (``track__<cube>``), its table-plane position, and every active contact on it (geom pair,
+signed distance at the substep's collision pass, normal force of its solve, contact normal).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from envs.tasks import grasp, scene
+from envs.validation import parity
+
+
+def contact_rows(names, geom1, geom2, dist, normal_force, normal, geom, min_force: float = 1e-3):
+    """The contacts on geom id ``geom`` whose normal force exceeds ``min_force`` N, deepest first, as text:
+    ``"pad-cube d=-0.9mm F=11N n=(0.00,0.00,-1.00)"``.  ``names[g]``: geom g's name; the other arrays are per
+    contact (``normal`` [n, 3]: the contact frame's first axis)."""
+    geom1, geom2 = np.asarray(geom1), np.asarray(geom2)
+    dist, normal_force, normal = np.asarray(dist), np.asarray(normal_force), np.asarray(normal)
+    keep = np.flatnonzero(((geom1 == geom) | (geom2 == geom)) & (normal_force > min_force))
+    rows = []
+    for i in keep[np.argsort(dist[keep], kind="stable")]:
+        n = ",".join(f"{x:.2f}" for x in normal[i])
+        rows.append(f"{names[geom1[i]]}-{names[geom2[i]]} d={1000 * dist[i]:.1f}mm F={normal_force[i]:.0f}N n=({n})")
+    return rows
+
+
+def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
+    """Yields one line per substep of control steps ``lo .. hi-1`` of held-out demo ``demo``."""
+    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)  # checked before the (minute-long) env build
+    if not 0 <= demo < len(fx["T"]):
+        raise ValueError(f"--demo {demo}: the held-out {task} set has demos 0..{len(fx['T']) - 1}")
+    if not 0 <= lo < hi <= int(fx["T"][demo]):
+        raise ValueError(f"--steps {lo}:{hi}: demo {demo} has control steps 0..{int(fx['T'][demo]) - 1}")
+    opts = {"physics": scene.parse_physics(physics)} if physics else {}
+    r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
+    env, m = r.env, r.env.mj_model
+    sd = jax.tree.map(lambda x: np.asarray(x)[demo:demo + 1, 0], parity.state_dicts(fx, env))
+    s, _ = r.from_ms(sd, np.zeros(1, np.float32))
+    s = jax.tree.map(lambda x: x[0], s)
+    acts = np.nan_to_num(fx["actions"][demo])
+    for t in range(lo):
+        s = r._step_one(s, jnp.asarray(acts[t]))
+    substep = jax.jit(env._substep)
+    forces = jax.jit(lambda d: grasp.contact_forces(env.sys, d))
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom)]
+    cube = env.cubes[0]
+    adr, gid = env.cube_qadr[cube], env.cube_geom[cube]
+    ref = fx[f"track__{cube}"][demo] if f"track__{cube}" in fx else None
+    d = s.pipeline_state
+    squeeze = jnp.zeros(()) if env._drift is None else env._squeeze(d)
+    for t in range(lo, hi):
+        q_t, v_t = env.robot.action_to_targets(jnp.asarray(acts[t]))
+        for k in range(env.substeps):
+            d, squeeze = substep(d, squeeze, q_t, v_t)
+            c, f = d._impl.contact, forces(d)
+            rows = contact_rows(names, c.geom1, c.geom2, c.dist, f.normal, np.asarray(c.frame)[:, 0], gid)
+            p = np.asarray(d.qpos[adr:adr + 3])
+            ms = f" ManiSkill z={1000 * ref[t + 1][2]:.1f}mm" if ref is not None else ""
+            yield (f"t={t} k={k} {cube} z={1000 * p[2]:.1f}mm{ms} xy=({1000 * p[0]:.0f},{1000 * p[1]:.0f})mm | "
+                   + "; ".join(rows))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="PushCube", choices=["PickCube", "PushCube", "StackCube"])
+    p.add_argument("--demo", type=int, required=True, help="held-out demo index")
+    p.add_argument("--steps", required=True, metavar="LO:HI", help="control steps LO .. HI-1")
+    p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
+    a = p.parse_args(argv)
+    try:
+        lo, hi = (int(x) for x in a.steps.split(":"))
+    except ValueError:
+        p.error(f"--steps takes LO:HI, got {a.steps!r}")
+    try:
+        for line in trace(a.task, a.demo, lo, hi, a.physics):
+            print(line, flush=True)
+    except ValueError as e:
+        p.error(str(e))
+
+
+if __name__ == "__main__":
+    main()
