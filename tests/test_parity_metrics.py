@@ -1,6 +1,8 @@
-"""The validation report's metrics on synthetic inputs (no physics): what they count, and where."""
+"""The validation report's metrics on synthetic inputs (no physics): what they count, and where; one slow test
+poses the model at ManiSkill's recorded states (the diagnostic ``trace_contacts --at-maniskill-states``)."""
 
 import numpy as np
+import pytest
 
 from envs.validation.parity import cube_track, held_cube_slip, per_joint_tracking
 
@@ -211,3 +213,20 @@ def test_contact_rows_list_only_forceful_contacts_on_the_geom_deepest_first():
     assert rows == ["table-cube d=-30.0mm F=2N n=(0.00,0.00,1.00)", "pad-cube d=-4.0mm F=12N n=(0.00,0.00,1.00)",
                     "table-cube d=-1.0mm F=5N n=(0.00,0.00,1.00)"]
     assert contact_rows(names, g1, g2, dist, force, normal, geom=2, min_force=10.0) == [rows[1]]
+
+
+@pytest.mark.slow
+def test_maniskill_overlaps_poses_the_model_at_maniskills_recorded_states():
+    # held-out PushCube demo 22: the closed pads come down onto the cube's top face at step 22 (ManiSkill's own
+    # states overlap our pad boxes by < 1 mm there, vertically), and nothing of the robot is near the cube at first
+    from envs.validation.trace_contacts import maniskill_overlaps
+
+    first = list(maniskill_overlaps("PushCube", 22, 0, 1))
+    assert first == ["t=0 (state after it) "]
+    (line,) = maniskill_overlaps("PushCube", 22, 22, 23)
+    rows = line.split(") ", 1)[1].split("; ")
+    pads = [r for r in rows if "_inner_finger_pad " in r]
+    assert len(pads) == 2
+    for r in pads:
+        depth_mm = float(r.split()[1].removesuffix("mm"))
+        assert -1.0 < depth_mm < 0.0 and "0.00,1.00)" in r  # overlapping, along the vertical

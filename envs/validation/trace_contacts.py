@@ -2,11 +2,17 @@
 replay leaves ManiSkill's path, which contacts act on the cube, how deep, and with what normal force.
 
     python -m envs.validation.trace_contacts --task PushCube --demo 22 --steps 22:29 --physics iterations=30
+    python -m envs.validation.trace_contacts --task PushCube --demo 22 --steps 22:29 --at-maniskill-states
 
 The demo is stepped from its recorded initial state with the recorded actions up to the window's first step, then
 one physics substep at a time through the window.  Per substep: the task's first cube's centre height, ManiSkill's
 at the control step's end (``track__<cube>``), its table-plane position, and every active contact on it (geom pair,
 signed distance at the substep's collision pass, normal force of its solve, contact normal).
+
+``--at-maniskill-states`` steps nothing: it poses the MJX model at ManiSkill's recorded state after each control
+step (robot joints from ``qpos``, the cube from ``track__<cube>``) and prints MuJoCo's signed distance from every
+robot geom within 5 mm of the cube, with the direction of separation: how far PhysX itself lets our collision
+shapes overlap the cube, and which way.
 """
 
 from __future__ import annotations
@@ -72,19 +78,57 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
                    + "; ".join(rows))
 
 
+def maniskill_overlaps(task: str, demo: int, lo: int, hi: int, within: float = 0.005):
+    """Yields one line per control step ``lo .. hi-1``: the robot geoms within ``within`` m of the first cube at
+    ManiSkill's recorded state after that step (needs the held-out demos' ``track__<cube>``)."""
+    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+    if not any(k.startswith("track__") for k in fx):
+        raise ValueError(f"the held-out {task} demos record no cube track (track__<cube>)")
+    if not 0 <= demo < len(fx["T"]) or not 0 <= lo < hi <= int(fx["T"][demo]):
+        raise ValueError(f"demo {demo}, steps {lo}:{hi}: outside the held-out {task} set")
+    r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT)
+    env, m = r.env, r.env.mj_model
+    cube = env.cube_geom[env.cubes[0]]
+    robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and g not in env.cube_geom.values()]
+    nq = env.robot.nq
+    base = parity.state_dicts(fx, env)
+    d, fromto = mujoco.MjData(m), np.zeros(6)
+    for t in range(lo + 1, hi + 1):
+        sd = jax.tree.map(lambda x: np.array(np.asarray(x)[demo:demo + 1, 0]), base)
+        q = sd["articulations"][env.robot.name]
+        q[0, 13:13 + nq], q[0, 13 + nq:] = fx["qpos"][demo, t], 0.0
+        c = sd["actors"][env.cubes[0]]
+        c[0, :7], c[0, 7:] = fx[f"track__{env.cubes[0]}"][demo, t], 0.0
+        s, _ = r.from_ms(sd, np.zeros(1, np.float32))
+        d.qpos[:] = np.asarray(s.pipeline_state.qpos[0])
+        mujoco.mj_forward(m, d)
+        rows = []
+        for g in robot_geoms:
+            dist = mujoco.mj_geomDistance(m, d, g, cube, 2 * within, fromto)
+            if dist < within:
+                u = (fromto[3:] - fromto[:3]) / (np.linalg.norm(fromto[3:] - fromto[:3]) + 1e-12)
+                name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+                rows.append(f"{name} {1000 * dist:.1f}mm dir=({u[0]:.2f},{u[1]:.2f},{u[2]:.2f})")
+        yield f"t={t - 1} (state after it) " + "; ".join(rows)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", default="PushCube", choices=["PickCube", "PushCube", "StackCube"])
     p.add_argument("--demo", type=int, required=True, help="held-out demo index")
     p.add_argument("--steps", required=True, metavar="LO:HI", help="control steps LO .. HI-1")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
+    p.add_argument("--at-maniskill-states", action="store_true",
+                   help="no stepping: MuJoCo's distances from the robot's geoms to the cube at ManiSkill's states")
     a = p.parse_args(argv)
     try:
         lo, hi = (int(x) for x in a.steps.split(":"))
     except ValueError:
         p.error(f"--steps takes LO:HI, got {a.steps!r}")
     try:
-        for line in trace(a.task, a.demo, lo, hi, a.physics):
+        lines = (maniskill_overlaps(a.task, a.demo, lo, hi) if a.at_maniskill_states
+                 else trace(a.task, a.demo, lo, hi, a.physics))
+        for line in lines:
             print(line, flush=True)
     except ValueError as e:
         p.error(str(e))
