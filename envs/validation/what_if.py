@@ -74,6 +74,7 @@ def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=No
                 raise SystemExit(f"--maniskill-arm needs a task with a grasp; {task}'s demos record none")
             control_dt = r.env.substeps * float(r.env.sys.opt.timestep)
             fx["actions"] = maniskill_arm_actions(fx, r.env.robot, control_dt)
+
         def replay():
             out = r.demo_replay()
             if heights is not None:
