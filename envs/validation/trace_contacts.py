@@ -121,6 +121,8 @@ def main(argv=None):
     p.add_argument("--at-maniskill-states", action="store_true",
                    help="no stepping: MuJoCo's distances from the robot's geoms to the cube at ManiSkill's states")
     a = p.parse_args(argv)
+    if a.at_maniskill_states and a.physics:
+        p.error("--physics sets the MJX step; --at-maniskill-states takes no step")
     try:
         lo, hi = (int(x) for x in a.steps.split(":"))
     except ValueError:
