@@ -42,13 +42,20 @@ def contact_rows(names, geom1, geom2, dist, normal_force, normal, geom, min_forc
     return rows
 
 
-def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
-    """Yields one line per substep of control steps ``lo .. hi-1`` of held-out demo ``demo``."""
-    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)  # checked before the (minute-long) env build
+def _held_out_demo(task: str, demo: int, lo: int, hi: int):
+    """The held-out demo file, once ``demo`` and the window ``lo .. hi-1`` are checked against it (before the
+    minute-long env build)."""
+    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
     if not 0 <= demo < len(fx["T"]):
         raise ValueError(f"--demo {demo}: the held-out {task} set has demos 0..{len(fx['T']) - 1}")
     if not 0 <= lo < hi <= int(fx["T"][demo]):
         raise ValueError(f"--steps {lo}:{hi}: demo {demo} has control steps 0..{int(fx['T'][demo]) - 1}")
+    return fx
+
+
+def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
+    """Yields one line per substep of control steps ``lo .. hi-1`` of held-out demo ``demo``."""
+    fx = _held_out_demo(task, demo, lo, hi)
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
     r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
     env, m = r.env, r.env.mj_model
@@ -81,11 +88,9 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
 def maniskill_overlaps(task: str, demo: int, lo: int, hi: int, within: float = 0.005):
     """Yields one line per control step ``lo .. hi-1``: the robot geoms within ``within`` m of the first cube at
     ManiSkill's recorded state after that step (needs the held-out demos' ``track__<cube>``)."""
-    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+    fx = _held_out_demo(task, demo, lo, hi)
     if not any(k.startswith("track__") for k in fx):
         raise ValueError(f"the held-out {task} demos record no cube track (track__<cube>)")
-    if not 0 <= demo < len(fx["T"]) or not 0 <= lo < hi <= int(fx["T"][demo]):
-        raise ValueError(f"demo {demo}, steps {lo}:{hi}: outside the held-out {task} set")
     r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT)
     env, m = r.env, r.env.mj_model
     cube = env.cube_geom[env.cubes[0]]

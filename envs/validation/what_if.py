@@ -108,11 +108,12 @@ def main(argv=None):
     heights = None
     if a.heights is not None:
         try:
-            heights = tuple(int(x) for x in a.heights.split(":"))
+            lo, hi = (int(x) for x in a.heights.split(":"))
         except ValueError:
-            heights = ()
-        if len(heights) != 2 or not 0 <= heights[0] < heights[1]:
+            p.error(f"--heights takes LO:HI, got {a.heights!r}")
+        if not 0 <= lo < hi:
             p.error(f"--heights takes LO:HI with 0 <= LO < HI, got {a.heights!r}")
+        heights = (lo, hi)
     outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights)
     nan = float("nan")
     for i, out in enumerate(outs):
