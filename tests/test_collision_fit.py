@@ -28,7 +28,16 @@ def test_inside_primitive_box_and_capsule_poses():
     assert cf.inside_primitive(box_pts, "box", (0.01, 0.02, 0.03), (0, 0.01, 0), q).tolist() == [
         True, False, False, False]
     with pytest.raises(ValueError, match="unsupported primitive"):
-        cf.inside_primitive(pts, "mesh", (1,), (0, 0, 0), q)
+        cf.inside_primitive(pts, "ellipsoid", (1, 1, 1), (0, 0, 0), q)
+
+
+def test_mesh_kind_is_its_vertices_hull_at_the_geom_pose():
+    half, pos, q = np.array([0.01, 0.02, 0.03]), (0.0, 0.01, 0.0), _quat_x(np.pi / 2)
+    corners = _box_corners(half, np.zeros(3), 0.0)
+    pts = np.random.default_rng(0).uniform(-0.05, 0.05, (2000, 3))
+    assert (cf.inside_primitive(pts, "mesh", corners, pos, q) == cf.inside_primitive(pts, "box", half, pos, q)).all()
+    lo, hi = cf.primitive_bounds("mesh", corners, pos, q)
+    np.testing.assert_allclose(np.stack([lo, hi]), np.stack(cf.primitive_bounds("box", half, pos, q)), atol=1e-12)
 
 
 def test_primitive_bounds_are_exact():

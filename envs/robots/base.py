@@ -65,7 +65,8 @@ class RobotSpec:
     Attributes:
       name: ManiSkill robot uid (also the articulation name in ``env.get_state_dict()``).
       mjcf_body: ``f() -> str``: the robot's ``<body>`` subtree (MJCF), rooted at the base link, in the
-        base frame; the scene builder places it at ``base_pos``.  Only primitive collision geoms.
+        base frame; the scene builder places it at ``base_pos``.  Primitive collision geoms, or convex meshes
+        declared by ``mjcf_asset``.
       joint_names: actuated joint names in MJCF order (qpos/qvel order of the robot).
       ms_joint_order: ``ms_joint_order[i]`` = index in ManiSkill's active-joint order of MJCF joint ``i``
         (identity for the Panda; differs where SAPIEN orders joints breadth-first).
@@ -118,6 +119,8 @@ class RobotSpec:
     # --- optional hooks (added for the xArm6 + Robotiq port; the defaults are the Panda behaviour) ---
     # mjcf_equality: ``f() -> str`` of ``<equality>`` children (the Robotiq's four-bar ``connect``s)
     mjcf_equality: Optional[Callable[[], str]] = None
+    # mjcf_asset: ``f() -> str`` of ``<asset>`` children ``mjcf_body`` refers to (the Robotiq fingers' prisms)
+    mjcf_asset: Optional[Callable[[], str]] = None
     # static_reward_dofs: joints whose velocities PickCube's static *reward* uses (ManiSkill strips the
     # fingers only for panda/widowxai/so100: the xArm6 uses all 12); None -> ``arm_dofs``
     static_reward_dofs: Optional[int] = None

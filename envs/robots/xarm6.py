@@ -32,8 +32,9 @@ Model notes
     ``constants_xarm6.json`` to 0.2 %), pads: the box's mass with SAPIEN's 1e-6 inertia floor.  link2/link3's
     URDF tensors violate the triangle inequality MuJoCo enforces; their largest principal moment is lowered
     to the sum of the other two (0.7 % / 13 % of that moment).
-  * Collision.  Primitives only: pads as the URDF's boxes, capsules for the palm, the inner and outer
-    fingers (these get contact pairs with the cubes and the table), the knuckles and link5/link6 (modelled,
+  * Collision.  Pads as the URDF's boxes, the inner and outer fingers as prisms fitted to PhysX's hulls of
+    their meshes (``INNER_FINGER_PROFILE``), capsules for the palm (these get contact pairs with the cubes and
+    the table), the knuckles and link5/link6 (modelled,
     no pairs: they never reach a cube before the fingers do); links 1-4 have none (in the 50-step tabletop
     episodes they stay > 0.2 m above the table).  No robot-robot contacts at all: ManiSkill's group bit
     already removes every gripper/link5 pair, the remaining arm self-pairs never touch in these tasks.
@@ -108,6 +109,17 @@ OUTER_FINGER_ORIGIN = (0.0, 0.0315, -0.0041)  # fixed, in outer_knuckle
 INNER_FINGER_ORIGIN = (0.0, 0.0061, 0.0471)  # revolute, in outer_finger
 PAD_ORIGIN = (0.0, -0.0220203446692936, 0.03242)  # fixed, in inner_finger
 PAD_HALF = (0.011, 0.003175, 0.01875)  # URDF pad box 0.022 x 0.00635 x 0.0375
+# The inner and outer fingers' collision shapes: prisms along the joint axis x, each a polygon in the link's
+# (y, z) plane (m) swept over +-half width.  PhysX collides with the convex hulls of the Robotiq meshes, which are
+# such extrusions; these polygons are the 6 and 8 hull vertices that keep the most of the hull's profile area
+# (94.8 % and 96.7 %), measured with envs/validation/collision_fit.py (session 17 of NOTES_xarm6_gripper.md).
+# The capsules they replace covered 49 % / 40 % of the hulls by volume (IoU).
+INNER_FINGER_PROFILE = ((-0.0189, 0.04451), (-0.0239, 0.01351), (-0.01995, 0.00088), (-0.00205, -0.00564),
+                        (0.00556, 0.00225), (-0.0139, 0.04451))
+INNER_FINGER_HALF_WIDTH = 0.0075
+OUTER_FINGER_PROFILE = ((0.01206, 0.04635), (0.01087, 0.05079), (0.00554, 0.0531), (0.00016, 0.0479),
+                        (-0.00595, 0.00077), (-0.00513, -0.00311), (0.00057, -0.00597), (0.00595, -0.00077))
+OUTER_FINGER_HALF_WIDTH = 0.0135
 OUTER_KNUCKLE_RANGE = (0.0, 0.81)
 INNER_KNUCKLE_RANGE = (0.0, 0.8757)
 INNER_FINGER_RANGE = (-0.8757, 0.0)
@@ -213,6 +225,19 @@ def _geom(name, kind, rgba="0.75 0.75 0.75 1", **attrs) -> str:
     return f'<geom name="{name}" type="{kind}" {a} mass="0" {_NOCOL} group="3" rgba="{rgba}"/>'
 
 
+def _prism(name: str, profile, half_width: float) -> str:
+    """A ``<mesh>`` asset: the (y, z) polygon ``profile`` swept over x in [-half_width, half_width]."""
+    verts = " ".join(f"{x:.6g} {y:.6g} {z:.6g}" for x in (-half_width, half_width) for y, z in profile)
+    return f'<mesh name="{name}" vertex="{verts}"/>'
+
+
+def mjcf_asset() -> str:
+    """``<asset>`` children the body needs: the finger prisms (both sides share them; the left side's frames are
+    the right side's turned by pi about z)."""
+    return (_prism("robotiq_inner_finger_prism", INNER_FINGER_PROFILE, INNER_FINGER_HALF_WIDTH)
+            + _prism("robotiq_outer_finger_prism", OUTER_FINGER_PROFILE, OUTER_FINGER_HALF_WIDTH))
+
+
 def _side(side: str) -> str:
     """One Robotiq side: outer_knuckle -> outer_finger -> inner_finger -> pad, and inner_knuckle."""
     s = 1.0 if side == "right" else -1.0
@@ -229,11 +254,11 @@ def _side(side: str) -> str:
         f'solimplimit="{fmt(GRIPPER_SOLIMP_HARD)}"/>'
         + _geom(f"{p}outer_knuckle_col", "capsule", fromto="0 0.002 0.002 0 0.029 -0.003", size="0.009")
         + f'<body name="{p}outer_finger" pos="{fmt(OUTER_FINGER_ORIGIN)}" gravcomp="1">{_inertial(*of)}'
-        + _geom(f"{p}outer_finger_col", "capsule", fromto="0 0.003 0.004 0 0.006 0.040", size="0.008", rgba=dark)
+        + _geom(f"{p}outer_finger_col", "mesh", mesh="robotiq_outer_finger_prism", rgba=dark)
         + f'<body name="{p}inner_finger" pos="{fmt(INNER_FINGER_ORIGIN)}" gravcomp="1">{_inertial(*inf)}'
         f'<joint name="{p}inner_finger_joint" axis="1 0 0" range="{fmt(INNER_FINGER_RANGE)}" limited="true" '
         f'solimplimit="{fmt(GRIPPER_SOLIMP_HARD)}"/>'
-        + _geom(f"{p}inner_finger_col", "capsule", fromto="0 -0.010 0.002 0 -0.012 0.038", size="0.0075", rgba=dark)
+        + _geom(f"{p}inner_finger_col", "mesh", mesh="robotiq_inner_finger_prism", rgba=dark)
         + f'<body name="{p}inner_finger_pad" pos="{fmt(PAD_ORIGIN)}" gravcomp="1">'
         + _inertial((0, 0, 0), _PAD_MASS, _PAD_INERTIA)
         + _geom(f"{p}inner_finger_pad", "box", size=fmt(PAD_HALF), rgba="0.9 0.9 0.9 1")
@@ -363,7 +388,8 @@ def _spec_kwargs():
         link_bodies=LINK_BODIES,
         extra_sites=(TCP_SITE,) + FINGER_PADS,
     )
-    optional = dict(mjcf_equality=mjcf_equality, ungrasp_fn=ungrasp_fraction, static_reward_dofs=12,
+    optional = dict(mjcf_equality=mjcf_equality, mjcf_asset=mjcf_asset, ungrasp_fn=ungrasp_fraction,
+                    static_reward_dofs=12,
                     drive_scheme="armature", action_low=(-ARM_VEL_LIMIT,) * 6 + (GRIPPER_LOW,),
                     action_high=(ARM_VEL_LIMIT,) * 6 + (GRIPPER_HIGH,), linkage_drive=LINKAGE_DRIVE,
                     sticky_grasp=True, grasp_drift=GRASP_DRIFT)
@@ -391,6 +417,7 @@ def standalone_xml(timestep: float = 0.01, with_actuators: bool = True) -> str:
         ) + "</actuator>"
     return (
         '<mujoco model="xarm6_robotiq"><compiler angle="radian" autolimits="true"/>'
+        f"<asset>{mjcf_asset()}</asset>"
         f'<option timestep="{timestep:g}" integrator="implicitfast"/>'
         f'<worldbody><body name="xarm6_root" pos="{fmt(BASE_POS)}">{mjcf_body()}</body></worldbody>'
         f"<equality>{mjcf_equality()}</equality>{act}</mujoco>"

@@ -154,6 +154,7 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
             pairs.append(_pair(g, "table", DEFAULT_FRICTION, 3, opts))
     return f"""<mujoco model="{robot.name}_{'_'.join(cubes)}">
   <compiler angle="radian" autolimits="true"/>
+  {f"<asset>{robot.mjcf_asset()}</asset>" if robot.mjcf_asset else ""}
   <option timestep="{SIM_DT}" integrator="Euler" solver="{opts.solver}" iterations="{opts.iterations}"
           ls_iterations="{opts.ls_iterations}" cone="{opts.cone}" impratio="{opts.impratio:g}" gravity="0 0 -9.81">
     <flag eulerdamp="disable" frictionloss="disable" actuation="disable"

@@ -36,9 +36,12 @@ def _rot(quat) -> np.ndarray:
 
 
 def inside_primitive(points: np.ndarray, kind: str, size, pos, quat) -> np.ndarray:
-    """Which ``points`` (body frame) lie in a MuJoCo box (half sizes), capsule (radius, half length along its z)
-    or sphere (radius) at ``pos`` / ``quat`` (w, x, y, z) in the body frame."""
+    """Which ``points`` (body frame) lie in a MuJoCo box (``size``: half sizes), capsule (radius, half length
+    along its z), sphere (radius) or convex mesh (``size``: its vertices [N, 3] in the geom frame) at ``pos`` /
+    ``quat`` (w, x, y, z) in the body frame."""
     local = (points - np.asarray(pos)) @ _rot(quat)  # rows: R^T (p - pos)
+    if kind == "mesh":
+        return inside_hull(local, np.asarray(size))
     if kind == "box":
         return (np.abs(local) <= np.asarray(size[:3])).all(axis=1)
     if kind == "capsule":
@@ -46,7 +49,7 @@ def inside_primitive(points: np.ndarray, kind: str, size, pos, quat) -> np.ndarr
         return np.linalg.norm(local - np.stack([0 * z, 0 * z, z], 1), axis=1) <= size[0]
     if kind == "sphere":
         return np.linalg.norm(local, axis=1) <= size[0]
-    raise ValueError(f"unsupported primitive {kind!r}; supported: box, capsule, sphere")
+    raise ValueError(f"unsupported primitive {kind!r}; supported: box, capsule, sphere, mesh")
 
 
 def _grid(lo, hi, n=GRID):
@@ -65,8 +68,11 @@ def coverage(vertices: np.ndarray, inside_geom, margin: float = 0.01, n: int = G
 
 
 def primitive_bounds(kind: str, size, pos, quat) -> tuple[np.ndarray, np.ndarray]:
-    """Exact axis-aligned bounds (body frame) of a MuJoCo box, capsule or sphere."""
+    """Exact axis-aligned bounds (body frame) of a MuJoCo box, capsule, sphere or mesh (vertices as ``size``)."""
     r = _rot(quat)
+    if kind == "mesh":
+        body = np.asarray(size) @ r.T + np.asarray(pos)
+        return body.min(0), body.max(0)
     if kind == "box":
         ext = np.abs(r) @ np.asarray(size[:3])
     elif kind == "capsule":
@@ -74,7 +80,7 @@ def primitive_bounds(kind: str, size, pos, quat) -> tuple[np.ndarray, np.ndarray
     elif kind == "sphere":
         ext = np.full(3, size[0])
     else:
-        raise ValueError(f"unsupported primitive {kind!r}; supported: box, capsule, sphere")
+        raise ValueError(f"unsupported primitive {kind!r}; supported: box, capsule, sphere, mesh")
     return np.asarray(pos) - ext, np.asarray(pos) + ext
 
 
@@ -125,16 +131,20 @@ def fit_box(vertices: np.ndarray, inscribed: bool = False, n: int = 40, starts: 
 
 
 def model_geoms(model, names):
-    """``{geom: (kind, size, pos, quat, body)}`` of the named geoms of a compiled ``mujoco.MjModel``."""
+    """``{geom: (kind, size, pos, quat, body)}`` of the named geoms of a compiled ``mujoco.MjModel``; a mesh's
+    ``size`` is its vertices in the geom frame (MuJoCo recentres a mesh and moves the geom's pose to match)."""
     import mujoco
 
     kinds = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
-             int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere"}
+             int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere", int(mujoco.mjtGeom.mjGEOM_MESH): "mesh"}
     out = {}
     for name in names:
         g = model.geom(name)
-        out[name] = (kinds.get(int(g.type[0]), str(g.type[0])), g.size.copy(), g.pos.copy(), g.quat.copy(),
-                     model.body(int(g.bodyid[0])).name)
+        kind, size = kinds.get(int(g.type[0]), str(g.type[0])), g.size.copy()
+        if kind == "mesh":
+            adr, n = model.mesh_vertadr[g.dataid[0]], model.mesh_vertnum[g.dataid[0]]
+            size = model.mesh_vert[adr:adr + n].astype(np.float64)
+        out[name] = (kind, size, g.pos.copy(), g.quat.copy(), model.body(int(g.bodyid[0])).name)
     return out
 
 

@@ -61,13 +61,16 @@ def cube_heights(cube_xyz, lo: int, hi: int) -> dict:
     return {"steps": [lo, hi], "min_m": np.nanmin(z, 1).tolist(), "max_m": np.nanmax(z, 1).tolist()}
 
 
-def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=None):
-    """One replay of the held-out demos, or with ``perturb`` > 0 that many replays from initial states moved by
-    ``scale`` rad (seeds 0..perturb-1): a list of reports.  ``heights=(lo, hi)`` adds ``cube_heights`` over
-    those control steps to each report."""
+SETS = {"holdout": parity.HOLDOUT, "fixtures": parity.FIXTURES}
+
+
+def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=None, demo_set="holdout"):
+    """One replay of the held-out demos (``demo_set="fixtures"``: the development set's), or with ``perturb`` > 0
+    that many replays from initial states moved by ``scale`` rad (seeds 0..perturb-1): a list of reports.
+    ``heights=(lo, hi)`` adds ``cube_heights`` over those control steps to each report."""
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
-    r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
-    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+    r = parity.Runner(task, "xarm6", fixtures=SETS[demo_set], **opts)
+    fx = parity.load(task, "xarm6", "demo", SETS[demo_set])
     with tempfile.TemporaryDirectory() as tmp:
         if maniskill_arm:
             if "is_grasped" not in fx:
@@ -100,6 +103,8 @@ def main(argv=None):
     p.add_argument("--perturb", type=int, default=0, metavar="K",
                    help="replay K times from initial joint angles moved by --scale rad (the count's spread)")
     p.add_argument("--scale", type=float, default=1e-6)
+    p.add_argument("--set", dest="demo_set", choices=sorted(SETS), default="holdout",
+                   help="which demos to replay: the held-out set (default) or the fixtures the port was tuned on")
     p.add_argument("--heights", metavar="LO:HI", default=None,
                    help="also print each demo's lowest / highest cube-centre height over control steps LO .. HI-1")
     a = p.parse_args(argv)
@@ -114,12 +119,12 @@ def main(argv=None):
         if not 0 <= lo < hi:
             p.error(f"--heights takes LO:HI with 0 <= LO < HI, got {a.heights!r}")
         heights = (lo, hi)
-    outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights)
+    outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights, a.demo_set)
     nan = float("nan")
     for i, out in enumerate(outs):
         ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
         tag = f" perturbed (seed {i}, {a.scale:g} rad)" if a.perturb else ""
-        print(f"{a.task} maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
+        print(f"{a.task} ({a.demo_set}) maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
               f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
               f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} "
               f"mm, worst {1000 * hs.get('replay_worst_m', nan):.1f} mm", flush=True)
