@@ -33,10 +33,10 @@ Model notes
     URDF tensors violate the triangle inequality MuJoCo enforces; their largest principal moment is lowered
     to the sum of the other two (0.7 % / 13 % of that moment).
   * Collision.  Pads as the URDF's boxes, the inner and outer fingers as prisms fitted to PhysX's hulls of
-    their meshes (``INNER_FINGER_PROFILE``), capsules for the palm (these get contact pairs with the cubes and
-    the table), the knuckles and link5/link6 (modelled,
-    no pairs: they never reach a cube before the fingers do); links 1-4 have none (in the 50-step tabletop
-    episodes they stay > 0.2 m above the table).  No robot-robot contacts at all: ManiSkill's group bit
+    their meshes (``INNER_FINGER_PROFILE``), a capsule for the palm (these get contact pairs with the cubes and
+    the table), capsules for the knuckles and link5/link6 (modelled, no pairs: they never reach a cube before
+    the fingers do); links 1-4 have none (in the 50-step tabletop episodes they stay > 0.2 m above the
+    table).  No robot-robot contacts at all: ManiSkill's group bit
     already removes every gripper/link5 pair, the remaining arm self-pairs never touch in these tasks.
   * Gravity off for every link (``gravcomp=1``), as ManiSkill's ``balance_passive_force`` does.
   * Joint friction: ManiSkill sets PhysX joint friction 0.1 (arm) / 1 (driven knuckles); PhysX's joint

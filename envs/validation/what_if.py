@@ -3,11 +3,12 @@ MJX port would close the replay gap, measured before anyone models them.
 
     python -m envs.validation.what_if --task StackCube --maniskill-arm --physics grasp_drift=0
 
-``--maniskill-arm``: on every held, steady step (the steps ``parity.command_drift`` integrates) the arm's velocity
-target is ManiSkill's realised arm velocity instead of the recorded command (PhysX's squeeze-driven arm drift,
-replayed rather than modelled).  Prints success at the end, ``cube_track`` and ``held_cube_slip``; ``--heights
-LO:HI`` also each demo's lowest and highest cube-centre height over those control steps (PushCube's descent,
-steps 15:50: where the pads press the cube into the table, session 16).
+``--set fixtures`` replays the development set instead of the held-out one (the same tools, for comparing the
+two sets' spreads).  ``--maniskill-arm``: on every held, steady step (the steps ``parity.command_drift``
+integrates) the arm's velocity target is ManiSkill's realised arm velocity instead of the recorded command
+(PhysX's squeeze-driven arm drift, replayed rather than modelled).  Prints success at the end, ``cube_track`` and
+``held_cube_slip``; ``--heights LO:HI`` also each demo's lowest and highest cube-centre height over those control
+steps (PushCube's descent, steps 15:50: where the pads press the cube into the table, session 16).
 
 Session 13's other what-if, a cube kept rigid with the gripper base while both pads touch it (no friction cone), is
 now a model of the port (``envs.tasks.grasp.StickyGrasp``, session 14), as is the arm drift (``xarm6.GRASP_DRIFT``);
