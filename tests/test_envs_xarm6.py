@@ -7,7 +7,9 @@ Gates (each a number that can fail):
   * identical states: observations and dense reward within 1e-4, success flags equal;
   * free-space tracking (sinusoidal joint-velocity sweeps): arm joint trajectories within 2 % of the motion;
   * open-loop replay of ManiSkill's motion-planned xArm6 demos (converted to pd_joint_vel; fixtures):
-    >= 80 % succeed in MJX (PickCube, 12/12; PushCube / StackCube, ``slow``: 10/12 each);
+    >= 80 % succeed in MJX (PickCube, 12/12; StackCube, ``slow``: 12/12; PushCube, ``slow``, expected to fail:
+    8/12 at some step, issue 20);
+  * the finger collision prisms are the fitted profiles and stay behind the pads;
   * the gripper opens and closes over [0, 0.81] under the controller in MJX with the loops closed.
 
 CPU budget: the shared ``parity.Runner`` (one jitted vmapped step over 12 envs per task) serves every stepped
