@@ -22,17 +22,23 @@ from scipy.spatial import ConvexHull
 GRID = 48  # points per axis of the counting grid; IoU changes by < 0.01 from 48 to 96 on the finger hulls
 
 
+def _facet_distances(points: np.ndarray, facets: np.ndarray) -> np.ndarray:
+    """Signed distances [N, F] of ``points`` from the hull facets ``ConvexHull(...).equations`` (<= 0: inside)."""
+    return points @ facets[:, :3].T + facets[:, 3]
+
+
 def inside_hull(points: np.ndarray, vertices: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Which ``points`` [N, 3] lie in the convex hull of ``vertices`` [M, 3] (its facet half-spaces)."""
-    eq = ConvexHull(vertices).equations
-    return (points @ eq[:, :3].T + eq[:, 3] <= tol).all(axis=1)
+    return (_facet_distances(points, ConvexHull(vertices).equations) <= tol).all(axis=1)
 
 
 def _rot(quat) -> np.ndarray:
-    w, x, y, z = np.asarray(quat, np.float64) / np.linalg.norm(quat)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    """The rotation matrix of a (w, x, y, z) quaternion, normalised first (MuJoCo's ``mju_quat2Mat``)."""
+    import mujoco
+
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(quat, np.float64) / np.linalg.norm(quat))
+    return m.reshape(3, 3)
 
 
 def inside_primitive(points: np.ndarray, kind: str, size, pos, quat) -> np.ndarray:
@@ -103,8 +109,8 @@ def fit_box(vertices: np.ndarray, inscribed: bool = False, n: int = 40, starts: 
     lo, hi = vertices.min(0), vertices.max(0)
     pad = 0.25 * (hi - lo).max()
     pts, _ = _grid(lo - pad, hi + pad, n)
-    h = inside_hull(pts, vertices)
     eq = ConvexHull(vertices).equations
+    h = (_facet_distances(pts, eq) <= 1e-9).all(axis=1)  # inside_hull with the facets computed once
 
     def iou(p):
         g = inside_primitive(pts, "box", *_box_about_x(p))
@@ -116,7 +122,7 @@ def fit_box(vertices: np.ndarray, inscribed: bool = False, n: int = 40, starts: 
     if inscribed:
         scale = float(half.max())  # volume in units of the hull's size, so SLSQP's tolerances mean something
         def inside(p):  # >= 0 where every corner is on the inner side of every facet
-            return -(_box_corners(*_box_about_x(p)) @ eq[:, :3].T + eq[:, 3]).ravel() / scale
+            return -_facet_distances(_box_corners(*_box_about_x(p)), eq).ravel() / scale
 
         runs = [minimize(lambda p: -np.prod(np.abs(p[3:])) / scale ** 3, x0, method="SLSQP",
                          constraints=[{"type": "ineq", "fun": inside}], options={"maxiter": 500, "ftol": 1e-12})
