@@ -219,7 +219,8 @@ class Runner:
             ag = [np.mean((grasp[e, : T[e]] > 0.5) == fx[gkey][e, : T[e]]) for e in range(E)]
             agree = float(np.mean(ag))
         out = {"demos": E, "success_any": float(any_succ.mean()), "success_final": float(end_succ.mean()),
-               "grasp_flag_agreement": agree, "succeeded_any": int(any_succ.sum())}
+               "grasp_flag_agreement": agree, "succeeded_any": int(any_succ.sum()),
+               "success_final_per_demo": end_succ.tolist()}
         if all(f"track__{c}" in fx for c in self.env.cubes):
             out["cube_track"] = cube_track(fx, self.cube_xyz, self.env.cubes)
         if gkey is not None:

@@ -18,6 +18,7 @@ now a model of the port (``envs.tasks.grasp.StickyGrasp``, session 14), as is th
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 import tempfile
 
@@ -108,6 +109,7 @@ def main(argv=None):
                    help="which demos to replay: the held-out set (default) or the fixtures the port was tuned on")
     p.add_argument("--heights", metavar="LO:HI", default=None,
                    help="also print each demo's lowest / highest cube-centre height over control steps LO .. HI-1")
+    p.add_argument("--out", type=pathlib.Path, default=None, help="write every replay's report here (JSON)")
     a = p.parse_args(argv)
     if a.perturb < 0 or not a.scale >= 0:
         p.error("--perturb takes a count >= 0 and --scale a size >= 0")
@@ -121,6 +123,9 @@ def main(argv=None):
             p.error(f"--heights takes LO:HI with 0 <= LO < HI, got {a.heights!r}")
         heights = (lo, hi)
     outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights, a.demo_set)
+    if a.out is not None:
+        a.out.write_text(json.dumps({"task": a.task, "set": a.demo_set, "physics": a.physics, "scale": a.scale,
+                                     "perturbed": bool(a.perturb), "replays": outs}, indent=1))
     nan = float("nan")
     for i, out in enumerate(outs):
         ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})

@@ -1,0 +1,86 @@
+"""How chaotic is an open-loop replay in ManiSkill itself?  The held-out xArm6 demos replayed in ManiSkill 3.0.1
+(CPU PhysX) from their reset seeds with every initial robot joint angle moved by N(0, scale) rad, the same
+perturbation ``what_if --perturb`` applies to the MJX replays (issue 20; NOTES_xarm6_gripper.md, session 18).
+If PhysX keeps its own demos' outcomes under such changes, the MJX replay's spread is a fidelity gap; if PhysX
+loses them too, the gate on open-loop replay measures chaos as much as fidelity.  Runs under the ManiSkill
+interpreter, like ``generate_holdout.py``:
+
+    MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/maniskill_chaos.py \
+        --task PushCube --perturb 4
+
+Prints, per replay, the successes at the end and at any step, and the cube's final distance from where the
+recorded episode left it; ``--out FILE.json`` keeps the per-demo outcomes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import generate_reference as G  # noqa: E402  (sets MS_ASSET_DIR, imports ManiSkill)
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+
+def replay(task, d, e, noise):
+    """One demo's actions from its reset seed, the robot's initial qpos moved by ``noise`` (None: unmoved):
+    (success at the end, success at any step, the first cube's final position)."""
+    env = G.make_env(f"{task}-v1", "xarm6", max_episode_steps=int(d["max_episode_steps"]))
+    env.reset(seed=int(d["seed"][e]))
+    u = env.unwrapped
+    robot = u.agent.robot
+    if noise is not None:
+        q = robot.get_qpos()
+        robot.set_qpos(q + torch.as_tensor(noise, dtype=q.dtype)[None])
+        robot.set_qvel(torch.zeros_like(q))
+    ever = False
+    info = {}
+    for t in range(int(d["T"][e])):
+        _, _, _, _, info = env.step(torch.as_tensor(d["actions"][e, t])[None])
+        ever = ever or bool(G.np1(info["success"]))
+    cube = "cubeA" if task == "StackCube" else "cube"
+    pos = G.np1(u.scene.actors[cube].pose.p).astype(float)
+    env.close()
+    return bool(G.np1(info["success"])), ever, pos
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="PushCube", choices=["PickCube", "PushCube", "StackCube"])
+    p.add_argument("--perturb", type=int, default=4, metavar="K", help="perturbed replays (seeds 0..K-1)")
+    p.add_argument("--scale", type=float, default=1e-6, help="std of the initial joint-angle change (rad)")
+    p.add_argument("--out", type=Path, help="write the per-demo outcomes here (JSON)")
+    a = p.parse_args(argv)
+    if a.perturb < 0 or not a.scale >= 0:
+        p.error("--perturb takes a count >= 0 and --scale a size >= 0")
+    with np.load(HERE / "holdout" / f"{a.task}_xarm6_demo.npz", allow_pickle=False) as f:
+        d = {k: f[k] for k in f.files}
+    E = len(d["T"])
+    nq = d["qpos"].shape[-1]
+    cube = [k for k in d if k.startswith("track__cube")][0]
+    rec_end = np.array([d[cube][e, int(d["T"][e]), :3] for e in range(E)])
+    reports = []
+    for seed in [None, *range(a.perturb)]:
+        rng = None if seed is None else np.random.default_rng(seed)
+        t0 = time.time()
+        rows = [replay(a.task, d, e, None if rng is None else a.scale * rng.standard_normal(nq)) for e in range(E)]
+        end, ever, pos = (np.array(x) for x in zip(*rows))
+        dist_mm = 1000 * np.linalg.norm(pos - rec_end, axis=1)
+        tag = "unperturbed" if seed is None else f"perturbed (seed {seed}, {a.scale:g} rad)"
+        print(f"{a.task} ManiSkill replay {tag}: success at the end {end.sum()}/{E}, at some step {ever.sum()}/{E}; "
+              f"cube's final distance from the recording median {np.median(dist_mm):.2f} mm, "
+              f"max {dist_mm.max():.2f} mm ({time.time() - t0:.0f} s)", flush=True)
+        reports.append({"seed": seed, "scale": 0.0 if seed is None else a.scale, "success_end": end.tolist(),
+                        "success_any": ever.tolist(), "cube_final_dist_mm": dist_mm.round(3).tolist()})
+    if a.out:
+        a.out.write_text(json.dumps({"task": a.task, "robot": "xarm6", "replays": reports}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
