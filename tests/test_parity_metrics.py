@@ -230,3 +230,27 @@ def test_maniskill_overlaps_poses_the_model_at_maniskills_recorded_states():
     for r in pads:
         depth_mm = float(r.split()[1].removesuffix("mm"))
         assert -1.0 < depth_mm < 0.0 and "0.00,1.00)" in r  # overlapping, along the vertical
+
+
+def test_touch_kind_tells_pads_on_top_from_pushes_behind_and_finger_sides():
+    from envs.validation.trace_contacts import touch_kind
+
+    up, along_x, diagonal = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.8, 0.6])
+    assert touch_kind([]) == "none"
+    assert touch_kind([("left_inner_finger_pad", -0.0006, up), ("right_inner_finger_pad", 0.0, along_x)]) == "top"
+    assert touch_kind([("left_inner_finger_pad", 0.0, along_x), ("right_inner_finger_pad", 0.0, -along_x)]) \
+        == "pads behind"
+    assert touch_kind([("right_inner_finger_col", -0.0003, diagonal)]) == "finger side"
+    assert touch_kind([("right_inner_finger_col", 0.001, along_x), ("left_inner_finger_pad", 0.0, along_x)]) \
+        == "finger side"
+
+
+@pytest.mark.slow
+def test_first_touch_finds_the_pads_on_top_of_demo_22_and_behind_the_cube_in_demo_3():
+    # session 18 of NOTES_xarm6_gripper.md: demo 22's pads come down onto the cube's top, demo 3's push it from behind
+    from envs.validation.trace_contacts import first_touch
+
+    lines = list(first_touch("PushCube"))
+    assert len(lines) == 24
+    assert lines[22].startswith("demo 22 T=95 cube moves at 24: top |")
+    assert lines[3].startswith("demo 3 T=218 cube moves at 171: pads behind |")

@@ -40,6 +40,17 @@ def test_impratio_reaches_the_model():
     assert env.mj_model.opt.impratio == 10.0 and env.mj_model.opt.cone == 1  # mjCONE_ELLIPTIC
 
 
+def test_robot_physics_defaults_start_the_scene_and_the_callers_settings_win():
+    # the xArm6 collides with elliptic friction cones (RobotSpec.physics_defaults), the Panda keeps the pyramid
+    xarm = envs.make("PushCube", "xarm6")
+    assert xarm.physics.cone == "elliptic" and xarm.mj_model.opt.cone == 1  # mjCONE_ELLIPTIC
+    assert envs.make("PushCube", "panda").mj_model.opt.cone == 0  # mjCONE_PYRAMIDAL
+    override = envs.make("PushCube", "xarm6", physics={"cone": "pyramidal", "iterations": 3})
+    assert override.mj_model.opt.cone == 0 and override.physics.iterations == 3
+    explicit = PhysicsOptions(impratio=2.0)  # a whole PhysicsOptions replaces the robot's defaults
+    assert envs.make("PushCube", "xarm6", physics=explicit).physics == explicit
+
+
 def test_max_contact_points_limits_the_contacts_mjx_allocates():
     full = envs.make("StackCube", "panda", physics={"max_contact_points": -1})
     limited = envs.make("StackCube", "panda", physics={"max_contact_points": 24})

@@ -152,6 +152,10 @@ class RobotSpec:
     # joint 5; evidence at ``envs.robots.xarm6.GRASP_DRIFT``).  None -> no such load.  PhysicsOptions.grasp_drift
     # can switch it off.  Needs drive_scheme="armature".
     grasp_drift: Optional[Tuple[float, ...]] = None
+    # physics_defaults: ``PhysicsOptions`` fields this robot's scenes start from, as (name, value) pairs; a caller's
+    # ``physics`` dict goes on top, an explicit ``PhysicsOptions`` replaces them.  The xArm6 takes elliptic friction
+    # cones (PhysX's friction is isotropic; NOTES_xarm6_gripper.md, session 18); () -> PhysicsOptions' defaults
+    physics_defaults: Tuple[Tuple[str, object], ...] = ()
 
     @property
     def nq(self) -> int:

@@ -32,12 +32,11 @@ Model notes
     ``constants_xarm6.json`` to 0.2 %), pads: the box's mass with SAPIEN's 1e-6 inertia floor.  link2/link3's
     URDF tensors violate the triangle inequality MuJoCo enforces; their largest principal moment is lowered
     to the sum of the other two (0.7 % / 13 % of that moment).
-  * Collision.  Pads as the URDF's boxes, the inner and outer fingers as prisms fitted to PhysX's hulls of
-    their meshes (``INNER_FINGER_PROFILE``), a capsule for the palm (these get contact pairs with the cubes and
-    the table), capsules for the knuckles and link5/link6 (modelled, no pairs: they never reach a cube before
-    the fingers do); links 1-4 have none (in the 50-step tabletop episodes they stay > 0.2 m above the
-    table).  No robot-robot contacts at all: ManiSkill's group bit
-    already removes every gripper/link5 pair, the remaining arm self-pairs never touch in these tasks.
+  * Collision.  Pads as the URDF's boxes, the inner and outer fingers as prisms fitted to PhysX's hulls
+    (``envs.robots.robotiq_collision``), a capsule for the palm (these get contact pairs with the cubes and the
+    table), capsules for the knuckles and link5/link6 (no pairs: they never reach a cube before the fingers do);
+    links 1-4 have none (they stay > 0.2 m above the table).  No robot-robot contacts: ManiSkill's group bit
+    removes every gripper/link5 pair, the remaining arm self-pairs never touch in these tasks.
   * Gravity off for every link (``gravcomp=1``), as ManiSkill's ``balance_passive_force`` does.
   * Joint friction: ManiSkill sets PhysX joint friction 0.1 (arm) / 1 (driven knuckles); PhysX's joint
     friction is a coefficient on the joint's constraint force, not a torque.  Against the 1000 N m s/rad
@@ -53,6 +52,8 @@ import dataclasses
 import numpy as np
 
 from envs.robots.base import LinkageDrive, RobotSpec, fmt, rpy_to_quat
+from envs.robots.robotiq_collision import (  # noqa: F401  (re-exported: the spec and the tests read them here)
+    INNER_FINGER_HALF_WIDTH, INNER_FINGER_PROFILE, OUTER_FINGER_HALF_WIDTH, OUTER_FINGER_PROFILE, mjcf_asset)
 
 NAME = "xarm6_robotiq"
 BASE_POS = (-0.522, 0.0, 0.0)
@@ -76,6 +77,9 @@ PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
 # (+-1-2 N m; fixtures and held-out set disagree on their mean) and are left out.  ManiSkill's probe: ten times the
 # gripper's force limit, ten times the drift.  So: -5.64 N m / 1.94 N (ManiSkill's squeeze per pad) per newton.
 GRASP_DRIFT = (0.0, 0.0, 0.0, 0.0, -5.64 / 1.94, 0.0) + (0.0,) * 6
+# Elliptic friction cones: PhysX's friction is isotropic, MuJoCo's default pyramid is not; with them perturbed PushCube
+# replays come within noise of PhysX's own (17.0 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md, session 18)
+PHYSICS_DEFAULTS = (("cone", "elliptic"),)
 
 # ---- kinematics (xarm6_robotiq.urdf) ----------------------------------------------------------------------------
 # name, origin xyz, origin rpy, (lower, upper) or None for the +-2 pi joints, inertial com, mass,
@@ -109,17 +113,6 @@ OUTER_FINGER_ORIGIN = (0.0, 0.0315, -0.0041)  # fixed, in outer_knuckle
 INNER_FINGER_ORIGIN = (0.0, 0.0061, 0.0471)  # revolute, in outer_finger
 PAD_ORIGIN = (0.0, -0.0220203446692936, 0.03242)  # fixed, in inner_finger
 PAD_HALF = (0.011, 0.003175, 0.01875)  # URDF pad box 0.022 x 0.00635 x 0.0375
-# The inner and outer fingers' collision shapes: prisms along the joint axis x, each a polygon in the link's
-# (y, z) plane (m) swept over +-half width.  PhysX collides with the convex hulls of the Robotiq meshes, which are
-# such extrusions; these polygons are the 6 and 8 hull vertices that keep the most of the hull's profile area
-# (94.8 % and 96.7 %), measured with envs/validation/collision_fit.py (session 17 of NOTES_xarm6_gripper.md).
-# The capsules they replace covered 49 % / 40 % of the hulls by volume (IoU).
-INNER_FINGER_PROFILE = ((-0.0189, 0.04451), (-0.0239, 0.01351), (-0.01995, 0.00088), (-0.00205, -0.00564),
-                        (0.00556, 0.00225), (-0.0139, 0.04451))
-INNER_FINGER_HALF_WIDTH = 0.0075
-OUTER_FINGER_PROFILE = ((0.01206, 0.04635), (0.01087, 0.05079), (0.00554, 0.0531), (0.00016, 0.0479),
-                        (-0.00595, 0.00077), (-0.00513, -0.00311), (0.00057, -0.00597), (0.00595, -0.00077))
-OUTER_FINGER_HALF_WIDTH = 0.0135
 OUTER_KNUCKLE_RANGE = (0.0, 0.81)
 INNER_KNUCKLE_RANGE = (0.0, 0.8757)
 INNER_FINGER_RANGE = (-0.8757, 0.0)
@@ -223,19 +216,6 @@ _NOCOL = 'contype="0" conaffinity="0"'
 def _geom(name, kind, rgba="0.75 0.75 0.75 1", **attrs) -> str:
     a = " ".join(f'{k}="{v}"' for k, v in attrs.items())
     return f'<geom name="{name}" type="{kind}" {a} mass="0" {_NOCOL} group="3" rgba="{rgba}"/>'
-
-
-def _prism(name: str, profile, half_width: float) -> str:
-    """A ``<mesh>`` asset: the (y, z) polygon ``profile`` swept over x in [-half_width, half_width]."""
-    verts = " ".join(f"{x:.6g} {y:.6g} {z:.6g}" for x in (-half_width, half_width) for y, z in profile)
-    return f'<mesh name="{name}" vertex="{verts}"/>'
-
-
-def mjcf_asset() -> str:
-    """``<asset>`` children the body needs: the finger prisms (both sides share them; the left side's frames are
-    the right side's turned by pi about z)."""
-    return (_prism("robotiq_inner_finger_prism", INNER_FINGER_PROFILE, INNER_FINGER_HALF_WIDTH)
-            + _prism("robotiq_outer_finger_prism", OUTER_FINGER_PROFILE, OUTER_FINGER_HALF_WIDTH))
 
 
 def _side(side: str) -> str:
@@ -392,7 +372,7 @@ def _spec_kwargs():
                     static_reward_dofs=12,
                     drive_scheme="armature", action_low=(-ARM_VEL_LIMIT,) * 6 + (GRIPPER_LOW,),
                     action_high=(ARM_VEL_LIMIT,) * 6 + (GRIPPER_HIGH,), linkage_drive=LINKAGE_DRIVE,
-                    sticky_grasp=True, grasp_drift=GRASP_DRIFT)
+                    sticky_grasp=True, grasp_drift=GRASP_DRIFT, physics_defaults=PHYSICS_DEFAULTS)
     fields = {f.name for f in dataclasses.fields(RobotSpec)}
     kw.update({k: v for k, v in optional.items() if k in fields})
     return kw
@@ -403,18 +383,11 @@ XARM6 = RobotSpec(**_spec_kwargs())
 
 # ---- standalone model (tests, FK checks) ------------------------------------------------------------------------
 def standalone_xml(timestep: float = 0.01, with_actuators: bool = True) -> str:
-    """A robot-only MuJoCo model (base at ``BASE_POS``) for kinematics checks and drive experiments.
-
-    Actuators (when asked): 6 arm velocity servos (kv = ARM_DAMPING) and 2 knuckle motors, ctrl = torque,
-    so a test can apply its own drive law.
-    """
-    act = ""
-    if with_actuators:
-        act = "<actuator>" + "".join(
-            f'<velocity name="a{j}" joint="{j}" kv="{ARM_DAMPING:g}"/>' for j in ARM_JOINTS
-        ) + "".join(
-            f'<motor name="m_{JOINT_NAMES[i]}" joint="{JOINT_NAMES[i]}"/>' for i in GRIPPER_DRIVEN
-        ) + "</actuator>"
+    """A robot-only MuJoCo model (base at ``BASE_POS``) for kinematics checks and drive experiments.  Actuators
+    (when asked): 6 arm velocity servos (kv = ARM_DAMPING), 2 knuckle motors (ctrl = torque, for a test's drive law)."""
+    act = "".join(f'<velocity name="a{j}" joint="{j}" kv="{ARM_DAMPING:g}"/>' for j in ARM_JOINTS) + "".join(
+        f'<motor name="m_{JOINT_NAMES[i]}" joint="{JOINT_NAMES[i]}"/>' for i in GRIPPER_DRIVEN)
+    act = f"<actuator>{act}</actuator>" if with_actuators else ""
     return (
         '<mujoco model="xarm6_robotiq"><compiler angle="radian" autolimits="true"/>'
         f"<asset>{mjcf_asset()}</asset>"

@@ -97,9 +97,9 @@ class CubeTaskEnv(Env):
     ):
         if reward_mode not in REWARD_MODES:
             raise ValueError(f"unknown reward_mode {reward_mode!r}; valid: {', '.join(REWARD_MODES)}")
-        if isinstance(physics, dict):
-            physics = scene.PhysicsOptions(**physics)
-        self.physics = physics or scene.PhysicsOptions()
+        if physics is None or isinstance(physics, dict):  # the robot's defaults, then the caller's settings
+            physics = scene.PhysicsOptions(**{**dict(robot.physics_defaults), **(physics or {})})
+        self.physics = physics
         self.robot = robot
         self.reward_mode = reward_mode
         self.episode_length = int(episode_length)

@@ -30,7 +30,7 @@ import torch  # noqa: E402
 
 def replay(task, d, e, noise):
     """One demo's actions from its reset seed, the robot's initial qpos moved by ``noise`` (None: unmoved):
-    (success at the end, success at any step, the first cube's final position)."""
+    (success at the end, success at any step, the first cube's final position, the goal's position)."""
     env = G.make_env(f"{task}-v1", "xarm6", max_episode_steps=int(d["max_episode_steps"]))
     env.reset(seed=int(d["seed"][e]))
     u = env.unwrapped
@@ -46,8 +46,10 @@ def replay(task, d, e, noise):
         ever = ever or bool(G.np1(info["success"]))
     cube = "cubeA" if task == "StackCube" else "cube"
     pos = G.np1(u.scene.actors[cube].pose.p).astype(float)
+    goal = G.goal_pos(f"{task}-v1", u)  # None for StackCube, whose goal is the other cube
+    goal = np.full(3, np.nan) if goal is None else goal.astype(float)
     env.close()
-    return bool(G.np1(info["success"])), ever, pos
+    return bool(G.np1(info["success"])), ever, pos, goal
 
 
 def main(argv=None):
@@ -70,14 +72,15 @@ def main(argv=None):
         rng = None if seed is None else np.random.default_rng(seed)
         t0 = time.time()
         rows = [replay(a.task, d, e, None if rng is None else a.scale * rng.standard_normal(nq)) for e in range(E)]
-        end, ever, pos = (np.array(x) for x in zip(*rows))
+        end, ever, pos, goal = (np.array(x) for x in zip(*rows))
         dist_mm = 1000 * np.linalg.norm(pos - rec_end, axis=1)
         tag = "unperturbed" if seed is None else f"perturbed (seed {seed}, {a.scale:g} rad)"
         print(f"{a.task} ManiSkill replay {tag}: success at the end {end.sum()}/{E}, at some step {ever.sum()}/{E}; "
               f"cube's final distance from the recording median {np.median(dist_mm):.2f} mm, "
               f"max {dist_mm.max():.2f} mm ({time.time() - t0:.0f} s)", flush=True)
         reports.append({"seed": seed, "scale": 0.0 if seed is None else a.scale, "success_end": end.tolist(),
-                        "success_any": ever.tolist(), "cube_final_dist_mm": dist_mm.round(3).tolist()})
+                        "success_any": ever.tolist(), "cube_final_dist_mm": dist_mm.round(3).tolist(),
+                        "cube_final_xyz": pos.round(5).tolist(), "goal_xyz": goal.round(5).tolist()})
     if a.out:
         a.out.write_text(json.dumps({"task": a.task, "robot": "xarm6", "replays": reports}, indent=1))
 

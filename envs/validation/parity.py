@@ -1,9 +1,8 @@
 """Parity of the MJX ports with ManiSkill, measured on the committed reference fixtures.
 
-Every check returns plain floats so tests can gate on them and ``python -m envs.validation`` can print a
-table.  To keep XLA:CPU compile time down (it dominates on CI), everything runs through one jitted,
-vmapped step over a fixed batch of ``BATCH`` episodes (fixtures are padded to it) and one jitted, vmapped
-"state -> obs/reward/flags" function.
+Every check returns plain floats so tests can gate on them and ``python -m envs.validation`` can print a table.
+To keep XLA:CPU compile time down (it dominates on CI), everything runs through one jitted, vmapped step over a
+fixed batch of ``BATCH`` episodes (fixtures are padded to it) and one jitted, vmapped state -> obs/reward/flags.
 """
 
 from __future__ import annotations
@@ -20,8 +19,7 @@ from envs.maniskill import GOAL_ACTOR, state_from_maniskill
 from envs.tasks.kinematics import quat_rotate
 
 FIXTURES = pathlib.Path(__file__).parent / "fixtures"
-# the held-out xArm6 set (issue 20: new seeds, never tuned on; generate_holdout.py): gripper sweeps, gripper steps
-# with and without a cube between the pads, >= 24 motion-planned demos per task
+# the held-out xArm6 set (issue 20; generate_holdout.py): new seeds, never tuned on
 HOLDOUT = pathlib.Path(__file__).parent / "holdout"
 BATCH = 12
 
@@ -107,8 +105,7 @@ class Runner:
 
     # ---------------------------------------------------------------- identical states
     def identical_state_errors(self, kinds=("random", "sweep", "demo")):
-        """Obs / dense reward / success from ManiSkill's own states (is_grasped taken from ManiSkill,
-        since a state dict has no contact forces)."""
+        """Obs / dense reward / success from ManiSkill's own states (is_grasped from ManiSkill: no contact forces)."""
         env = self.env
         errs = {"obs": 0.0, "tcp_pose": 0.0, "reward_dense": 0.0, "success_mismatch": 0, "states": 0}
         for kind in kinds:

@@ -85,47 +85,102 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
                    + "; ".join(rows))
 
 
-def maniskill_overlaps(task: str, demo: int, lo: int, hi: int, within: float = 0.005):
-    """Yields one line per control step ``lo .. hi-1``: the robot geoms within ``within`` m of the first cube at
-    ManiSkill's recorded state after that step (needs the held-out demos' ``track__<cube>``)."""
-    fx = _held_out_demo(task, demo, lo, hi)
+def _posed_at_maniskill(task: str):
+    """(runner, fixtures, pose) for posing the MJX model at ManiSkill's recorded states of the held-out demos:
+    ``pose(demo, t)`` sets MuJoCo data (returned) to the robot joints and first-cube pose after control step
+    ``t - 1`` (``t`` indexes ``qpos`` / ``track__<cube>``)."""
+    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
     if not any(k.startswith("track__") for k in fx):
         raise ValueError(f"the held-out {task} demos record no cube track (track__<cube>)")
     r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT)
     env, m = r.env, r.env.mj_model
-    cube = env.cube_geom[env.cubes[0]]
-    robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and g not in env.cube_geom.values()]
-    nq = env.robot.nq
+    nq, cube = env.robot.nq, env.cubes[0]
     base = parity.state_dicts(fx, env)
-    d, fromto = mujoco.MjData(m), np.zeros(6)
-    for t in range(lo + 1, hi + 1):
+    d = mujoco.MjData(m)
+
+    def pose(demo: int, t: int):
         sd = jax.tree.map(lambda x: np.array(np.asarray(x)[demo:demo + 1, 0]), base)
         q = sd["articulations"][env.robot.name]
         q[0, 13:13 + nq], q[0, 13 + nq:] = fx["qpos"][demo, t], 0.0
-        c = sd["actors"][env.cubes[0]]
-        c[0, :7], c[0, 7:] = fx[f"track__{env.cubes[0]}"][demo, t], 0.0
+        c = sd["actors"][cube]
+        c[0, :7], c[0, 7:] = fx[f"track__{cube}"][demo, t], 0.0
         s, _ = r.from_ms(sd, np.zeros(1, np.float32))
         d.qpos[:] = np.asarray(s.pipeline_state.qpos[0])
         mujoco.mj_forward(m, d)
-        rows = []
-        for g in robot_geoms:
-            dist = mujoco.mj_geomDistance(m, d, g, cube, 2 * within, fromto)
-            if dist < within:
-                u = (fromto[3:] - fromto[:3]) / (np.linalg.norm(fromto[3:] - fromto[:3]) + 1e-12)
-                name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
-                rows.append(f"{name} {1000 * dist:.1f}mm dir=({u[0]:.2f},{u[1]:.2f},{u[2]:.2f})")
-        yield f"t={t - 1} (state after it) " + "; ".join(rows)
+        return d
+
+    return r, fx, pose
+
+
+def _near_cube(r, d, within: float):
+    """(geom name, signed distance, unit direction of separation) for every robot geom within ``within`` m of the
+    first cube in MuJoCo data ``d``."""
+    env, m = r.env, r.env.mj_model
+    cube, fromto = env.cube_geom[env.cubes[0]], np.zeros(6)
+    out = []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] == 0 or g in env.cube_geom.values():
+            continue
+        dist = mujoco.mj_geomDistance(m, d, g, cube, 2 * within, fromto)
+        if dist < within:
+            u = (fromto[3:] - fromto[:3]) / (np.linalg.norm(fromto[3:] - fromto[:3]) + 1e-12)
+            out.append((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g), float(dist), u))
+    return out
+
+
+def _rows_text(rows) -> str:
+    return "; ".join(f"{n} {1000 * dist:.1f}mm dir=({u[0]:.2f},{u[1]:.2f},{u[2]:.2f})" for n, dist, u in rows)
+
+
+def maniskill_overlaps(task: str, demo: int, lo: int, hi: int, within: float = 0.005):
+    """Yields one line per control step ``lo .. hi-1``: the robot geoms within ``within`` m of the first cube at
+    ManiSkill's recorded state after that step (needs the held-out demos' ``track__<cube>``)."""
+    _held_out_demo(task, demo, lo, hi)
+    r, _, pose = _posed_at_maniskill(task)
+    for t in range(lo + 1, hi + 1):
+        yield f"t={t - 1} (state after it) " + _rows_text(_near_cube(r, pose(demo, t), within))
+
+
+def touch_kind(rows) -> str:
+    """How the robot first meets the cube: ``"top"`` (some geom presses along the vertical: pads coming down onto
+    its top face), ``"pads behind"`` (only pads, along the table plane) or ``"finger side"`` (a finger body, not a
+    pad, along the table plane); ``"none"`` without any geom in reach."""
+    if not rows:
+        return "none"
+    if any(abs(u[2]) > 0.7 for _, _, u in rows):
+        return "top"
+    return "pads behind" if all("pad" in n for n, _, _ in rows) else "finger side"
+
+
+def first_touch(task: str, within: float = 0.003, moved: float = 1e-3):
+    """Yields one line per held-out demo: the control step at which ManiSkill's cube has first moved ``moved`` m,
+    the robot geoms within ``within`` m of it at ManiSkill's state then, and ``touch_kind`` of them."""
+    r, fx, pose = _posed_at_maniskill(task)
+    track = fx[f"track__{r.env.cubes[0]}"][..., :3]
+    for demo, T in enumerate(fx["T"]):
+        shift = np.linalg.norm(track[demo, :T + 1] - track[demo, 0], axis=1)
+        t = int(np.argmax(shift > moved)) if (shift > moved).any() else int(T)
+        rows = _near_cube(r, pose(demo, t), within)
+        yield f"demo {demo} T={T} cube moves at {t}: {touch_kind(rows)} | {_rows_text(rows)}"
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", default="PushCube", choices=["PickCube", "PushCube", "StackCube"])
-    p.add_argument("--demo", type=int, required=True, help="held-out demo index")
-    p.add_argument("--steps", required=True, metavar="LO:HI", help="control steps LO .. HI-1")
+    p.add_argument("--demo", type=int, help="held-out demo index")
+    p.add_argument("--steps", metavar="LO:HI", help="control steps LO .. HI-1")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
     p.add_argument("--at-maniskill-states", action="store_true",
                    help="no stepping: MuJoCo's distances from the robot's geoms to the cube at ManiSkill's states")
+    p.add_argument("--first-touch", action="store_true",
+                   help="per held-out demo: which geoms touch the cube, and how, when ManiSkill's cube first moves")
     a = p.parse_args(argv)
+    if a.first_touch:
+        for line in first_touch(a.task):
+            print(line, flush=True)
+        return
+    if a.demo is None or a.steps is None:
+        p.error("--demo and --steps are needed unless --first-touch")
     if a.at_maniskill_states and a.physics:
         p.error("--physics sets the MJX step; --at-maniskill-states takes no step")
     try:

@@ -82,6 +82,7 @@ def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=No
 
         def replay():
             out = r.demo_replay()
+            out["physics"] = r.env.physics.as_dict()  # as resolved: the robot's defaults under --physics
             if heights is not None:
                 out["cube_heights"] = cube_heights(r.cube_xyz, *heights)
             return out
