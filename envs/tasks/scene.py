@@ -42,7 +42,8 @@ class PhysicsOptions:
     Attributes:
       iterations / ls_iterations: Newton solver iterations and line-search iterations.
       solver: "Newton" or "CG".
-      cone: "pyramidal" (cheaper in MJX) or "elliptic".
+      cone: "pyramidal" (cheaper in MJX) or "elliptic" (isotropic friction, as PhysX's; the xArm6 scenes start from
+        it through ``RobotSpec.physics_defaults``: NOTES_xarm6_gripper.md, session 18).
       impratio: MuJoCo's ratio of frictional to normal constraint impedance. With elliptic cones, above 1 it
         makes friction stiffer than the soft normal contact, i.e. less creep of a held cube through the pads
         (PhysX friction does not creep; see envs/validation/NOTES_xarm6_gripper.md, session 11).  With

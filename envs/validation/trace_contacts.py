@@ -3,6 +3,7 @@ replay leaves ManiSkill's path, which contacts act on the cube, how deep, and wi
 
     python -m envs.validation.trace_contacts --task PushCube --demo 22 --steps 22:29 --physics iterations=30
     python -m envs.validation.trace_contacts --task PushCube --demo 22 --steps 22:29 --at-maniskill-states
+    python -m envs.validation.trace_contacts --task PushCube --first-touch
 
 The demo is stepped from its recorded initial state with the recorded actions up to the window's first step, then
 one physics substep at a time through the window.  Per substep: the task's first cube's centre height, ManiSkill's
@@ -12,7 +13,9 @@ signed distance at the substep's collision pass, normal force of its solve, cont
 ``--at-maniskill-states`` steps nothing: it poses the MJX model at ManiSkill's recorded state after each control
 step (robot joints from ``qpos``, the cube from ``track__<cube>``) and prints MuJoCo's signed distance from every
 robot geom within 5 mm of the cube, with the direction of separation: how far PhysX itself lets our collision
-shapes overlap the cube, and which way.
+shapes overlap the cube, and which way.  ``--first-touch`` does that once per held-out demo, at the step ManiSkill's
+cube first moves, and names how the robot meets it (``touch_kind``: pads on its top, pads behind it, a finger's
+side; session 18 of the notes).
 """
 
 from __future__ import annotations
