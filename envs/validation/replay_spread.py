@@ -7,7 +7,8 @@ the mean rate with a bootstrap interval over demos (paired: the same demo on bot
 
     python -m envs.validation.replay_spread runs/ms_chaos_PushCube.json runs/mjx_chaos_PushCube.json
 
-The first file is ``maniskill_chaos.py --out``'s, the second ``what_if --perturb K --out``'s.
+The first file is ``maniskill_chaos.py --out``'s, the others ``what_if --perturb K [--first-seed S] --out``'s
+(pooled).
 """
 
 from __future__ import annotations
@@ -65,9 +66,10 @@ def load(path: pathlib.Path, *, perturbed_only: bool = True) -> np.ndarray:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("maniskill", type=pathlib.Path, help="maniskill_chaos.py --out FILE")
-    p.add_argument("mjx", type=pathlib.Path, help="what_if --perturb K --out FILE")
+    p.add_argument("mjx", type=pathlib.Path, nargs="+",
+                   help="what_if --perturb K --out FILE; several files (other --first-seed) are pooled")
     a = p.parse_args(argv)
-    r = compare(load(a.maniskill), load(a.mjx))
+    r = compare(load(a.maniskill), np.concatenate([load(f) for f in a.mjx]))
     E = r["demos"]
     print(f"{E} demos; successes at the end per perturbed replay: ManiSkill {r['maniskill_counts']}, "
           f"MJX {r['mjx_counts']}")

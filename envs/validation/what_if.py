@@ -66,9 +66,9 @@ def cube_heights(cube_xyz, lo: int, hi: int) -> dict:
 SETS = {"holdout": parity.HOLDOUT, "fixtures": parity.FIXTURES}
 
 
-def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=None, demo_set="holdout"):
+def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=None, demo_set="holdout", seed0=0):
     """One replay of the held-out demos (``demo_set="fixtures"``: the development set's), or with ``perturb`` > 0
-    that many replays from initial states moved by ``scale`` rad (seeds 0..perturb-1): a list of reports.
+    that many replays from initial states moved by ``scale`` rad (seeds seed0..seed0+perturb-1): a list of reports.
     ``heights=(lo, hi)`` adds ``cube_heights`` over those control steps to each report."""
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
     r = parity.Runner(task, "xarm6", fixtures=SETS[demo_set], **opts)
@@ -91,7 +91,7 @@ def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=No
             return [replay()]
         r.fixtures = pathlib.Path(tmp)  # the replay reads the rewritten demos from here
         outs = []
-        for seed in range(max(perturb, 1)):
+        for seed in range(seed0, seed0 + max(perturb, 1)):
             out = perturbed(fx, r.env.robot.name, r.env.robot.nq, scale, seed) if perturb else fx
             np.savez(r.fixtures / f"{task}_xarm6_demo.npz", **out)
             outs.append(replay())
@@ -106,14 +106,15 @@ def main(argv=None):
     p.add_argument("--perturb", type=int, default=0, metavar="K",
                    help="replay K times from initial joint angles moved by --scale rad (the count's spread)")
     p.add_argument("--scale", type=float, default=1e-6)
+    p.add_argument("--first-seed", type=int, default=0, help="perturbation seeds start here (more replays later)")
     p.add_argument("--set", dest="demo_set", choices=sorted(SETS), default="holdout",
                    help="which demos to replay: the held-out set (default) or the fixtures the port was tuned on")
     p.add_argument("--heights", metavar="LO:HI", default=None,
                    help="also print each demo's lowest / highest cube-centre height over control steps LO .. HI-1")
     p.add_argument("--out", type=pathlib.Path, default=None, help="write every replay's report here (JSON)")
     a = p.parse_args(argv)
-    if a.perturb < 0 or not a.scale >= 0:
-        p.error("--perturb takes a count >= 0 and --scale a size >= 0")
+    if a.perturb < 0 or not a.scale >= 0 or a.first_seed < 0:
+        p.error("--perturb takes a count >= 0, --scale a size >= 0 and --first-seed a seed >= 0")
     heights = None
     if a.heights is not None:
         try:
@@ -123,14 +124,15 @@ def main(argv=None):
         if not 0 <= lo < hi:
             p.error(f"--heights takes LO:HI with 0 <= LO < HI, got {a.heights!r}")
         heights = (lo, hi)
-    outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights, a.demo_set)
+    outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights, a.demo_set, a.first_seed)
     if a.out is not None:
-        a.out.write_text(json.dumps({"task": a.task, "set": a.demo_set, "physics": a.physics, "scale": a.scale,
-                                     "perturbed": bool(a.perturb), "replays": outs}, indent=1))
+        meta = {"task": a.task, "set": a.demo_set, "physics": a.physics, "scale": a.scale,
+                "perturbed": bool(a.perturb), "first_seed": a.first_seed}
+        a.out.write_text(json.dumps({**meta, "replays": outs}, indent=1))
     nan = float("nan")
     for i, out in enumerate(outs):
         ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
-        tag = f" perturbed (seed {i}, {a.scale:g} rad)" if a.perturb else ""
+        tag = f" perturbed (seed {a.first_seed + i}, {a.scale:g} rad)" if a.perturb else ""
         print(f"{a.task} ({a.demo_set}) maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
               f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
               f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} "
