@@ -78,7 +78,7 @@ PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
 # gripper's force limit, ten times the drift.  So: -5.64 N m / 1.94 N (ManiSkill's squeeze per pad) per newton.
 GRASP_DRIFT = (0.0, 0.0, 0.0, 0.0, -5.64 / 1.94, 0.0) + (0.0,) * 6
 # Elliptic friction cones: PhysX's friction is isotropic, MuJoCo's default pyramid is not; with them perturbed PushCube
-# replays come within noise of PhysX's own (17.0 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md, session 18)
+# replays come within noise of PhysX's own (16.9 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md, session 18)
 PHYSICS_DEFAULTS = (("cone", "elliptic"),)
 
 # ---- kinematics (xarm6_robotiq.urdf) ----------------------------------------------------------------------------
