@@ -1,6 +1,7 @@
 """How chaotic is an open-loop replay in ManiSkill itself?  The held-out xArm6 demos replayed in ManiSkill 3.0.1
 (CPU PhysX) from their reset seeds with every initial robot joint angle moved by N(0, scale) rad, the same
-perturbation ``what_if --perturb`` applies to the MJX replays (issue 20; NOTES_xarm6_gripper.md, session 18).
+perturbation ``what_if --perturb`` applies to the MJX replays (the same draws: seed k's generator, one row of
+ManiSkill-ordered joints per demo in turn) (issue 20; NOTES_xarm6_gripper.md, session 18).
 If PhysX keeps its own demos' outcomes under such changes, the MJX replay's spread is a fidelity gap; if PhysX
 loses them too, the gate on open-loop replay measures chaos as much as fidelity.  Runs under the ManiSkill
 interpreter, like ``generate_holdout.py``:
