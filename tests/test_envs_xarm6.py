@@ -7,8 +7,8 @@ Gates (each a number that can fail):
   * identical states: observations and dense reward within 1e-4, success flags equal;
   * free-space tracking (sinusoidal joint-velocity sweeps): arm joint trajectories within 2 % of the motion;
   * open-loop replay of ManiSkill's motion-planned xArm6 demos (converted to pd_joint_vel; fixtures):
-    >= 80 % succeed in MJX (PickCube, 12/12; StackCube, ``slow``: 12/12; PushCube, ``slow``, expected to fail:
-    8/12 at some step, issue 20);
+    >= 80 % succeed in MJX (PickCube, 12/12; StackCube, ``slow``: 12/12; PushCube, ``slow``: 11/12 at some step
+    with the elliptic cones of session 18);
   * the finger collision prisms are the fitted profiles and stay behind the pads;
   * the gripper opens and closes over [0, 0.81] under the controller in MJX with the loops closed.
 
@@ -313,18 +313,15 @@ def test_demo_replay_pickcube(pick, record_property):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", [
-    pytest.param("PushCube", marks=pytest.mark.xfail(strict=False, reason=(
-        "issue 20: PushCube's replay is chaotic and below the gate; 8/12 at some step with the finger prisms "
-        "(10/12 with the capsules before); 7-9/12 at the end over four perturbed replays with either shape"))),
-    "StackCube"])
+@pytest.mark.parametrize("task", ["PushCube", "StackCube"])
 def test_demo_replay_slow(runners, task, record_property):
     """StackCube measured 12/12 (9/12 before the gripper's joint limits and four-bar loops were made stiff, see
     ``xarm6.GRIPPER_SOLIMP_HARD``).  These replays are chaotic: PushCube's planner drives the closed gripper onto
     the cube and into the table, and in ManiSkill itself changing the knuckle joint friction by +-10 % moves the
     cube up to 24 cm and the final success to 9/12 and 7/12 (any-step success 11/12 and 12/12).  PushCube's count
     moves by up to 2 of 12 between replays from starts moved by 1e-6 rad (``what_if --set fixtures --perturb 4``,
-    session 17 of NOTES_xarm6_gripper.md), so one replay is not a measurement of the port."""
+    session 17 of NOTES_xarm6_gripper.md), so one replay is not a measurement of the port; with the elliptic cones
+    (session 18) it is 11/12 at some step (8/12 with the pyramid, which this test expected to fail)."""
     r = runners(task).demo_replay()
     record_property("demo_replay", r)
     assert r["success_any"] >= 0.8, r
