@@ -88,11 +88,12 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
                    + "; ".join(rows))
 
 
-def _posed_at_maniskill(task: str):
-    """(runner, fixtures, pose) for posing the MJX model at ManiSkill's recorded states of the held-out demos:
-    ``pose(demo, t)`` sets MuJoCo data (returned) to the robot joints and first-cube pose after control step
-    ``t - 1`` (``t`` indexes ``qpos`` / ``track__<cube>``)."""
-    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+def _posed_at_maniskill(task: str, fx=None):
+    """(runner, fixtures, pose) for posing the MJX model at ManiSkill's recorded states of the held-out demos
+    (``fx``: the demo file, when the caller has read it already): ``pose(demo, t)`` sets MuJoCo data (returned)
+    to the robot joints and first-cube pose after control step ``t - 1`` (``t`` indexes ``qpos`` /
+    ``track__<cube>``)."""
+    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT) if fx is None else fx
     if not any(k.startswith("track__") for k in fx):
         raise ValueError(f"the held-out {task} demos record no cube track (track__<cube>)")
     r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT)
@@ -138,8 +139,7 @@ def _rows_text(rows) -> str:
 def maniskill_overlaps(task: str, demo: int, lo: int, hi: int, within: float = 0.005):
     """Yields one line per control step ``lo .. hi-1``: the robot geoms within ``within`` m of the first cube at
     ManiSkill's recorded state after that step (needs the held-out demos' ``track__<cube>``)."""
-    _held_out_demo(task, demo, lo, hi)
-    r, _, pose = _posed_at_maniskill(task)
+    r, _, pose = _posed_at_maniskill(task, _held_out_demo(task, demo, lo, hi))
     for t in range(lo + 1, hi + 1):
         yield f"t={t - 1} (state after it) " + _rows_text(_near_cube(r, pose(demo, t), within))
 
