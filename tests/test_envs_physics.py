@@ -154,3 +154,53 @@ def test_projection_closes_the_loop_within_the_limits():
     Ms = M[np.ix_(left, left)]
     np.testing.assert_allclose(s @ Ms @ vp[left], s @ Ms @ v[left], rtol=1e-5)
     np.testing.assert_allclose(vp[left], vp[left[0]] * s, atol=1e-6)
+
+
+def _servo_and_mass_matrix():
+    m = mujoco.MjModel.from_xml_string(X.standalone_xml(with_actuators=False))
+    d = mujoco.MjData(m)
+    d.qpos[:6] = 0.3
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd,
+                                 X.XARM6.drive_force_limit)
+    return servo, M
+
+
+def test_blocked_ignores_solver_noise_and_forced_sides():
+    """A velocity servo that misses its target by 1e-3 rad/s (the loop's soft constraints; realised force
+    2000 * 1e-3 = 2 N m, far over the 0.1 N m limit) is not blocked; one that misses by 1 rad/s (a cube in the
+    way) is; a side that got a plain force in that solve never is; arm joints pass through unchanged."""
+    servo, _ = _servo_and_mass_matrix()
+    left, right = servo.driven
+    kd = X.LINKAGE_DRIVE.servo_damping
+    f_real = jnp.zeros(12).at[left].set(kd * 1e-3).at[right].set(-kd * 1.0).at[2].set(5.0)
+    over = jnp.ones(12, bool)
+    none_forced = jnp.zeros(12, bool)
+    got = np.asarray(jax.jit(servo.blocked)(over, f_real, none_forced))
+    assert not got[left] and got[right] and got[2] and got[0]
+    got = np.asarray(servo.blocked(over, f_real, none_forced.at[right].set(True)))
+    assert not got[left] and not got[right]
+    got = np.asarray(servo.blocked(jnp.zeros(12, bool), f_real, none_forced))
+    assert not got.any()
+
+
+def test_arm_velocity_change_moves_a_free_side_by_its_reaction():
+    """With no drive and no friction (target = position, zero gains and friction cap), a side ends the step at
+    omega - s^T M dv_arm / (s^T M s): the reaction of the free linkage to the arm's velocity change;
+    dv_arm = 0 changes nothing."""
+    servo, M = _servo_and_mass_matrix()
+    s = np.asarray(servo.s)
+    inertia = np.einsum("si,ij,sj->s", s, M, s)
+    theta = jnp.asarray([0.3, 0.3])
+    prep = (jnp.asarray(M), jnp.asarray(inertia), theta, jnp.zeros(2), jnp.zeros(2), None, None)
+    servo.kp, servo.kd = np.zeros(2), np.zeros(2)
+    q_t = jnp.zeros(12).at[np.asarray(servo.driven)].set(theta)
+    dv = jnp.zeros(12).at[:6].set(jnp.asarray([0.0, 0.4, -0.3, 0.8, 0.5, -0.6]))
+    run = jax.jit(lambda p, dv: servo.servo(p, q_t, DT, dv)[0])
+    w = np.asarray(run(prep, dv))
+    expect = -(s @ (M @ np.asarray(dv))) / inertia
+    np.testing.assert_allclose(w, expect, rtol=1e-4, atol=1e-5)
+    assert np.abs(expect).min() > 0.1  # the hand's motion does shake the light fingers
+    np.testing.assert_allclose(np.asarray(run(prep, jnp.zeros(12))), 0.0, atol=1e-7)

@@ -278,11 +278,12 @@ def test_free_space_tracking_sweep(pick, record_property):
 def test_random_action_tracking(pick, record_property):
     """Uniform random actions (arm velocity steps of up to 2 rad/s, gripper targets jumping over [0, 0.81]):
     the arm hits its 100 N m force limit, where MuJoCo and PhysX resolve the saturated drives differently;
-    a looser, measured bound (4 % worst joint) guards against regressions."""
+    a looser, measured bound (4 % worst joint) guards against regressions.  The gripper joints: 3.6 % since
+    the linkage servo feels the arm's velocity change and ignores solver-noise saturation (17 % before)."""
     r = pick.joint_tracking("random")
     record_property("random", r)
     assert r["max_rel"] < 0.08, r
-    assert r["gripper_max_abs_m"] < 0.5, r
+    assert r["gripper_max_rel"] < 0.06, r
 
 
 def test_gripper_open_close_under_controller(pick):

@@ -37,6 +37,10 @@ class LinkageDrive:
       iterations / velocity_iterations: the scene's TGS position / velocity iterations (ManiSkill: 15 / 1).
       servo_damping: damping of the implicit velocity servo that realises the emulated velocity in the MuJoCo
         solve (large against the links' inertia / dt, so that the servo reaches its target in free space).
+      servo_slack: how far (rad/s) the MuJoCo solve may miss the servo's target velocity before the side counts as
+        blocked and gets the drive's limit as a plain force.  The servo is so stiff (``servo_damping``) that a
+        solver miss of flim / servo_damping = 5e-5 rad/s already exceeds the force limit; such misses are noise
+        of the loop's soft constraints, not a contact (NOTES_xarm6_gripper.md, session 19).
     """
 
     sides: Tuple[Tuple[Tuple[int, float], ...], ...]
@@ -44,6 +48,7 @@ class LinkageDrive:
     iterations: int = 15
     velocity_iterations: int = 1
     servo_damping: float = 2000.0
+    servo_slack: float = 0.05
 
     @property
     def driven(self) -> Tuple[int, ...]:

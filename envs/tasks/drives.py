@@ -71,7 +71,9 @@ class JointDrives:
         once; the constraint solve runs twice: (1) saturation predicted from the diagonal of M as if the
         joint moved freely, |b - D v| M_ii / (M_ii + dt D) > limit; (2) joints whose realized implicit force
         b - D (v + dt a) exceeds the limit (blocked by contacts, e.g. fingers on a cube) are switched to
-        saturated and the solve is repeated.
+        saturated and the solve is repeated.  With a linkage, the second solve's gripper settings come from a
+        second emulation that knows the arm's velocity change of the first solve (``LinkageServo.servo``), and
+        only servo sides that missed their target by more than ``servo_slack`` count as blocked.
         """
         nr, dt, sys = self.nr, self.sys.opt.timestep, self.sys
         q, v = d.qpos[:nr], d.qvel[:nr]
@@ -83,25 +85,33 @@ class JointDrives:
         d = mjx_forward.fwd_actuation(sys, d)
         M = d._impl.M
         mdiag = jnp.diagonal(M)[:nr]
-        flim, forced = self.flim, None
+        base = (f_exp, self.flim, None, None, D)  # (f_exp, force limit, forced sides, their force, damping)
         if self.linkage is not None:  # closed-linkage gripper: PhysX's TGS emulated per side (envs.tasks.physics)
-            with jax.named_scope("linkage_tgs"):
-                w_link, extra, dq_link, f_net, sat_link = self.linkage.servo(d, M, q_t, dt)
-                kp, kd, v_t, flim, f_exp, forced, f_forced = self.linkage.drive(
-                    self.kp, self.kd, v_t, flim, lambda kp, kd, vt: kp * (q_t - q) + kd * vt - (kd + dt * kp) * v,
-                    w_link, extra, f_net, sat_link)
-            D = kd + dt * kp
+            fexp_fn = lambda kp, kd, vt: kp * (q_t - q) + kd * vt - (kd + dt * kp) * v  # noqa: E731
+            link = self.linkage.prepare(d, M, dt)
 
-        def drive(sat):
+            def linkage_drive(dv_arm):
+                # the sides' emulated step (w, dq) and the drive settings of the solve that realises it
+                with jax.named_scope("linkage_tgs"):
+                    w, extra, dq, f_net, sat = self.linkage.servo(link, q_t, dt, dv_arm)
+                    kp, kd, _, fl, fe, forced, ff = self.linkage.drive(self.kp, self.kd, v_t, self.flim, fexp_fn,
+                                                                       w, extra, f_net, sat)
+                return (w, dq), (fe, fl, forced, ff, kd + dt * kp)
+
+            (w_link, dq_link), base = linkage_drive(None)
+        f_exp, D = base[0], base[4]
+
+        def drive(sat, cfg):
             # (robot joint force, added inertia) of the drives, given which of them saturate
-            f_sat = jnp.sign(f_exp) * flim
+            fe, fl, forced, f_forced, Dc = cfg
+            f_sat = jnp.sign(fe) * fl
             if forced is not None:  # linkage sides whose emulated drive saturates: their net force, no damping
                 sat, f_sat = sat | forced, jnp.where(forced, f_forced, f_sat)
-            f = jnp.where(sat, f_sat, f_exp)
-            return (f if f_ext is None else f + f_ext), jnp.where(sat, 0.0, dt * D)
+            f = jnp.where(sat, f_sat, fe)
+            return (f if f_ext is None else f + f_ext), jnp.where(sat, 0.0, dt * Dc)
 
-        def solve(sat, f_extra=0.0, warm=None):
-            f, added = drive(sat)
+        def solve(sat, cfg, f_extra=0.0, warm=None):
+            f, added = drive(sat, cfg)
             f = f + f_extra
             extra = jnp.zeros(sys.nv).at[:nr].set(added)
             dd = d.tree_replace({"_impl.M": M + jnp.diag(extra)})
@@ -114,7 +124,7 @@ class JointDrives:
                 dd = mjx_solver.solve(sys, dd)
             return dd
 
-        sat1 = jnp.abs(f_exp * mdiag / (mdiag + dt * D + 1e-12)) > flim
+        sat1 = jnp.abs(f_exp * mdiag / (mdiag + dt * D + 1e-12)) > base[1]
         tgs = self.solver_iterations is not None
         if tgs:
             Mr = M[:nr, :nr]
@@ -123,21 +133,27 @@ class JointDrives:
                 v_tgs, dq_tgs = self.tgs_free_velocity(Mr, free, q, v, q_t, v_t)
             solve_exact = solve
 
-            def solve(sat, warm=None):
+            def solve(sat, cfg, warm=None):
                 # an extra arm force that moves the free-space solution of this solve onto PhysX's:
                 # f = (M + dt D)(v_tgs - v_exact) / dt on the arm joints, so contacts see it as a force
-                f, added = drive(sat)
+                f, added = drive(sat, cfg)
                 A = Mr + jnp.diag(added)
                 v_exact = v + dt * jnp.linalg.solve(A, f + free)
                 dv = jnp.where(self.arm_mask, v_tgs - v_exact, 0.0)
-                return solve_exact(sat, A @ dv / dt, warm)
+                return solve_exact(sat, cfg, A @ dv / dt, warm)
 
-        d1 = solve(sat1)
+        d1 = solve(sat1, base)
         f_real = f_exp - dt * D * d1.qacc[:nr]
-        sat2 = sat1 | (jnp.abs(f_real) > flim)
-        # linkage: the second solve starts where the first ended (2 Newton iterations alone do not close a
-        # four-bar loop that starts off its manifold with a joint past its limit, as ManiSkill's reset leaves it)
-        d2 = mjx.euler(sys, solve(sat2, warm=None if self.linkage is None else d1.qacc))
+        over = jnp.abs(f_real) > base[1]
+        if self.linkage is None:
+            d2 = mjx.euler(sys, solve(sat1 | over, base))
+        else:
+            # the arm's velocity change in the first solve shakes the light fingers (PhysX's articulation couples
+            # them through the hand): the sides are emulated again with it, for the second solve, which starts
+            # where the first ended (2 Newton iterations alone do not close a four-bar loop that starts off its
+            # manifold with a joint past its limit, as ManiSkill's reset leaves it)
+            (w_link, dq_link), cfg2 = linkage_drive(jnp.where(self.arm_mask, dt * d1.qacc[:nr], 0.0))
+            d2 = mjx.euler(sys, solve(sat1 | self.linkage.blocked(over, f_real, base[2]), cfg2, warm=d1.qacc))
         if tgs:
             # PhysX integrates positions every substep (q += h v_k): shift the arm joints by the difference
             # between that and Euler's dt * v' (free-space emulation, ~1e-4 rad)

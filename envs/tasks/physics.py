@@ -26,10 +26,13 @@ moves; none of them is an exact implicit drive, which is what ``envs.tasks.drive
 manifold (effective inertia ``s^T M s``, ``s`` the joint pattern of a parallelogram: the passive joints follow the
 driven one with coefficients +-1), in free space.  The MuJoCo solve then runs the driven joint as a stiff implicit
 *velocity servo* aimed at the emulated end-of-step velocity, force-limited at the drive's limit plus the friction
-cap (so a finger blocked by a cube squeezes with the drive's 0.1 N m, as in PhysX, and disturbances from the arm
-are resisted as PhysX's implicit drive resists them), and the position difference between PhysX's substep
-integration and Euler's ``dt * v'`` is added along the manifold, scaled by how much of the emulated free motion the
-solve realised (0 when a cube blocks the fingers).
+cap (so a finger blocked by a cube squeezes with the drive's 0.1 N m, as in PhysX), and the position difference
+between PhysX's substep integration and Euler's ``dt * v'`` is added along the manifold, scaled by how much of the
+emulated free motion the solve realised (0 when a cube blocks the fingers).  The arm's own velocity change in the
+step shakes the 13-27 g fingers (a hand accelerated along the closing direction opens one side and closes the
+other): the sides are emulated a second time with that reaction in their start velocity, once the first MuJoCo
+solve has given the arm's motion (``servo(..., dv_arm)``), so that the capped drive and friction act on it as in
+PhysX.
 """
 
 from __future__ import annotations
@@ -193,11 +196,10 @@ class LinkageServo:
         jnt = [int(np.nonzero(np.asarray(m.jnt_dofadr) == j)[0][0]) for j in self.driven]
         self.range = np.asarray(m.jnt_range)[jnt]  # [sides, 2]: the driven joints' limits
 
-    def servo(self, d, M: jax.Array, q_t: jax.Array, dt: float):
-        """Emulates every side in free space from ``d`` (after ``fwd_velocity``, free of drives; M its mass matrix).
-
-        Returns per side (end velocity w, the friction the step may spend as a force, position change dq, the net
-        force along the manifold that reaches w in free space, and whether the emulated drive ends saturated)."""
+    def prepare(self, d, M: jax.Array, dt: float):
+        """What the emulation needs from ``d`` (after ``fwd_velocity``, free of drives; M its mass matrix), computed
+        once per substep: (mass matrix of the robot, each side's inertia along its manifold, its position and
+        free-space velocity, the friction cap per iteration, the pads' speculative stops and gaps)."""
         nr, sp = self.nr, self.spec
         Mr = M[:nr, :nr]
         free = (d.qfrc_passive - d.qfrc_bias)[:nr]  # gravity is compensated: -Coriolis
@@ -206,9 +208,21 @@ class LinkageServo:
         inertia = jnp.einsum("si,ij,sj->s", self.s, Mr, self.s)
         theta, v = d.qpos[self.driven], d.qvel[self.driven]
         omega = v + dt * (self.s @ free) / inertia
-        n, nv = sp.iterations, sp.velocity_iterations
-        cap = sp.friction * F * (dt / n)
+        cap = sp.friction * F * (dt / sp.iterations)
         dq_max, gap = (None, None) if self.gaps is None else self.gaps(d)
+        return Mr, inertia, theta, omega, cap, dq_max, gap
+
+    def servo(self, prep, q_t: jax.Array, dt: float, dv_arm: jax.Array | None = None):
+        """Emulates every side from ``prepare``'s values; ``dv_arm`` [nr] (zero off the arm): the arm's velocity
+        change over the step, whose reaction moves each free side by ``-s^T M dv_arm / (s^T M s)`` at the start of
+        the step (the arm's stiff drives act in PhysX's first iterations).
+
+        Returns per side (end velocity w, the friction the step may spend as a force, position change dq, the net
+        force along the manifold that reaches w in free space, and whether the emulated drive ends saturated)."""
+        Mr, inertia, theta, omega, cap, dq_max, gap = prep
+        if dv_arm is not None:
+            omega = omega - (self.s @ (Mr @ dv_arm)) / inertia
+        n, nv = self.spec.iterations, self.spec.velocity_iterations
         w, dq, sat, j_drive, j_fric, j_spec = emulate_side(theta, omega, q_t[self.driven], inertia, self.kp, self.kd,
                                                            self.flim, cap, dt, n, nv, dq_max)
         # the force a saturated side gets: its drive and friction, and the speculative contact only while MuJoCo
@@ -229,6 +243,17 @@ class LinkageServo:
         forced = jnp.zeros(self.nr, bool).at[i].set(sat)
         f_forced = jnp.zeros(self.nr).at[i].set(f_net)
         return kp, kd, v_t, flim, f_exp_fn(kp, kd, v_t), forced, f_forced
+
+    def blocked(self, over: jax.Array, f_real: jax.Array, forced: jax.Array) -> jax.Array:
+        """``over`` (joints whose realised implicit force exceeded the limit in a solve) restricted, on the driven
+        joints, to the sides that were velocity servos in that solve (``forced``: those that got a plain force;
+        their "implicit force" means nothing) and missed their target by more than ``servo_slack``: with kp = 0
+        the servo's realised force is ``servo_damping * (w - v')``, so the limit alone would flag a 5e-5 rad/s
+        miss, and the saturated force that follows (+-limit, signed by the explicit estimate) kicks a side that
+        was meant to hold still by ~8 rad/s in one substep."""
+        i = self.driven
+        miss = jnp.abs(f_real[i]) / self.spec.servo_damping
+        return over.at[i].set(over[i] & ~forced[i] & (miss > self.spec.servo_slack))
 
     def position_shift(self, qvel, w, dq, dt, scale=0.5):
         """PhysX's substep integration minus Euler's dt * v', along each side's manifold, scaled by the realised
