@@ -429,3 +429,17 @@ def test_grasp_drift_moves_the_arm_as_maniskills(pick):
     ours, theirs = np.nanmean(ours), np.nanmean(theirs)
     assert np.isfinite(ours) and theirs < -0.003, (ours, theirs)
     assert abs(ours - theirs) < 0.35 * abs(theirs), (ours, theirs)
+
+
+def test_one_step_gripper_response(pick):
+    """From every recorded state of the random-action fixture, one MJX control step against ManiSkill's (the
+    recording's next state): each Robotiq joint within 0.06 rad (measured 0.036; 0.15 before the linkage
+    servo felt the arm's velocity change and stopped taking solver noise for a blocked finger)."""
+    from envs.validation import one_step
+
+    fx = parity.load("PickCube", "xarm6", "random")
+    errs = one_step.errors(pick, fx)["orig"]
+    n_arm = pick.env.robot.arm_dofs
+    worst = max(float(np.abs(x[:, n_arm:]).max()) for x in errs)
+    assert worst < 0.06, worst
+    assert max(float(np.abs(x[:, :n_arm]).max()) for x in errs) < 0.02  # arm: measured 0.007
