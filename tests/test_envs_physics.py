@@ -194,7 +194,8 @@ def test_arm_velocity_change_moves_a_free_side_by_its_reaction():
     s = np.asarray(servo.s)
     inertia = np.einsum("si,ij,sj->s", s, M, s)
     theta = jnp.asarray([0.3, 0.3])
-    prep = (jnp.asarray(M), jnp.asarray(inertia), theta, jnp.zeros(2), jnp.zeros(2), None, None)
+    prep = physics.SideState(jnp.asarray(M), jnp.asarray(inertia), theta, omega=jnp.zeros(2), cap=jnp.zeros(2),
+                             dq_max=None, gap=None)
     servo.kp, servo.kd = np.zeros(2), np.zeros(2)
     q_t = jnp.zeros(12).at[np.asarray(servo.driven)].set(theta)
     dv = jnp.zeros(12).at[:6].set(jnp.asarray([0.0, 0.4, -0.3, 0.8, 0.5, -0.6]))

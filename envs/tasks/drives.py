@@ -18,10 +18,23 @@ from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import smooth as mjx_smooth
 from mujoco.mjx._src import solver as mjx_solver
 
+from typing import NamedTuple
+
 from envs.robots.base import RobotSpec
 from envs.tasks.physics import LinkageServo
 
 SCHEMES = ("resolve", "armature")
+
+
+class DriveSettings(NamedTuple):
+    """The drives of one constraint solve: explicit force estimate, force limit, damping D = kd + dt kp, and the
+    linkage sides that get a plain force instead (``forced``, None without a linkage) with that force."""
+
+    f_exp: jax.Array
+    flim: jax.Array
+    D: jax.Array
+    forced: jax.Array | None = None
+    f_forced: jax.Array | None = None
 
 
 class JointDrives:
@@ -85,7 +98,7 @@ class JointDrives:
         d = mjx_forward.fwd_actuation(sys, d)
         M = d._impl.M
         mdiag = jnp.diagonal(M)[:nr]
-        base = (f_exp, self.flim, None, None, D)  # (f_exp, force limit, forced sides, their force, damping)
+        base = DriveSettings(f_exp, self.flim, D)
         if self.linkage is not None:  # closed-linkage gripper: PhysX's TGS emulated per side (envs.tasks.physics)
             fexp_fn = lambda kp, kd, vt: kp * (q_t - q) + kd * vt - (kd + dt * kp) * v  # noqa: E731
             link = self.linkage.prepare(d, M, dt)
@@ -96,19 +109,18 @@ class JointDrives:
                     w, extra, dq, f_net, sat = self.linkage.servo(link, q_t, dt, dv_arm)
                     kp, kd, _, fl, fe, forced, ff = self.linkage.drive(self.kp, self.kd, v_t, self.flim, fexp_fn,
                                                                        w, extra, f_net, sat)
-                return (w, dq), (fe, fl, forced, ff, kd + dt * kp)
+                return (w, dq), DriveSettings(fe, fl, kd + dt * kp, forced, ff)
 
             (w_link, dq_link), base = linkage_drive(None)
-        f_exp, D = base[0], base[4]
+        f_exp, D = base.f_exp, base.D
 
         def drive(sat, cfg):
             # (robot joint force, added inertia) of the drives, given which of them saturate
-            fe, fl, forced, f_forced, Dc = cfg
-            f_sat = jnp.sign(fe) * fl
-            if forced is not None:  # linkage sides whose emulated drive saturates: their net force, no damping
-                sat, f_sat = sat | forced, jnp.where(forced, f_forced, f_sat)
-            f = jnp.where(sat, f_sat, fe)
-            return (f if f_ext is None else f + f_ext), jnp.where(sat, 0.0, dt * Dc)
+            f_sat = jnp.sign(cfg.f_exp) * cfg.flim
+            if cfg.forced is not None:  # linkage sides whose emulated drive saturates: their net force, no damping
+                sat, f_sat = sat | cfg.forced, jnp.where(cfg.forced, cfg.f_forced, f_sat)
+            f = jnp.where(sat, f_sat, cfg.f_exp)
+            return (f if f_ext is None else f + f_ext), jnp.where(sat, 0.0, dt * cfg.D)
 
         def solve(sat, cfg, f_extra=0.0, warm=None):
             f, added = drive(sat, cfg)
@@ -124,7 +136,7 @@ class JointDrives:
                 dd = mjx_solver.solve(sys, dd)
             return dd
 
-        sat1 = jnp.abs(f_exp * mdiag / (mdiag + dt * D + 1e-12)) > base[1]
+        sat1 = jnp.abs(f_exp * mdiag / (mdiag + dt * D + 1e-12)) > base.flim
         tgs = self.solver_iterations is not None
         if tgs:
             Mr = M[:nr, :nr]
@@ -144,7 +156,7 @@ class JointDrives:
 
         d1 = solve(sat1, base)
         f_real = f_exp - dt * D * d1.qacc[:nr]
-        over = jnp.abs(f_real) > base[1]
+        over = jnp.abs(f_real) > base.flim
         if self.linkage is None:
             d2 = mjx.euler(sys, solve(sat1 | over, base))
         else:
@@ -153,7 +165,7 @@ class JointDrives:
             # where the first ended (2 Newton iterations alone do not close a four-bar loop that starts off its
             # manifold with a joint past its limit, as ManiSkill's reset leaves it)
             (w_link, dq_link), cfg2 = linkage_drive(jnp.where(self.arm_mask, dt * d1.qacc[:nr], 0.0))
-            d2 = mjx.euler(sys, solve(sat1 | self.linkage.blocked(over, f_real, base[2]), cfg2, warm=d1.qacc))
+            d2 = mjx.euler(sys, solve(sat1 | self.linkage.blocked(over, f_real, base.forced), cfg2, warm=d1.qacc))
         if tgs:
             # PhysX integrates positions every substep (q += h v_k): shift the arm joints by the difference
             # between that and Euler's dt * v' (free-space emulation, ~1e-4 rad)

@@ -37,6 +37,8 @@ PhysX.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -179,6 +181,18 @@ class PadGaps:
         return jnp.stack([o[0] for o in out]), jnp.stack([o[1] for o in out])
 
 
+class SideState(NamedTuple):
+    """What the emulation of one substep needs, per side unless stated (``LinkageServo.prepare``)."""
+
+    Mr: jax.Array  # the robot's mass matrix [nr, nr]
+    inertia: jax.Array  # s^T M s along the side's manifold
+    theta: jax.Array  # the driven joint's position
+    omega: jax.Array  # its velocity after the step's free (Coriolis) motion
+    cap: jax.Array  # the friction impulse cap per iteration
+    dq_max: jax.Array | None  # the position change left before a pad touches an obstacle (None: no obstacles)
+    gap: jax.Array | None  # the pad's gap to the nearest obstacle
+
+
 class LinkageServo:
     """Per-substep glue between ``LinkageDrive`` and ``envs.tasks.drives.JointDrives.armature`` (built once per env)."""
 
@@ -196,10 +210,9 @@ class LinkageServo:
         jnt = [int(np.nonzero(np.asarray(m.jnt_dofadr) == j)[0][0]) for j in self.driven]
         self.range = np.asarray(m.jnt_range)[jnt]  # [sides, 2]: the driven joints' limits
 
-    def prepare(self, d, M: jax.Array, dt: float):
+    def prepare(self, d, M: jax.Array, dt: float) -> SideState:
         """What the emulation needs from ``d`` (after ``fwd_velocity``, free of drives; M its mass matrix), computed
-        once per substep: (mass matrix of the robot, each side's inertia along its manifold, its position and
-        free-space velocity, the friction cap per iteration, the pads' speculative stops and gaps)."""
+        once per substep."""
         nr, sp = self.nr, self.spec
         Mr = M[:nr, :nr]
         free = (d.qfrc_passive - d.qfrc_bias)[:nr]  # gravity is compensated: -Coriolis
@@ -210,9 +223,9 @@ class LinkageServo:
         omega = v + dt * (self.s @ free) / inertia
         cap = sp.friction * F * (dt / sp.iterations)
         dq_max, gap = (None, None) if self.gaps is None else self.gaps(d)
-        return Mr, inertia, theta, omega, cap, dq_max, gap
+        return SideState(Mr, inertia, theta, omega, cap, dq_max, gap)
 
-    def servo(self, prep, q_t: jax.Array, dt: float, dv_arm: jax.Array | None = None):
+    def servo(self, prep: SideState, q_t: jax.Array, dt: float, dv_arm: jax.Array | None = None):
         """Emulates every side from ``prepare``'s values; ``dv_arm`` [nr] (zero off the arm): the arm's velocity
         change over the step, whose reaction moves each free side by ``-s^T M dv_arm / (s^T M s)`` at the start of
         the step (the arm's stiff drives act in PhysX's first iterations).
