@@ -37,15 +37,21 @@ COMPILE_S = 90.0  # env step + update + evaluation programs, first call (H100 re
 CRITIC_PRETRAIN_COST = 2.0  # CQL / CalQL / MCQ step relative to one SAC update (sampled actions, two losses)
 
 
-def arm_shape(arm: Arm, study: Study) -> dict:
-    """The numbers the estimate needs, read off the variant's real config (as rdrl train builds it)."""
+def arm_config(arm: Arm, study: Study):
+    """The arm's variant config, as ``rdrl train`` builds it from the arm's flags (no file is read)."""
     from experiments.arm import train_argv
     from experiments.cli import build_parser
     from experiments.train import variant_config
-    from rdrl_jax.jobs import scheduled_steps_of
 
     args = build_parser().parse_args(["train", *train_argv(arm, study, pathlib.Path("/nonexistent"))])
-    c = variant_config(arm.variant, args)
+    return variant_config(arm.variant, args)
+
+
+def arm_shape(arm: Arm, study: Study, config=None) -> dict:
+    """The numbers the estimate needs, read off the variant's real config (as rdrl train builds it)."""
+    from rdrl_jax.jobs import scheduled_steps_of
+
+    c = arm_config(arm, study) if config is None else config
     v = c.variant
     slices = c.agent.batch_size + (c.offline_batch if c.prefill else 0)
     pretrain = 0.0
@@ -175,13 +181,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fit-minutes", type=float, default=None,
                    help="print the step budget at which the costliest arm takes about this long")
     p.add_argument("--ledger", default=None, help="results ledger directory (default: the repository's results/)")
+    p.add_argument("--devices", type=int, default=None, metavar="D",
+                   help="project the missing arms onto one host of D such GPUs, stacked as rdrl sweep runs them "
+                        "(experiments.plan_host)")
+    p.add_argument("--scaling", type=pathlib.Path, default=None,
+                   help="benchmarks.scaling records for --devices (default benchmarks/results/scaling.json)")
+    p.add_argument("--steps", type=int, default=None, help="price another step budget than the study file's")
     p.add_argument("--json", action="store_true", help="print the plan as JSON")
+    p.add_argument("--out", type=pathlib.Path, default=None, help="also write the JSON plan to this file")
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.devices is not None and args.devices < 1:
+        parser.error("--devices must be positive")
+    if args.steps is not None and args.steps < 1:
+        parser.error("--steps must be positive")
     study = load_study(args.study)
+    if args.steps is not None:
+        import dataclasses
+
+        study = dataclasses.replace(study, steps=args.steps)
     ledger = pathlib.Path(args.ledger) if args.ledger else REPO / "results"
     records = load_records(args.device, study.matmul_precision)
     factor, factor_basis, prepare = calibration(study, args.device, records, ledger)
@@ -191,6 +213,8 @@ def main(argv=None) -> int:
               f"(costliest: {arm.label}); the study file says {study.steps}")
         return 0
     done, stale, missing = status(study, ledger)
+    if args.devices is not None:
+        return _host(args, study, [a for a in study.arms() if a not in done], records, factor, prepare)
     rows, left = [], args.budget_minutes
     for arm in study.arms():
         e = estimate(arm, study, records, factor, prepare)
@@ -200,10 +224,11 @@ def main(argv=None) -> int:
             pick = "fits" if e["minutes"] <= left else "over"
             left -= e["minutes"] if pick == "fits" else 0.0
         rows.append({"arm": arm.label, "state": state, "pick": pick, **e})
-    if args.json:
-        print(json.dumps({"study": study.name, "device": args.device, "loop_factor": factor,
-                          "loop_factor_basis": factor_basis, "arms": rows}, indent=2))
-        return 0
+    if args.json or args.out:
+        _emit(args, {"study": study.name, "device": args.device, "loop_factor": factor,
+                     "loop_factor_basis": factor_basis, "arms": rows})
+        if args.json:
+            return 0
     print(f"study {study.name}: {len(done)} of {len(rows)} arms in the ledger; {study.seeds} seeds x "
           f"{study.steps:,} env steps; estimates for {args.device}, {study.matmul_precision} "
           f"(loop factor {factor:.2f}: {factor_basis})")
@@ -217,4 +242,26 @@ def main(argv=None) -> int:
         fit = [r for r in todo if r["pick"] == "fits"]
         print(f"fit {args.budget_minutes:g} min: {', '.join(r['arm'] for r in fit) or 'none'} "
               f"({sum(r['minutes'] for r in fit):.1f} min)")
+    return 0
+
+
+def _emit(args, plan: dict) -> None:
+    text = json.dumps(plan, indent=2)
+    if args.json:
+        print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+def _host(args, study: Study, arms: list, records, factor: float, prepare: dict) -> int:
+    from experiments.plan_host import SCALING, load_scaling, print_projection, project
+
+    scaling = load_scaling(args.device, study.matmul_precision, args.scaling or SCALING)
+    p = project(study, arms, args.devices, records, scaling, factor, prepare)
+    plan = {"study": study.name, "device": args.device, "matmul_precision": study.matmul_precision,
+            "steps": study.steps, "seeds": study.seeds, "loop_factor": factor, **p}
+    if not args.json:
+        print_projection(p, study, args.device)
+    _emit(args, plan)
     return 0

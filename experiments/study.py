@@ -123,6 +123,12 @@ def load_study(path: str | pathlib.Path) -> Study:
     for key in ("name", "variants", "settings", "seeds", "steps"):
         if key not in raw:
             raise CliError(f"{p}: missing key {key!r}")
+    if raw["variants"] == "all":  # the paper's whole grid, SAC first
+        from rdrl_jax.variants import list_variants
+
+        raw["variants"] = list_variants()
+    if not isinstance(raw["variants"], list):
+        raise CliError(f"{p}: variants must be a list of variant names or \"all\"")
     for v in raw["variants"]:
         try:
             parse(v)

@@ -79,12 +79,15 @@ class ShardedPrograms:
     ``chunk(seeds, clock, n) -> (seeds, clock, metrics)``; ``evaluate(seeds, index) -> (success at the end [S],
     return [S], success once [S])`` (``Trainer.evaluate``'s tuple)
     (evaluation keys folded from each seed's key, as ``rdrl_jax.train.eval_keys``); ``init(keys[, offline])``.
+    ``chunk_program(n)`` is the jitted program ``chunk`` runs for ``n`` iterations (to ``.lower()`` it: the
+    scaling benchmark reads its compiled HLO for collectives, of which there should be none).
     """
 
     mesh: Mesh
     init: Callable
     chunk: Callable
     evaluate: Callable
+    chunk_program: Callable[[int], Any]
 
 
 def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
@@ -103,11 +106,14 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
     # Donating the old state halves peak memory (buffers dominate it); CPU ignores donation with a warning.
     donate = () if jax.default_backend() == "cpu" else (0,)
 
-    def chunk_n(seeds, clock, n: int):
+    def chunk_program(n: int):
         if n not in chunk_cache:
             chunk_cache[n] = jax.jit(smap(lambda s, c: chunk(s, c, n), (seed, rep), (seed, rep, seed)),
                                      donate_argnums=donate, compiler_options=opts)
-        return chunk_cache[n](seeds, clock)
+        return chunk_cache[n]
+
+    def chunk_n(seeds, clock, n: int):
+        return chunk_program(n)(seeds, clock)
 
     eval_cache: dict[int, Any] = {}
 
@@ -125,4 +131,4 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
             return jax.jit(smap(lambda k: init(k), (seed,), seed), compiler_options=init_opts)(keys)
         return jax.jit(smap(lambda k, o: init(k, o), (seed, seed), seed), compiler_options=init_opts)(keys, offline)
 
-    return ShardedPrograms(mesh, init_fn, chunk_n, evaluate_i)
+    return ShardedPrograms(mesh, init_fn, chunk_n, evaluate_i, chunk_program)

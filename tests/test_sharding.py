@@ -61,3 +61,59 @@ def test_four_devices_match_one(tmp_path):
     lines = r["stderr"].strip().splitlines()
     assert len(lines) == 1 and "3 seeds" in lines[0] and "4 devices" in lines[0], r["stderr"]
     assert not out.exists()
+
+
+SCALING = textwrap.dedent("""
+    import json, sys
+    import jax, jax.numpy as jnp
+    from jax.sharding import PartitionSpec as P
+    from benchmarks import scaling
+    from rdrl_jax import sharding
+
+    # The collective counter sees a real cross-device op (so its 0 below is a measurement, not a blind spot).
+    mesh = sharding.seed_mesh()
+    psum = jax.jit(jax.shard_map(lambda x: jax.lax.psum(x, "seed"), mesh=mesh, in_specs=P("seed"), out_specs=P()))
+    seen = scaling.count_collectives(psum.lower(jnp.arange(8.0)).compile().as_text())
+    out = sys.argv[1]
+    tiny = dict(num_envs=8, batch_size=32, hidden=(16, 16), learning_starts=96, buffer_capacity=2000,
+                eval_envs=4, eval_steps=20)
+    recs = scaling.run("PointReach", "panda", "none-none-none-none", 2, [2], 1, 1, out=out, **tiny)
+    errors = []
+    for lanes, bad in ((4, [3]), (8, [8])):  # 4 lanes over 3 devices; more devices than visible
+        try:
+            scaling.run("PointReach", "panda", "none-none-none-none", lanes, bad, 1, 1, out=None, **tiny)
+        except ValueError as e:
+            errors.append(str(e))
+    print(json.dumps({"psum": seen, "records": recs, "errors": errors}))
+""")
+
+
+def test_scaling_benchmark_records_every_device_count(tmp_path):
+    """``benchmarks.scaling`` on 4 forced host devices: one record per configuration, appended to the file as
+    measured, rates and efficiencies consistent, no collectives in the sharded chunk, clear errors."""
+    env = {**os.environ, **enable_compile_cache(), "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+           "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd()}
+    out = tmp_path / "scaling.json"
+    proc = subprocess.run([sys.executable, "-c", SCALING, str(out)], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["psum"] == {"all-reduce": 1}
+    recs = r["records"]
+    assert json.loads(out.read_text()) == recs
+    # 1 device (added even when not asked), the same-load baseline (1 lane on one device), then 2 devices
+    assert [(x["role"], x["devices"], x["lanes"]) for x in recs] == [
+        ("group", 1, 2), ("same-load baseline", 1, 1), ("group", 2, 2)]
+    one = recs[0]["seed_updates_per_s"]
+    for x in recs:
+        assert x["collectives"] == {} and x["metrics_finite"]
+        assert len(x["device_names"]) == x["devices"] and x["lanes_per_device"] * x["devices"] == x["lanes"]
+        assert abs(x["seed_updates_per_s_per_device"] * x["devices"] - x["seed_updates_per_s"]) < 0.2
+        assert x["env_steps_per_s"] > 0 and x["seed_updates_per_s"] > 0
+    groups = {x["devices"]: x for x in recs if x["role"] == "group"}
+    base = {x["lanes"]: x["seed_updates_per_s"] for x in recs if x["role"] == "same-load baseline"}
+    assert groups[1]["efficiency"] == 1.0
+    for d, per in ((2, 1),):
+        assert abs(groups[d]["efficiency"] - groups[d]["seed_updates_per_s"] / (d * one)) < 1e-3
+        assert abs(groups[d]["efficiency_same_load"] - groups[d]["seed_updates_per_s"] / (d * base[per])) < 1e-3
+    assert "do not divide over 3 devices" in r["errors"][0] and "only 4 device(s) visible" in r["errors"][1]

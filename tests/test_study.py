@@ -41,6 +41,7 @@ def test_load_study_and_queue_order(tmp_path):
     (dict(seeds=0), "seeds must be a positive integer"),
     (dict(colour="red"), "unknown key(s) colour"),
     (dict(variants=[SAC, SAC]), "listed twice"),
+    (dict(variants="some"), "variants must be a list of variant names or \"all\""),
     (dict(matmul_precision="fp8"), "matmul_precision must be one of"),
 ])
 def test_bad_study_files_fail_in_one_line(tmp_path, over, message):

@@ -1,0 +1,125 @@
+"""``rdrl plan --devices D``: the missing arms of a study projected onto one host of D GPUs (issue 22).
+
+On a host the arms do not run one by one: ``rdrl sweep`` stacks the variants that share a program
+(``rdrl_jax.variants.stack_groups``) into one vmapped program of entries x seeds lanes, per setting. So the
+projection first groups the missing arms that way, then prices each group two ways:
+
+* ``sharded``: the group's lanes spread over all D devices (``rdrl_jax.sharding``), groups one after another:
+  minutes = compile + pretraining + updates x lanes/D / (R(lanes/D) x efficiency(D) x loop_factor);
+* ``queued``: each GPU takes whole groups on its own (no sharding), longest first onto the least-loaded GPU:
+  the host's time is the busiest GPU's (the makespan); a group costs compile + pretraining + updates x lanes /
+  (R(lanes) x loop_factor) there.
+
+R(n) is the bare update's seed-updates/s on one device at n lanes, from ``benchmarks/results/
+update_throughput.json`` (``plan.update_rate``); the loop factor and pretraining times are ``rdrl plan``'s.
+efficiency(D) is the same-load efficiency measured by ``benchmarks.scaling`` on this device kind at D devices
+(``benchmarks/results/scaling.json``; the nearest measured shape by critics x batch slices); where nothing is
+measured it is taken as 1.0 and the basis says so: the projection is then a lower bound on the sharded time.
+Lanes that do not divide over D are padded to the next multiple (``rdrl sweep`` would refuse them: a real
+sweep picks seeds x stacked entries to divide). Pretraining runs on one device, entry by entry, as
+``variants.prepare`` does.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+
+from experiments.plan import COMPILE_S, arm_config, arm_shape, estimate, update_rate
+from experiments.study import REPO, Arm, Study
+
+SCALING = REPO / "benchmarks" / "results" / "scaling.json"
+
+
+def load_scaling(device: str, precision: str, path: pathlib.Path = SCALING) -> list[dict]:
+    """``benchmarks.scaling`` group records on ``device`` at ``precision`` that carry a same-load efficiency."""
+    if not path.is_file():
+        return []
+    return [r for r in json.loads(path.read_text()) if device.lower() in str(r.get("device", "")).lower()
+            and r.get("matmul_precision") == precision and r.get("role") == "group"
+            and r.get("efficiency_same_load") is not None]
+
+
+def efficiency(records: list[dict], devices: int, shape: dict) -> tuple[float, str]:
+    """(same-load efficiency at ``devices``, basis): the measured record nearest in critics x batch slices."""
+    if devices == 1:
+        return 1.0, "one device"
+    pool = [r for r in records if r["devices"] == devices]
+    if not pool:
+        return 1.0, f"unmeasured at {devices} devices (taken as 1.0: a lower bound)"
+    work = shape["critics"] * shape["batch_slices"]
+    best = min(pool, key=lambda r: (abs(math.log(r["critics"] * r["batch_slices"] / work)), r["date"]))
+    return float(best["efficiency_same_load"]), (f"measured ({best['variant']}, {best['lanes_per_device']} "
+                                                 f"lanes/device, {best['date'][:10]})")
+
+
+def groups(study: Study, arms: list[Arm]) -> list[list[Arm]]:
+    """``arms`` grouped as ``rdrl sweep`` stacks them: per setting, by shared program, in study order."""
+    from rdrl_jax import variants
+
+    out = []
+    for setting in dict.fromkeys(a.setting for a in arms):
+        mine = [a for a in arms if a.setting == setting]
+        configs = [arm_config(a, study) for a in mine]
+        out += [[mine[i] for i in g] for g in variants.stack_groups(configs)]
+    return out
+
+
+def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor, prepare) -> dict:
+    """One group's minutes sharded over ``devices`` and on one device, with their bases."""
+    ests = [estimate(a, study, records, loop_factor, prepare) for a in group]
+    shape = arm_shape(group[0], study)
+    lanes = len(group) * group[0].seeds
+    per = -(-lanes // devices)
+    pre_s = sum(e["pretrain_s"] for e in ests)
+    r_shard, basis = update_rate(records, shape, per)
+    eff, eff_basis = efficiency(scaling, devices, shape)
+    r_one, _ = update_rate(records, shape, lanes)
+    ups = shape["updates_per_seed"]
+    sharded_s = COMPILE_S + pre_s + ups * per / (r_shard * eff * loop_factor)
+    one_s = COMPILE_S + pre_s + ups * lanes / (r_one * loop_factor)
+    return {"setting": group[0].setting, "variants": [a.variant for a in group], "lanes": lanes,
+            "lanes_per_device": per, "padded": per * devices != lanes, "critics": shape["critics"],
+            "utd": shape["utd"], "updates_per_seed": ups, "pretrain_min": pre_s / 60.0,
+            "sharded_min": sharded_s / 60.0, "one_device_min": one_s / 60.0, "efficiency": eff,
+            "efficiency_basis": eff_basis, "rate_basis": basis}
+
+
+def makespan(minutes: list[float], devices: int) -> tuple[float, list[list[int]]]:
+    """Longest-first list scheduling of independent jobs onto ``devices`` machines: (the busiest one's load,
+    the job indices each machine runs)."""
+    loads, assignment = [0.0] * devices, [[] for _ in range(devices)]
+    for i in sorted(range(len(minutes)), key=lambda i: -minutes[i]):
+        k = loads.index(min(loads))
+        loads[k] += minutes[i]
+        assignment[k].append(i)
+    return max(loads), assignment
+
+
+def project(study: Study, arms: list[Arm], devices: int, records, scaling, loop_factor, prepare) -> dict:
+    rows = [price(g, study, devices, records, scaling, loop_factor, prepare) for g in groups(study, arms)]
+    sharded = sum(r["sharded_min"] for r in rows)
+    queued, assignment = makespan([r["one_device_min"] for r in rows], devices)
+    return {"devices": devices, "groups": rows, "arms": len(arms), "sharded_hours": sharded / 60.0,
+            "queued_hours": queued / 60.0, "queued_assignment": assignment,
+            "best": "sharded" if sharded <= queued else "queued",
+            "hours": min(sharded, queued) / 60.0,
+            "efficiency_measured": any(not r["efficiency_basis"].startswith("unmeasured") for r in rows)}
+
+
+def print_projection(p: dict, study: Study, device: str) -> None:
+    print(f"study {study.name}: {p['arms']} missing arms in {len(p['groups'])} stacked programs, projected onto "
+          f"{p['devices']} x {device} ({study.matmul_precision})")
+    print(f"{'setting':<16} {'entries':>7} {'lanes':>5} {'lanes/dev':>9} {'critics':>7} {'utd':>4} "
+          f"{'sharded min':>11} {'1-GPU min':>9}  first variant")
+    for r in p["groups"]:
+        print(f"{r['setting']:<16} {len(r['variants']):>7} {r['lanes']:>5} {r['lanes_per_device']:>8}"
+              f"{'*' if r['padded'] else ' '} {r['critics']:>7} {r['utd']:>4g} {r['sharded_min']:>11.1f} "
+              f"{r['one_device_min']:>9.1f}  {r['variants'][0]}")
+    eff = sorted({r["efficiency_basis"] for r in p["groups"]})
+    print(f"sharded (every group over all {p['devices']} GPUs, one after another): {p['sharded_hours']:.1f} h; "
+          f"queued (whole groups per GPU, longest first): {p['queued_hours']:.1f} h; best: {p['best']}, "
+          f"{p['hours']:.1f} h")
+    print(f"scaling efficiency: {'; '.join(eff)}" + ("; * = lanes padded to a multiple of the devices"
+                                                     if any(r["padded"] for r in p["groups"]) else ""))
