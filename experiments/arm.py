@@ -35,7 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop cleanly after a checkpoint before MIN minutes (exit status 3); default: no limit")
     p.add_argument("--runs", default=DEFAULT_RUNS, help=f"root of the arms' run directories (default {DEFAULT_RUNS})")
     p.add_argument("--ledger", default=None, help="results ledger directory (default: the repository's results/)")
-    p.add_argument("--dry-run", action="store_true", help="print the rdrl train command and exit")
+    p.add_argument("--group", action="store_true",
+                   help="run the arm together with the study's other missing arms of its setting that share its "
+                        "program, as one stacked job over as many devices as divide its lanes "
+                        "(experiments.arm_group); each arm is filed on its own")
+    p.add_argument("--dry-run", action="store_true", help="print the rdrl train (or sweep) command and exit")
     return p
 
 
@@ -78,38 +82,38 @@ def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, ti
         argv += ["--time-limit", str(time_limit)]
     print("rdrl train " + " ".join(argv), flush=True)
     args = rdrl_parser().parse_args(["train", *argv])
-    start, t0, stopped = _step_of(out), time.time(), None
+    start, t0, stopped = step_of(out), time.time(), None
     try:
         args.func(args)
     except RunStopped as e:
         stopped = e
-    _log_stretch(out, start, time.time() - t0, "stopped" if stopped else "finished")
+    log_stretch(out, start, time.time() - t0, "stopped" if stopped else "finished")
     if stopped is not None:
         raise stopped
-    wall = sum(s["wall_s"] for s in _stretches(out))
+    wall = sum(s["wall_s"] for s in stretches_of(out))
     where = study.path if study.path is not None else study.name
     if isinstance(where, pathlib.Path) and REPO in where.resolve().parents:
         where = where.resolve().relative_to(REPO)
     command = ["rdrl", "arm", "--study", str(where),
                "--variant", arm.variant, "--setting", arm.setting]
-    table, meta = file_arm(arm, out, command, ledger, extra=_extra(out, wall))
+    table, meta = file_arm(arm, out, command, ledger, extra=record_extra(out, wall))
     print(f"filed {arm.label}: {table.relative_to(ledger.parent) if ledger.parent in table.parents else table}")
     return 0
 
 
-def _extra(out: pathlib.Path, wall: float) -> dict:
+def record_extra(out: pathlib.Path, wall: float) -> dict:
     import pandas as pd
 
     from rdrl_jax import metrics
 
     aucs = metrics.auc_table(pd.read_csv(out / "curves.csv"))
-    stretches = _stretches(out)
+    stretches = stretches_of(out)
     return {"wall_s": round(wall, 1), "stretches": len(stretches),
             "auc_success_per_seed": [round(float(a), 1) for a in aucs.sort_values("seed")["auc"]],
             "auc_basis": "trapezoid of eval success over env steps (rdrl_jax.metrics.auc_table), per seed"}
 
 
-def _step_of(out: pathlib.Path) -> int:
+def step_of(out: pathlib.Path) -> int:
     """The env step of the run's latest checkpoint (0 for a fresh start)."""
     try:
         index = json.loads((out / CKPT_DIR / "index.json").read_text())
@@ -118,12 +122,12 @@ def _step_of(out: pathlib.Path) -> int:
         return 0
 
 
-def _stretches(out: pathlib.Path) -> list[dict]:
+def stretches_of(out: pathlib.Path) -> list[dict]:
     path = out / "stretches.jsonl"
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
-def _log_stretch(out: pathlib.Path, start_step: int, wall: float, how: str) -> None:
+def log_stretch(out: pathlib.Path, start_step: int, wall: float, how: str) -> None:
     import jax
 
     out.mkdir(parents=True, exist_ok=True)
@@ -149,6 +153,20 @@ def main(argv=None) -> int:
 
     # Deliberate, per study, and recorded with the arm: TF32 is ~1.5x faster than full float32 on an H100.
     jax.config.update("jax_default_matmul_precision", study.matmul_precision)
+    if args.group:
+        from experiments import arm_group
+
+        done, stale, missing = status(study, ledger)
+        group = arm_group.group_of(arm, stale + missing, study)
+        for a in group[1:]:
+            check_demos(study, a)
+        if args.dry_run:
+            root, _ = arm_group.group_dirs(group, pathlib.Path(args.runs))
+            lanes = len(group) * arm.seeds
+            print("rdrl sweep " + " ".join(arm_group.sweep_argv(
+                group, study, root, arm_group.usable_devices(lanes, len(jax.devices())))))
+            return 0
+        return arm_group.run_group(group, study, pathlib.Path(args.runs), ledger, args.time_limit)
     if args.dry_run:
         print("rdrl train " + " ".join(train_argv(arm, study, pathlib.Path(args.runs) / arm.study / arm.setting
                                                   / arm.variant)))

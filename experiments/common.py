@@ -151,6 +151,9 @@ def add_run_args(p) -> None:
     p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
                    help="stop cleanly, after a checkpoint, before an evaluation interval would end past MIN minutes "
                         "of wall-clock (exit status 3; continue with --resume); default: no limit")
+    p.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="shard the lanes over the first N visible devices (default: all of them; the lanes, seeds "
+                        "x stacked variants, must divide over them)")
     p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
     p.add_argument("--wandb", action="store_true", help="also log to Weights & Biases (must be installed)")
     p.add_argument("--wandb-project", default="rdrl-jax", help="W&B project name with --wandb (default %(default)s)")
@@ -170,11 +173,17 @@ def check_wandb(args) -> None:
             raise CliError("--wandb: wandb is not installed (pip install wandb), or leave --wandb off")
 
 
-def device_mesh(lanes: int):
-    """The seed mesh over all visible devices; CliError when ``lanes`` (seeds x stacked variants) don't divide."""
+def device_mesh(lanes: int, devices: int | None = None):
+    """The seed mesh over the first ``devices`` visible devices (default: all); CliError when there are fewer or
+    when ``lanes`` (seeds x stacked variants) don't divide over them."""
+    import jax
+
     from rdrl_jax import sharding
 
-    mesh = sharding.seed_mesh()
+    visible = jax.devices()
+    if devices is not None and not 1 <= devices <= len(visible):
+        raise CliError(f"--devices {devices}: {len(visible)} device(s) visible ({visible[0].platform})")
+    mesh = sharding.seed_mesh(visible[:devices] if devices else None)
     try:
         sharding.check_divisible(lanes, mesh)
     except sharding.ShardingError as e:

@@ -20,7 +20,7 @@ def execute(job, args, mesh=None) -> dict:
     from rdrl_jax.jobs import lanes_of, scheduled_steps
 
     t_start = time.time()  # --time-limit counts from here: restoring and pretraining take wall-clock too
-    mesh = mesh or device_mesh(job.lanes)
+    mesh = mesh or device_mesh(job.lanes, getattr(args, "devices", None))
     if args.resume and getattr(args, "overwrite", False):
         raise CliError("--resume and --overwrite contradict each other; pass one")
     check_run_dir(job.out, job.fingerprint, args.resume, getattr(args, "overwrite", False))

@@ -99,7 +99,7 @@ def run(args) -> int:
         for g in grouped:
             job = variants_job(a, out / f"{task}-{robot}" / group_dir(g), [n for n, _ in g], env=env, demos=demos,
                                cache=cache, points=[p for _, p in g])
-            device_mesh(job.lanes)
+            device_mesh(job.lanes, a.devices)
             ja = copy.copy(a)
             done = (job.out / "summary.json").is_file()
             ja.resume = args.resume and (job.out / CKPT_DIR / "index.json").is_file()

@@ -1,0 +1,133 @@
+"""``rdrl arm --group``: a study's missing arms that share one program, run as one stacked job and filed one by one.
+
+On a host with several GPUs an arm of 3 seeds cannot use them all; a *group* can: the missing arms of one setting
+whose variants share a program (``rdrl_jax.variants.stack_groups``, as ``rdrl sweep`` stacks them) run as one
+``rdrl sweep`` job of arms x seeds lanes, sharded over as many of the visible devices as divide the lanes. Entry
+i's lane s has seed s's key (``rdrl_jax.jobs.seed_keys``), so every arm gets the seeds it would get alone, and
+its results equal a solo run's up to the floating-point reassociation of a wider batch.
+
+Layout: the job lives in ``<runs>/<study>/groups/<task>-<robot>/<group>/`` (resumed from its checkpoint by
+calling the same command again, like an arm); when it reaches the step budget each arm's rows of its
+``curves.csv`` go to ``<group>/arms/<variant>/`` with a per-arm ``summary.json``, and from there into the ledger
+(``experiments.study.file_arm``) with the group, its lanes and its devices in the record.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import pathlib
+import time
+
+from experiments.common import CKPT_DIR, CliError, RunStopped
+from experiments.study import REPO, Arm, Study, file_arm
+
+
+def group_of(head: Arm, todo: list[Arm], study: Study) -> list[Arm]:
+    """The arms of ``todo`` in ``head``'s setting that share ``head``'s program, in study order."""
+    from experiments.plan_host import groups
+
+    for g in groups(study, [a for a in todo if a.setting == head.setting]):
+        if head in g:
+            return g
+    raise CliError(f"{head.label} is not among the arms to run")
+
+
+def usable_devices(lanes: int, visible: int) -> int:
+    """The most devices, at most ``visible``, that ``lanes`` divide over (1 always does)."""
+    return max(d for d in range(1, visible + 1) if lanes % d == 0)
+
+
+def group_dirs(arms: list[Arm], runs: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
+    """(the sweep's --out root, the group's run directory under it), as ``rdrl sweep`` names them."""
+    from experiments.sweep import group_dir
+
+    root = runs / arms[0].study / "groups"
+    return root, root / arms[0].setting / group_dir([(a.variant, "") for a in arms])
+
+
+def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int) -> list[str]:
+    a = arms[0]
+    argv = ["--variants", *[x.variant for x in arms], "--settings", a.setting, "--seeds", str(a.seeds),
+            "--seed", str(a.seed), "--steps", str(a.steps), "--out", str(root), "--devices", str(devices)]
+    if any(x.uses_demos for x in arms):
+        argv += ["--demos", str(REPO / a.demos)]
+    return argv + list(a.train_args)
+
+
+def run_group(arms: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
+    import jax
+
+    from experiments.arm import log_stretch, step_of, stretches_of
+    from experiments.cli import build_parser as rdrl_parser
+
+    lanes = len(arms) * arms[0].seeds
+    devices = usable_devices(lanes, len(jax.devices()))
+    root, out = group_dirs(arms, runs)
+    argv = sweep_argv(arms, study, root, devices)
+    if (out / CKPT_DIR / "index.json").is_file():
+        argv.append("--resume")
+    elif (out / "run.json").exists():
+        argv.append("--overwrite")  # a start that died before its first checkpoint
+    if time_limit is not None:
+        argv += ["--time-limit", str(time_limit)]
+    print(f"group of {len(arms)} arms, {lanes} lanes over {devices} of {len(jax.devices())} device(s): "
+          + ", ".join(a.label for a in arms), flush=True)
+    print("rdrl sweep " + " ".join(argv), flush=True)
+    args = rdrl_parser().parse_args(["sweep", *argv])
+    start, t0, stopped = step_of(out), time.time(), None
+    try:
+        args.func(args)
+    except RunStopped as e:
+        stopped = e
+    log_stretch(out, start, time.time() - t0, "stopped" if stopped else "finished")
+    if stopped is not None:
+        raise stopped
+    wall = sum(s["wall_s"] for s in stretches_of(out))
+    where = study.path.resolve() if study.path is not None else study.name
+    if isinstance(where, pathlib.Path) and REPO in where.parents:
+        where = where.relative_to(REPO)
+    for arm, sub in zip(arms, split_arms(out, arms)):
+        command = ["rdrl", "arm", "--study", str(where), "--group", "--variant", arm.variant, "--setting", arm.setting]
+        extra = arm_extra(sub, wall, arms, lanes, devices)
+        table, _ = file_arm(arm, sub, command, ledger, extra=extra)
+        print(f"filed {arm.label} (group of {len(arms)}): {table}")
+    return 0
+
+
+def split_arms(out: pathlib.Path, arms: list[Arm]) -> list[pathlib.Path]:
+    """Each arm's rows of the group's ``curves.csv`` and its own ``summary.json``, in ``<out>/arms/<variant>/``."""
+    summary = json.loads((out / "summary.json").read_text())
+    with open(out / "curves.csv", newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        rows = list(reader)
+    col = header.index("variant")
+    dirs = []
+    for arm in arms:
+        sub = out / "arms" / arm.variant
+        sub.mkdir(parents=True, exist_ok=True)
+        mine = [r for r in rows if r[col] == arm.variant]
+        if not mine:
+            raise CliError(f"{out / 'curves.csv'} has no rows of {arm.variant}")
+        with open(sub / "curves.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(header)
+            w.writerows(mine)
+        own = {k: v for k, v in summary.items() if k not in ("per_variant", "variants")}
+        own.update(summary.get("per_variant", {}).get(arm.variant, {}), variants=[arm.variant],
+                   group=[a.variant for a in arms])
+        (sub / "summary.json").write_text(json.dumps(own, indent=2, default=str))
+        dirs.append(sub)
+    return dirs
+
+
+def arm_extra(sub: pathlib.Path, wall: float, arms: list[Arm], lanes: int, devices: int) -> dict:
+    """The arm's record fields (``arm.record_extra``) with the group's stretches, lanes and devices."""
+    from experiments.arm import record_extra, stretches_of
+
+    extra = record_extra(sub, wall)
+    extra.update(stretches=len(stretches_of(sub.parent.parent)), group=[a.variant for a in arms],
+                 group_lanes=lanes, group_devices=devices,
+                 rates_basis="env-steps/s and updates/s of the whole group (all its lanes); wall_s the group's")
+    return extra

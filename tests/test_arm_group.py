@@ -1,0 +1,73 @@
+"""``rdrl arm --group``: a study's missing arms that share a program run as one stacked job, stop and resume like an
+arm, and are filed one by one with the seeds they would get alone (issue 22)."""
+
+import json
+
+import jax
+import pandas as pd
+import pytest
+
+import envs
+from experiments import arm as arm_cli
+from experiments import arm_group, study
+from experiments.common import CliError, RunStopped, device_mesh
+from rdrl_jax import data
+from tests.test_study import SAC, write_study
+from tests.test_variants import expert_dataset
+
+BC = "none-none-bc-none"
+
+
+def test_usable_devices_is_the_largest_divisor_that_fits():
+    assert arm_group.usable_devices(6, 8) == 6
+    assert arm_group.usable_devices(24, 8) == 8
+    assert arm_group.usable_devices(9, 8) == 3
+    assert arm_group.usable_devices(7, 4) == 1
+    assert arm_group.usable_devices(4, 1) == 1
+
+
+def test_device_mesh_takes_the_first_n_devices_or_says_why_not():
+    assert device_mesh(2, 1).devices.size == 1
+    with pytest.raises(CliError, match=f"--devices 2: {len(jax.devices())} device"):
+        device_mesh(2, len(jax.devices()) + 1)
+
+
+@pytest.fixture(scope="module")
+def demo_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("group") / "demos.h5"
+    data.write_h5(path, data.from_buffer(expert_dataset(envs.make("PointReach"), jax.random.key(3), episodes=6)))
+    return path
+
+
+def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file):
+    path = write_study(tmp_path, variants=[SAC, "none-none-none-ibrl", BC], demos=str(demo_file),
+                       train_args=["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250",
+                                   "--eval-envs", "2", "--eval-steps", "10", "--hidden", "16", "16",
+                                   "--batch-size", "16", "--pretrain-steps", "20", "--prior-steps", "20"])
+    s = study.load_study(path)
+    runs, ledger = tmp_path / "runs", tmp_path / "results"
+    sac, ibrl, bc = s.arms()
+    group = arm_group.group_of(sac, s.arms(), s)
+    assert group == [sac, bc]  # BC pretraining is data: SAC's program; IBRL (a mixer) is not
+    with pytest.raises(RunStopped):
+        arm_group.run_group(group, s, runs, ledger, time_limit=1e-4)
+    assert study.read_record(sac, ledger) is None and study.read_record(bc, ledger) is None
+    base = ["--study", str(path), "--runs", str(runs), "--ledger", str(ledger), "--group"]
+    assert arm_cli.main([*base, "--next"]) == 0  # resumes the stopped group and files both arms
+    for a in (sac, bc):
+        record = study.read_record(a, ledger)
+        assert record is not None and record["group"] == [SAC, BC] and record["group_lanes"] == 4
+        assert record["stretches"] == 2 and record["group_devices"] == 1 and len(record["auc_success_per_seed"]) == 2
+        assert record["command"][-4:] == ["--variant", a.variant, "--setting", a.setting]
+        df = pd.read_csv(study.arm_paths(a, ledger)[0])
+        assert set(df.variant) == {a.variant} and sorted(df.seed.unique()) == [0, 1] and df.env_step.max() >= 1000
+    assert study.read_record(ibrl, ledger) is None
+    _, out = arm_group.group_dirs(group, runs)
+    full = pd.read_csv(out / "curves.csv")
+    for a in (sac, bc):  # the filed table is exactly the arm's rows of the group's table
+        mine = full[full.variant == a.variant].reset_index(drop=True)
+        pd.testing.assert_frame_equal(pd.read_csv(study.arm_paths(a, ledger)[0]), mine)
+    summary = json.loads((out / "arms" / BC / "summary.json").read_text())
+    assert summary["variants"] == [BC] and summary["seeds"] == 2
+    # the next group is IBRL alone
+    assert arm_group.group_of(ibrl, study.status(s, ledger)[2], s) == [ibrl]
