@@ -4,6 +4,8 @@
 # records and the logs into OUT_DIR. Call it again on the same machine and the interrupted arm resumes.
 #
 #   STUDY=pickcube_panda_v1 DEADLINE=560 OUT_DIR=$OUT bash experiments/study_gpu.sh [WHEELS_DIR]
+#   ARM_FLAGS=--group ...   (on a host with several GPUs: the arms that share a program as one stacked job over
+#                            the GPUs, experiments/arm_group.py)
 #
 # WHEELS_DIR: cp312 wheels of the physics stack (mujoco, mujoco-mjx, brax, ...) for a machine that has jax but
 # not them; installed once per machine into /tmp/site. The XLA compilation cache in /tmp/jax_cache makes a
@@ -11,6 +13,9 @@
 set -o pipefail
 export PYTHONUNBUFFERED=1
 STUDY=${STUDY:-pickcube_panda_v1}
+ARM_FLAGS=${ARM_FLAGS:-}
+# NVLink multicast stays off on shared multi-GPU hosts (the device notes say why); harmless on one GPU.
+export NCCL_NVLS_ENABLE=0 TORCH_SYMM_MEM_DISABLE_MULTICAST=1 NVSHMEM_DISABLE_NVLS=1
 DEADLINE=${DEADLINE:-560}
 OUT_DIR=${OUT_DIR:-runs/study_gpu_out}
 START=$(date +%s)
@@ -28,8 +33,9 @@ while :; do
   left=$(( DEADLINE - ($(date +%s) - START) ))
   if [ "$left" -lt 100 ]; then echo "== $left s left: stopping here" | tee -a "$LOG"; break; fi
   minutes=$(python3 -c "print(round(($left - 25) / 60, 2))")
-  echo "== $(date +%T) [$left s left] rdrl arm --study $STUDY --next --time-limit $minutes" | tee -a "$LOG"
-  timeout $(( left - 5 )) python3 -m experiments.cli arm --study "$STUDY" --next --time-limit "$minutes" 2>&1 \
+  echo "== $(date +%T) [$left s left] rdrl arm --study $STUDY --next $ARM_FLAGS --time-limit $minutes" | tee -a "$LOG"
+  # shellcheck disable=SC2086  # ARM_FLAGS: zero or more flags
+  timeout $(( left - 5 )) python3 -m experiments.cli arm --study "$STUDY" --next $ARM_FLAGS --time-limit "$minutes" 2>&1 \
     | tee "$OUT_DIR/arm.txt" | tee -a "$LOG"
   rc=${PIPESTATUS[0]}
   grep -q "every arm is in the ledger" "$OUT_DIR/arm.txt" && break
@@ -37,5 +43,7 @@ while :; do
 done
 rm -f "$OUT_DIR/arm.txt"
 tar -czf "$OUT_DIR/ledger.tgz" results/"$STUDY" runs/studies/"$STUDY"/*/*/stretches.jsonl \
-  runs/studies/"$STUDY"/*/*/summary.json runs/studies/"$STUDY"/*/*/curves.csv 2>/dev/null
+  runs/studies/"$STUDY"/*/*/summary.json runs/studies/"$STUDY"/*/*/curves.csv \
+  runs/studies/"$STUDY"/groups/*/*/stretches.jsonl runs/studies/"$STUDY"/groups/*/*/summary.json \
+  runs/studies/"$STUDY"/groups/*/*/curves.csv 2>/dev/null
 python3 -m experiments.cli plan --study "$STUDY" 2>&1 | tee -a "$LOG"

@@ -283,7 +283,20 @@ def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cac
         demos = load_demos(args, env, c0.agent.gamma, c0.train.episode_length, needed=any(n != SAC for n in names),
                            max_transitions=c0.offline_capacity)
     return jobs.variants_job(out, args.task, args.robot, env, entry_names, labels, configs, demos,
-                             settings(args)["steps"], args.seed, args.seeds, cache)
+                             settings(args)["steps"], args.seed, args.seeds, cache, progress=pretrain_progress())
+
+
+def pretrain_progress():
+    """A ``variants.prepare`` progress callback printing one line per pretraining evaluation, with elapsed time."""
+    import time
+
+    t0 = time.time()
+
+    def show(method: str, step: int, steps: int, returns) -> None:
+        print(f"pretraining {method}: {step:,} of {steps:,} gradient steps, eval return {float(returns.mean()):.2f} "
+              f"(mean of {len(returns)} seeds), {time.time() - t0:.0f} s", flush=True)
+
+    return show
 
 
 def run(args) -> int:

@@ -154,12 +154,13 @@ def check_one_program(names: list, configs: list) -> None:
 
 
 def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, points: list, configs: list,
-                 demos, steps: int, seed: int, seeds: int, cache: dict | None = None) -> Job:
+                 demos, steps: int, seed: int, seeds: int, cache: dict | None = None, progress=None) -> Job:
     """Variant configs (harmonised, one program: ``variants.harmonise``) stacked on the seed axis.
 
     ``names`` / ``points``: each entry's table name and hyperparameter label ("" at the defaults); ``demos``:
     (``variants.DemoSets`` or None, what the file holds); ``cache``: pretraining results shared by the jobs of a
-    sweep. Raises ValueError if the configs do not share one program.
+    sweep; ``progress``: ``variants.prepare``'s pretraining callback. Raises ValueError if the configs do not
+    share one program.
     """
     check_one_program(names, configs)
     c0 = configs[0]
@@ -172,7 +173,8 @@ def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, poi
     cache = {} if cache is None else cache
 
     def make_initial():
-        states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache)[1] for c in configs]
+        states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache, progress=progress)[1]
+                  for c in configs]
         return states[0] if len(states) == 1 else variants.concat_seeds(states)
 
     def abstract():

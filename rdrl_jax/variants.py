@@ -314,9 +314,9 @@ def dataset_for(dataset, use: str):
     return dataset.buffer(use) if isinstance(dataset, DemoSets) else dataset
 
 
-def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantConfig):
+def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantConfig, progress=None):
     """``rdrl_jax.pretrain.pretrain`` once per (method, data, critics, steps, seeds) and cache (a dict shared by
-    the caller)."""
+    the caller); ``progress(method, step, steps, returns [S])`` after each of its evaluations."""
     from rdrl_jax import pretrain as pt
 
     critics = pretrain_critics(method, config)
@@ -328,14 +328,15 @@ def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantCo
     result = pt.pretrain(method, env, dataset_for(dataset, method), seed_keys, steps,
                          hidden=tuple(config.agent.hidden), batch_size=config.pretrain_batch or config.agent.batch_size,
                          eval_every=config.pretrain_eval_every, eval_envs=config.train.eval_envs,
-                         eval_steps=config.train.eval_steps, **extra)
+                         eval_steps=config.train.eval_steps,
+                         progress=None if progress is None else (lambda *a: progress(method, *a)), **extra)
     if cache is not None:
         cache[key] = result
     return result
 
 
 def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer | DemoSets | None = None, *,
-            trainer: HybridTrainer | None = None, cache: dict | None = None):
+            trainer: HybridTrainer | None = None, cache: dict | None = None, progress=None):
     """Initial seed states [S] of a variant: pretrained networks, the BC prior, the offline buffer, rollouts.
 
     Args:
@@ -344,6 +345,8 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
         length for every use (the prior and pretraining learn from it; ``demos`` puts it in the offline ring).
       cache: optional dict shared across calls: pretraining results are reused by variants with the same
         method, steps and number of seeds (same ``seed_keys`` -> same pretrained networks).
+      progress: optional callable(method, step, steps, returns [S]) after each pretraining evaluation (the
+        pretraining of one variant takes minutes on a GPU and an hour on a CPU).
     Returns:
       (trainer, SeedState stacked over seeds) ready for ``train(trainer, seed_keys, steps, initial=...)``.
     """
@@ -371,12 +374,12 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
 
     critic_method, actor_method = pretrain_plan(config)
     for method in dict.fromkeys(m for m in (critic_method, actor_method) if m is not None):
-        result = _pretrained(cache, method, env, dataset, seed_keys, config.pretrain_steps, config)
+        result = _pretrained(cache, method, env, dataset, seed_keys, config.pretrain_steps, config, progress)
         agents = pt.finetune_state(agent, seeds.agent, result, load_actor=method == actor_method,
                                    load_critics=method == critic_method)
         seeds = seeds.replace(agent=agents)
     if mixers.learning(v.mixer).mixes:
-        prior = _pretrained(cache, PRIOR_METHOD, env, dataset, seed_keys, config.prior_steps, config)
+        prior = _pretrained(cache, PRIOR_METHOD, env, dataset, seed_keys, config.prior_steps, config, progress)
         seeds = seeds.replace(agent=seeds.agent.replace(prior_params=prior.selected.actor_params))
     if v.source == "rollout":
         collect = _cached(("rollout", program_key(config), config.rollout_steps), lambda: jax.jit(jax.vmap(

@@ -39,7 +39,7 @@ def demo_file(tmp_path_factory):
     return path
 
 
-def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file):
+def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file, capsys):
     path = write_study(tmp_path, variants=[SAC, "none-none-none-ibrl", BC], demos=str(demo_file),
                        train_args=["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250",
                                    "--eval-envs", "2", "--eval-steps", "10", "--hidden", "16", "16",
@@ -52,6 +52,9 @@ def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file):
     with pytest.raises(RunStopped):
         arm_group.run_group(group, s, runs, ledger, time_limit=1e-4)
     assert study.read_record(sac, ledger) is None and study.read_record(bc, ledger) is None
+    printed = capsys.readouterr().out
+    assert "group of 2 arms, 4 lanes over 1 of 1 device(s)" in printed
+    assert "pretraining bc_gauss: 20 of 20 gradient steps" in printed  # long pretraining reports its progress
     base = ["--study", str(path), "--runs", str(runs), "--ledger", str(ledger), "--group"]
     assert arm_cli.main([*base, "--next"]) == 0  # resumes the stopped group and files both arms
     for a in (sac, bc):
