@@ -137,6 +137,42 @@ def log_stretch(out: pathlib.Path, start_step: int, wall: float, how: str) -> No
         f.write(json.dumps(entry) + "\n")
 
 
+def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
+    """``--group``: the arm's group (with ``--next``: the first group no other worker has claimed), claimed while
+    it runs."""
+    import jax
+
+    from experiments import arm_group
+
+    runs = pathlib.Path(args.runs)
+    _, stale, missing = status(study, ledger)
+    todo = stale + missing
+    if args.dry_run:
+        group = arm_group.group_of(arm, todo, study)
+        root, _ = arm_group.group_dirs(group, runs)
+        lanes = len(group) * arm.seeds
+        print("rdrl sweep " + " ".join(arm_group.sweep_argv(
+            group, study, root, arm_group.usable_devices(lanes, len(jax.devices())))))
+        return 0
+    if args.next:
+        group = arm_group.next_unclaimed(study, [a for a in study.arms() if a in todo], todo, runs)
+        if group is None:
+            print(f"study {study.name}: every missing arm's group is claimed by another worker")
+            return 0
+    else:
+        group = arm_group.group_of(arm, todo, study)
+        if not arm_group.try_claim(arm_group.group_dirs(group, runs)[1]):
+            raise CliError(f"{arm.label}: its group is claimed by another worker "
+                           f"({arm_group.group_dirs(group, runs)[1] / arm_group.CLAIM})")
+    out = arm_group.group_dirs(group, runs)[1]
+    try:
+        for a in group:
+            check_demos(study, a)
+        return arm_group.run_group(group, study, runs, ledger, args.time_limit)
+    finally:
+        arm_group.release(out)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     study = load_study(args.study)
@@ -154,19 +190,7 @@ def main(argv=None) -> int:
     # Deliberate, per study, and recorded with the arm: TF32 is ~1.5x faster than full float32 on an H100.
     jax.config.update("jax_default_matmul_precision", study.matmul_precision)
     if args.group:
-        from experiments import arm_group
-
-        done, stale, missing = status(study, ledger)
-        group = arm_group.group_of(arm, stale + missing, study)
-        for a in group[1:]:
-            check_demos(study, a)
-        if args.dry_run:
-            root, _ = arm_group.group_dirs(group, pathlib.Path(args.runs))
-            lanes = len(group) * arm.seeds
-            print("rdrl sweep " + " ".join(arm_group.sweep_argv(
-                group, study, root, arm_group.usable_devices(lanes, len(jax.devices())))))
-            return 0
-        return arm_group.run_group(group, study, pathlib.Path(args.runs), ledger, args.time_limit)
+        return _run_group(args, study, arm, ledger)
     if args.dry_run:
         print("rdrl train " + " ".join(train_argv(arm, study, pathlib.Path(args.runs) / arm.study / arm.setting
                                                   / arm.variant)))

@@ -10,13 +10,21 @@ Layout: the job lives in ``<runs>/<study>/groups/<task>-<robot>/<group>/`` (resu
 calling the same command again, like an arm); when it reaches the step budget each arm's rows of its
 ``curves.csv`` go to ``<group>/arms/<variant>/`` with a per-arm ``summary.json``, and from there into the ledger
 (``experiments.study.file_arm``) with the group, its lanes and its devices in the record.
+
+Several workers, one per GPU (``CUDA_VISIBLE_DEVICES=k rdrl arm --study S --next --group``, what
+``experiments/host_queue.sh`` starts): a worker *claims* a group before running it (``claim.json`` in the group's
+directory, created exclusively) and releases it when it stops, so no two workers run the same group; a claim whose
+process is gone (same host, dead pid) is taken over. This is the "queued" strategy ``rdrl plan --devices`` prices.
 """
 
 from __future__ import annotations
 
 import csv
+import datetime
 import json
+import os
 import pathlib
+import socket
 import time
 
 from experiments.common import CKPT_DIR, CliError, RunStopped
@@ -31,6 +39,69 @@ def group_of(head: Arm, todo: list[Arm], study: Study) -> list[Arm]:
         if head in g:
             return g
     raise CliError(f"{head.label} is not among the arms to run")
+
+
+CLAIM = "claim.json"
+
+
+def try_claim(out: pathlib.Path) -> bool:
+    """Claims the group in ``out`` for this process; False if a live process (or another host) holds it."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / CLAIM
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            if not _stale(path):
+                return False
+            path.unlink(missing_ok=True)  # the holder is gone: take it over (once)
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump({"host": socket.gethostname(), "pid": os.getpid(),
+                       "devices": os.environ.get("CUDA_VISIBLE_DEVICES"),
+                       "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}, f)
+        return True
+    return False
+
+
+def release(out: pathlib.Path) -> None:
+    """Drops this process's claim on ``out`` (leaves another holder's alone)."""
+    path = out / CLAIM
+    try:
+        if json.loads(path.read_text()).get("pid") == os.getpid():
+            path.unlink()
+    except (OSError, ValueError):
+        pass
+
+
+def _stale(path: pathlib.Path) -> bool:
+    """A claim made on this host by a process that no longer runs (or an unreadable one: a half-written file)."""
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return True
+    if info.get("host") != socket.gethostname():
+        return False  # another machine's process: it cannot be checked from here
+    try:
+        os.kill(int(info["pid"]), 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, KeyError, ValueError, TypeError):
+        return False
+    return False
+
+
+def next_unclaimed(study: Study, queue: list[Arm], todo: list[Arm], runs: pathlib.Path) -> list[Arm] | None:
+    """The first group (in queue order) that this process could claim, claimed; None when every one is held."""
+    seen: set = set()
+    for head in queue:
+        if head in seen:
+            continue
+        group = group_of(head, todo, study)
+        seen.update(group)
+        if try_claim(group_dirs(group, runs)[1]):
+            return group
+    return None
 
 
 def usable_devices(lanes: int, visible: int) -> int:

@@ -74,3 +74,33 @@ def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file, capsys
     assert summary["variants"] == [BC] and summary["seeds"] == 2
     # the next group is IBRL alone
     assert arm_group.group_of(ibrl, study.status(s, ledger)[2], s) == [ibrl]
+
+
+def test_claims_are_exclusive_released_and_taken_over_from_dead_processes(tmp_path):
+    import socket
+    import subprocess
+    import sys
+
+    out = tmp_path / "g"
+    assert arm_group.try_claim(out) and not arm_group.try_claim(out)  # held by a live process (this one)
+    arm_group.release(out)
+    assert not (out / arm_group.CLAIM).exists() and arm_group.try_claim(out)
+    arm_group.release(out)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    for host, pid, free in ((socket.gethostname(), int(dead.stdout), True), ("elsewhere", 1, False)):
+        (out / arm_group.CLAIM).write_text(json.dumps({"host": host, "pid": pid}))
+        assert arm_group.try_claim(out) is free
+        arm_group.release(out)  # only this process's own claim goes
+        assert (out / arm_group.CLAIM).exists() is not free
+    (out / arm_group.CLAIM).write_text("{half a file")
+    assert arm_group.try_claim(out)
+
+
+def test_workers_take_the_first_unclaimed_group(tmp_path):
+    s = study.load_study(write_study(tmp_path, variants=[SAC, "none-none-none-ibrl", BC], demos="demos/x.h5"))
+    runs = tmp_path / "runs"
+    sac, ibrl, bc = s.arms()
+    first = arm_group.next_unclaimed(s, s.arms(), s.arms(), runs)
+    assert first == [sac, bc]  # claimed by this process now
+    assert arm_group.next_unclaimed(s, s.arms(), s.arms(), runs) == [ibrl]
+    assert arm_group.next_unclaimed(s, s.arms(), s.arms(), runs) is None
