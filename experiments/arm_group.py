@@ -6,10 +6,11 @@ whose variants share a program (``rdrl_jax.variants.stack_groups``, as ``rdrl sw
 i's lane s has seed s's key (``rdrl_jax.jobs.seed_keys``), so every arm gets the seeds it would get alone, and
 its results equal a solo run's up to the floating-point reassociation of a wider batch.
 
-Layout: the job lives in ``<runs>/<study>/groups/<task>-<robot>/<group>/`` (resumed from its checkpoint by
-calling the same command again, like an arm); when it reaches the step budget each arm's rows of its
-``curves.csv`` go to ``<group>/arms/<variant>/`` with a per-arm ``summary.json``, and from there into the ledger
-(``experiments.study.file_arm``) with the group, its lanes and its devices in the record.
+Layout: the job lives in ``<runs>/<study>/groups/<task>-<robot>--<group>/<task>-<robot>/<group>/`` (the sweep's
+own root, then its run directory), resumed from its checkpoint by calling the same command again, like an arm;
+when it reaches the step budget each arm's rows of its ``curves.csv`` go to ``<group>/arms/<variant>/`` with a
+per-arm ``summary.json``, and from there into the ledger (``experiments.study.file_arm``) with the group, its lanes
+and its devices in the record.
 
 Several workers, one per GPU (``CUDA_VISIBLE_DEVICES=k rdrl arm --study S --next --group``, what
 ``experiments/host_queue.sh`` starts): a worker *claims* a group before running it (``claim.json`` in the group's
@@ -110,11 +111,15 @@ def usable_devices(lanes: int, visible: int) -> int:
 
 
 def group_dirs(arms: list[Arm], runs: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
-    """(the sweep's --out root, the group's run directory under it), as ``rdrl sweep`` names them."""
+    """(the sweep's --out root, the group's run directory under it, as ``rdrl sweep`` names it).
+
+    Every group gets its own root: workers running groups at the same time would otherwise write the sweep's
+    ``results.csv`` and ``sweep.json`` at one root together."""
     from experiments.sweep import group_dir
 
-    root = runs / arms[0].study / "groups"
-    return root, root / arms[0].setting / group_dir([(a.variant, "") for a in arms])
+    name = group_dir([(a.variant, "") for a in arms])
+    root = runs / arms[0].study / "groups" / f"{arms[0].setting}--{name}"
+    return root, root / arms[0].setting / name
 
 
 def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int) -> list[str]:

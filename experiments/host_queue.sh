@@ -43,7 +43,7 @@ worker() {  # GPU: claim and run groups until the deadline or until none is left
 }
 for k in $GPUS; do worker "$k" & done
 wait
-tar -czf "$OUT_DIR/ledger.tgz" results/"$STUDY" runs/studies/"$STUDY"/groups/*/*/stretches.jsonl \
-  runs/studies/"$STUDY"/groups/*/*/summary.json runs/studies/"$STUDY"/groups/*/*/curves.csv 2>/dev/null
+tar -czf "$OUT_DIR/ledger.tgz" results/"$STUDY" runs/studies/"$STUDY"/groups/*/*/*/stretches.jsonl \
+  runs/studies/"$STUDY"/groups/*/*/*/summary.json runs/studies/"$STUDY"/groups/*/*/*/curves.csv 2>/dev/null
 python3 -m experiments.cli plan --study "$STUDY" 2>&1 | tail -2 | tee -a "$OUT_DIR/host_queue_log.txt"
 echo "total $(( $(date +%s) - START )) s" | tee -a "$OUT_DIR/host_queue_log.txt"

@@ -44,6 +44,6 @@ done
 rm -f "$OUT_DIR/arm.txt"
 tar -czf "$OUT_DIR/ledger.tgz" results/"$STUDY" runs/studies/"$STUDY"/*/*/stretches.jsonl \
   runs/studies/"$STUDY"/*/*/summary.json runs/studies/"$STUDY"/*/*/curves.csv \
-  runs/studies/"$STUDY"/groups/*/*/stretches.jsonl runs/studies/"$STUDY"/groups/*/*/summary.json \
-  runs/studies/"$STUDY"/groups/*/*/curves.csv 2>/dev/null
+  runs/studies/"$STUDY"/groups/*/*/*/stretches.jsonl runs/studies/"$STUDY"/groups/*/*/*/summary.json \
+  runs/studies/"$STUDY"/groups/*/*/*/curves.csv 2>/dev/null
 python3 -m experiments.cli plan --study "$STUDY" 2>&1 | tee -a "$LOG"
