@@ -8,21 +8,15 @@
 # On a one-GPU machine it records the one-GPU baseline the same way (device counts are capped at what is
 # visible). WHEELS_DIR: cp312 wheels of the physics stack for a machine that has jax but not mujoco/mjx/brax.
 set -o pipefail
-export PYTHONUNBUFFERED=1
-# NVLink multicast stays off (a program using it can take the host's shared GPUs out of service); seeds are
-# independent, so nothing here should talk over NCCL at all (the benchmark counts the collectives).
-export NCCL_NVLS_ENABLE=0 TORCH_SYMM_MEM_DISABLE_MULTICAST=1 NVSHMEM_DISABLE_NVLS=1
+# NVLink multicast stays off (gpu_env.sh); seeds are independent, so nothing here should talk over NCCL at all
+# (the benchmark counts the collectives).
 export JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32
 DEADLINE=${DEADLINE:-570}
 OUT=${OUT:-benchmarks/results}
 START=$(date +%s)
 mkdir -p "$OUT"
-if [ -n "$1" ] && [ ! -f /tmp/site/.installed ]; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site "$1"/*.whl \
-    && touch /tmp/site/.installed || { echo "wheel install failed"; exit 1; }
-fi
-[ -d /tmp/site ] && export PYTHONPATH=/tmp/site:$PWD
-export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
+# shellcheck source=experiments/gpu_env.sh
+source experiments/gpu_env.sh "${1:-}"
 nvidia-smi --query-gpu=index,name,memory.total,driver_version --format=csv | tee "$OUT/gpus.txt"
 nvidia-smi topo -m 2>/dev/null | tee -a "$OUT/gpus.txt"
 

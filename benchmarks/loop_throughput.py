@@ -32,7 +32,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from benchmarks.records import append
+from benchmarks.records import add_trainer_args, append, trainer_overrides
 from rdrl_jax import replay, variants
 from rdrl_jax.train import compiler_options
 
@@ -189,10 +189,7 @@ def main(argv=None):
     p.add_argument("--iterations", type=int, default=10, help="training iterations per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per part (the median is kept)")
     p.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS, help="which parts to time")
-    p.add_argument("--batch-size", type=int, default=1024, help="online slices per update (the paper's 1024)")
-    p.add_argument("--learning-starts", type=int, default=5_000, help="transitions collected before timing")
-    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256], help="hidden widths (the paper's 256x3)")
-    p.add_argument("--buffer-capacity", type=int, default=500_000, help="online ring size in transitions")
+    add_trainer_args(p)
     p.add_argument("--out", type=pathlib.Path, default=RESULTS, help="JSON file the records are appended to")
     args = p.parse_args(argv)
     if min(args.seeds) < 1 or args.iterations < 1 or args.repeats < 1:
@@ -204,8 +201,7 @@ def main(argv=None):
     for name in args.variants:
         for s in args.seeds:
             rec = measure(args.task, args.robot, name, s, args.iterations, args.repeats, args.parts,
-                          batch_size=args.batch_size, learning_starts=args.learning_starts,
-                          hidden=tuple(args.hidden), buffer_capacity=args.buffer_capacity)
+                          **trainer_overrides(args))
             append([rec], args.out)  # at once: a job cut off by its lease keeps what it measured
             records.append(rec)
     return records

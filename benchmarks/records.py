@@ -1,11 +1,25 @@
-"""The benchmarks' result files: each is one JSON list of records under benchmarks/results/, appended to as
-records are measured, so a job cut off by its lease keeps what it measured."""
+"""The benchmarks' result files (each one JSON list of records under benchmarks/results/, appended to as records
+are measured, so a job cut off by its lease keeps what it measured) and the flags the benchmarks share."""
 
 from __future__ import annotations
 
 import json
 import os
 import pathlib
+
+
+def add_trainer_args(p) -> None:
+    """The trainer-shape flags of the benchmarks that build a real trainer (loop_throughput, scaling)."""
+    p.add_argument("--batch-size", type=int, default=1024, help="online slices per update (the paper's 1024)")
+    p.add_argument("--learning-starts", type=int, default=5_000, help="transitions collected before timing")
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256], help="hidden widths (the paper's 256x3)")
+    p.add_argument("--buffer-capacity", type=int, default=500_000, help="online ring size in transitions")
+
+
+def trainer_overrides(args) -> dict:
+    """``variants.make_config`` keywords from :func:`add_trainer_args`' flags."""
+    return dict(batch_size=args.batch_size, learning_starts=args.learning_starts, hidden=tuple(args.hidden),
+                buffer_capacity=args.buffer_capacity)
 
 
 def append(records: list[dict], path: pathlib.Path) -> None:

@@ -37,7 +37,7 @@ import time
 import jax
 import numpy as np
 
-from benchmarks.records import append
+from benchmarks.records import add_trainer_args, append, trainer_overrides
 from rdrl_jax import sharding, variants
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "scaling.json"
@@ -182,10 +182,7 @@ def main(argv=None):
     p.add_argument("--no-load-baseline", dest="load_baseline", action="store_false",
                    help="skip the one-device runs at lanes / D lanes (efficiency_same_load)")
     p.add_argument("--num-envs", type=int, default=16, help="training envs per lane (the paper's 16)")
-    p.add_argument("--batch-size", type=int, default=1024, help="online slices per update (the paper's 1024)")
-    p.add_argument("--learning-starts", type=int, default=5_000, help="transitions collected before timing")
-    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256], help="hidden widths (the paper's 256x3)")
-    p.add_argument("--buffer-capacity", type=int, default=500_000, help="online ring size in transitions")
+    add_trainer_args(p)
     p.add_argument("--out", type=pathlib.Path, default=RESULTS, help="JSON file the records are appended to")
     args = p.parse_args(argv)
     if args.lanes < 1 or args.iterations < 1 or args.repeats < 1:
@@ -198,9 +195,7 @@ def main(argv=None):
         p.error("--devices must be positive")
     try:
         return run(args.task, args.robot, args.variant, args.lanes, counts, args.iterations, args.repeats,
-                   args.load_baseline, args.out, num_envs=args.num_envs, batch_size=args.batch_size,
-                   learning_starts=args.learning_starts, hidden=tuple(args.hidden),
-                   buffer_capacity=args.buffer_capacity)
+                   args.load_baseline, args.out, num_envs=args.num_envs, **trainer_overrides(args))
     except ValueError as e:
         p.error(str(e))
 

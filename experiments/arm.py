@@ -69,19 +69,21 @@ def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
     return arms[0]
 
 
-def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
+def run_stretch(command: str, argv: list[str], out: pathlib.Path, time_limit=None) -> float:
+    """One stretch of ``rdrl <command> argv`` whose run directory is ``out``: resumed from its checkpoint if it has
+    one, logged in ``stretches.jsonl``; re-raises ``RunStopped`` at the time limit. Returns the run's wall-clock
+    over all its stretches."""
     from experiments.cli import build_parser as rdrl_parser
 
-    out = runs / arm.study / arm.setting / arm.variant
-    argv = train_argv(arm, study, out)
+    argv = list(argv)
     if (out / CKPT_DIR / "index.json").is_file():
         argv.append("--resume")
     elif (out / "run.json").exists():
         argv.append("--overwrite")  # a start that died before its first checkpoint
     if time_limit is not None:
         argv += ["--time-limit", str(time_limit)]
-    print("rdrl train " + " ".join(argv), flush=True)
-    args = rdrl_parser().parse_args(["train", *argv])
+    print(f"rdrl {command} " + " ".join(argv), flush=True)
+    args = rdrl_parser().parse_args([command, *argv])
     start, t0, stopped = step_of(out), time.time(), None
     try:
         args.func(args)
@@ -90,12 +92,21 @@ def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, ti
     log_stretch(out, start, time.time() - t0, "stopped" if stopped else "finished")
     if stopped is not None:
         raise stopped
-    wall = sum(s["wall_s"] for s in stretches_of(out))
+    return sum(s["wall_s"] for s in stretches_of(out))
+
+
+def study_ref(study: Study) -> str:
+    """How a filed record names its study: the file relative to the repository, else its name."""
     where = study.path if study.path is not None else study.name
     if isinstance(where, pathlib.Path) and REPO in where.resolve().parents:
         where = where.resolve().relative_to(REPO)
-    command = ["rdrl", "arm", "--study", str(where),
-               "--variant", arm.variant, "--setting", arm.setting]
+    return str(where)
+
+
+def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
+    out = runs / arm.study / arm.setting / arm.variant
+    wall = run_stretch("train", train_argv(arm, study, out), out, time_limit)
+    command = ["rdrl", "arm", "--study", study_ref(study), "--variant", arm.variant, "--setting", arm.setting]
     table, meta = file_arm(arm, out, command, ledger, extra=record_extra(out, wall))
     print(f"filed {arm.label}: {table.relative_to(ledger.parent) if ledger.parent in table.parents else table}")
     return 0

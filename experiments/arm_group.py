@@ -26,9 +26,8 @@ import json
 import os
 import pathlib
 import socket
-import time
 
-from experiments.common import CKPT_DIR, CliError, RunStopped
+from experiments.common import CliError
 from experiments.study import REPO, Arm, Study, file_arm
 
 
@@ -134,37 +133,17 @@ def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int) 
 def run_group(arms: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
     import jax
 
-    from experiments.arm import log_stretch, step_of, stretches_of
-    from experiments.cli import build_parser as rdrl_parser
+    from experiments.arm import run_stretch, study_ref
 
     lanes = len(arms) * arms[0].seeds
     devices = usable_devices(lanes, len(jax.devices()))
     root, out = group_dirs(arms, runs)
-    argv = sweep_argv(arms, study, root, devices)
-    if (out / CKPT_DIR / "index.json").is_file():
-        argv.append("--resume")
-    elif (out / "run.json").exists():
-        argv.append("--overwrite")  # a start that died before its first checkpoint
-    if time_limit is not None:
-        argv += ["--time-limit", str(time_limit)]
     print(f"group of {len(arms)} arms, {lanes} lanes over {devices} of {len(jax.devices())} device(s): "
           + ", ".join(a.label for a in arms), flush=True)
-    print("rdrl sweep " + " ".join(argv), flush=True)
-    args = rdrl_parser().parse_args(["sweep", *argv])
-    start, t0, stopped = step_of(out), time.time(), None
-    try:
-        args.func(args)
-    except RunStopped as e:
-        stopped = e
-    log_stretch(out, start, time.time() - t0, "stopped" if stopped else "finished")
-    if stopped is not None:
-        raise stopped
-    wall = sum(s["wall_s"] for s in stretches_of(out))
-    where = study.path.resolve() if study.path is not None else study.name
-    if isinstance(where, pathlib.Path) and REPO in where.parents:
-        where = where.relative_to(REPO)
+    wall = run_stretch("sweep", sweep_argv(arms, study, root, devices), out, time_limit)
     for arm, sub in zip(arms, split_arms(out, arms)):
-        command = ["rdrl", "arm", "--study", str(where), "--group", "--variant", arm.variant, "--setting", arm.setting]
+        command = ["rdrl", "arm", "--study", study_ref(study), "--group", "--variant", arm.variant,
+                   "--setting", arm.setting]
         extra = arm_extra(sub, wall, arms, lanes, devices)
         table, _ = file_arm(arm, sub, command, ledger, extra=extra)
         print(f"filed {arm.label} (group of {len(arms)}): {table}")

@@ -8,19 +8,13 @@
 #
 # GPUS (default: every GPU nvidia-smi lists) limits the workers. Logs: OUT_DIR/worker_<k>.txt.
 set -o pipefail
-export PYTHONUNBUFFERED=1
-export NCCL_NVLS_ENABLE=0 TORCH_SYMM_MEM_DISABLE_MULTICAST=1 NVSHMEM_DISABLE_NVLS=1  # NVLink multicast stays off
 STUDY=${STUDY:-pickcube_panda_v1}
 DEADLINE=${DEADLINE:-560}
 OUT_DIR=${OUT_DIR:-runs/host_queue_out}
 START=$(date +%s)
 mkdir -p "$OUT_DIR"
-if [ -n "$1" ] && [ ! -f /tmp/site/.installed ]; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site "$1"/*.whl \
-    && touch /tmp/site/.installed || { echo "wheel install failed"; exit 1; }
-fi
-[ -d /tmp/site ] && export PYTHONPATH=/tmp/site:$PWD
-export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
+# shellcheck source=experiments/gpu_env.sh
+source experiments/gpu_env.sh "${1:-}"
 GPUS=${GPUS:-$(nvidia-smi --query-gpu=index --format=csv,noheader | tr '\n' ' ')}
 echo "workers on GPUs: $GPUS" | tee "$OUT_DIR/host_queue_log.txt"
 python3 -m experiments.cli plan --study "$STUDY" --devices "$(echo "$GPUS" | wc -w)" 2>&1 | tail -3 \

@@ -11,21 +11,14 @@
 # not them; installed once per machine into /tmp/site. The XLA compilation cache in /tmp/jax_cache makes a
 # resumed stretch skip most of the compile.
 set -o pipefail
-export PYTHONUNBUFFERED=1
 STUDY=${STUDY:-pickcube_panda_v1}
 ARM_FLAGS=${ARM_FLAGS:-}
-# NVLink multicast stays off on shared multi-GPU hosts (the device notes say why); harmless on one GPU.
-export NCCL_NVLS_ENABLE=0 TORCH_SYMM_MEM_DISABLE_MULTICAST=1 NVSHMEM_DISABLE_NVLS=1
 DEADLINE=${DEADLINE:-560}
 OUT_DIR=${OUT_DIR:-runs/study_gpu_out}
 START=$(date +%s)
 mkdir -p "$OUT_DIR"
-if [ -n "$1" ] && [ ! -f /tmp/site/.installed ]; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site "$1"/*.whl \
-    && touch /tmp/site/.installed || { echo "wheel install failed"; exit 1; }
-fi
-[ -d /tmp/site ] && export PYTHONPATH=/tmp/site:$PWD
-export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
+# shellcheck source=experiments/gpu_env.sh
+source experiments/gpu_env.sh "${1:-}"
 LOG="$OUT_DIR/study_log.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
 python3 -m experiments.cli plan --study "$STUDY" 2>&1 | tee -a "$LOG"
