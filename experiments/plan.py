@@ -214,7 +214,7 @@ def main(argv=None) -> int:
         return 0
     done, stale, missing = status(study, ledger)
     if args.devices is not None:
-        return _host(args, study, [a for a in study.arms() if a not in done], records, factor, prepare)
+        return _host(args, study, [a for a in study.arms() if a not in done], records, factor)
     rows, left = [], args.budget_minutes
     for arm in study.arms():
         e = estimate(arm, study, records, factor, prepare)
@@ -254,11 +254,12 @@ def _emit(args, plan: dict) -> None:
         args.out.write_text(text + "\n")
 
 
-def _host(args, study: Study, arms: list, records, factor: float, prepare: dict) -> int:
+def _host(args, study: Study, arms: list, records, factor: float) -> int:
+    """``--devices``: the projection (a group shares its pretrainings, so the per-arm calibration is not used)."""
     from experiments.plan_host import SCALING, load_scaling, print_projection, project
 
     scaling = load_scaling(args.device, study.matmul_precision, args.scaling or SCALING)
-    p = project(study, arms, args.devices, records, scaling, factor, prepare)
+    p = project(study, arms, args.devices, records, scaling, factor)
     plan = {"study": study.name, "device": args.device, "matmul_precision": study.matmul_precision,
             "steps": study.steps, "seeds": study.seeds, "loop_factor": factor, **p}
     if not args.json:

@@ -10,14 +10,16 @@ projection first groups the missing arms that way, then prices each group two wa
   the host's time is the busiest GPU's (the makespan); a group costs compile + pretraining + updates x lanes /
   (R(lanes) x loop_factor) there.
 
+Pretraining counts each distinct pretraining of a group once (``variants.prepare`` shares them between the
+group's entries), on one device, as ``variants.prepare`` runs it.
+
 R(n) is the bare update's seed-updates/s on one device at n lanes, from ``benchmarks/results/
 update_throughput.json`` (``plan.update_rate``); the loop factor and pretraining times are ``rdrl plan``'s.
 efficiency(D) is the same-load efficiency measured by ``benchmarks.scaling`` on this device kind at D devices
 (``benchmarks/results/scaling.json``; the nearest measured shape by critics x batch slices); where nothing is
 measured it is taken as 1.0 and the basis says so: the projection is then a lower bound on the sharded time.
 Lanes that do not divide over D are padded to the next multiple (``rdrl sweep`` would refuse them: a real
-sweep picks seeds x stacked entries to divide). Pretraining runs on one device, entry by entry, as
-``variants.prepare`` does.
+sweep picks seeds x stacked entries to divide).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import json
 import math
 import pathlib
 
-from experiments.plan import COMPILE_S, arm_config, arm_shape, estimate, update_rate
+from experiments.plan import COMPILE_S, CRITIC_PRETRAIN_COST, arm_config, arm_shape, update_rate
 from experiments.study import REPO, Arm, Study
 
 SCALING = REPO / "benchmarks" / "results" / "scaling.json"
@@ -66,13 +68,31 @@ def groups(study: Study, arms: list[Arm]) -> list[list[Arm]]:
     return out
 
 
-def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor, prepare) -> dict:
+def pretrain_seconds(group: list[Arm], study: Study, records) -> tuple[float, int]:
+    """(seconds, count) of the group's distinct pretrainings: ``variants.prepare`` runs each (method, steps) once
+    per job and shares it between the entries (its cache), at the SAC shape's rate like ``plan.estimate``
+    (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by arm)."""
+    from rdrl_jax import mixers, variants
+
+    runs: dict = {}
+    for a in group:
+        c = arm_config(a, study)
+        for m in variants.pretrain_plan(c):
+            if m is not None:
+                runs[(m, c.pretrain_steps)] = c.pretrain_steps * (1.0 if m.startswith("bc") else CRITIC_PRETRAIN_COST)
+        if mixers.learning(c.variant.mixer).mixes:
+            runs[(variants.PRIOR_METHOD, c.prior_steps)] = float(c.prior_steps)
+    shape = arm_shape(group[0], study)
+    sac_rate, _ = update_rate(records, {**shape, "critics": 2, "batch_slices": 1024}, group[0].seeds)
+    return sum(runs.values()) * group[0].seeds / sac_rate, len(runs)
+
+
+def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor) -> dict:
     """One group's minutes sharded over ``devices`` and on one device, with their bases."""
-    ests = [estimate(a, study, records, loop_factor, prepare) for a in group]
     shape = arm_shape(group[0], study)
     lanes = len(group) * group[0].seeds
     per = -(-lanes // devices)
-    pre_s = sum(e["pretrain_s"] for e in ests)
+    pre_s, pretrainings = pretrain_seconds(group, study, records)
     r_shard, basis = update_rate(records, shape, per)
     eff, eff_basis = efficiency(scaling, devices, shape)
     r_one, _ = update_rate(records, shape, lanes)
@@ -81,7 +101,7 @@ def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_f
     one_s = COMPILE_S + pre_s + ups * lanes / (r_one * loop_factor)
     return {"setting": group[0].setting, "variants": [a.variant for a in group], "lanes": lanes,
             "lanes_per_device": per, "padded": per * devices != lanes, "critics": shape["critics"],
-            "utd": shape["utd"], "updates_per_seed": ups, "pretrain_min": pre_s / 60.0,
+            "utd": shape["utd"], "updates_per_seed": ups, "pretrainings": pretrainings, "pretrain_min": pre_s / 60.0,
             "sharded_min": sharded_s / 60.0, "one_device_min": one_s / 60.0, "efficiency": eff,
             "efficiency_basis": eff_basis, "rate_basis": basis}
 
@@ -97,13 +117,13 @@ def makespan(minutes: list[float], devices: int) -> tuple[float, list[list[int]]
     return max(loads), assignment
 
 
-def project(study: Study, arms: list[Arm], devices: int, records, scaling, loop_factor, prepare) -> dict:
-    rows = [price(g, study, devices, records, scaling, loop_factor, prepare) for g in groups(study, arms)]
+def project(study: Study, arms: list[Arm], devices: int, records, scaling, loop_factor) -> dict:
+    rows = [price(g, study, devices, records, scaling, loop_factor) for g in groups(study, arms)]
     sharded = sum(r["sharded_min"] for r in rows)
     queued, assignment = makespan([r["one_device_min"] for r in rows], devices)
     return {"devices": devices, "groups": rows, "arms": len(arms), "sharded_hours": sharded / 60.0,
             "queued_hours": queued / 60.0, "queued_assignment": assignment,
-            "best": "sharded" if sharded <= queued else "queued",
+            "best": "sharded" if sharded <= queued * (1 + 1e-9) else "queued",
             "hours": min(sharded, queued) / 60.0,
             "efficiency_measured": any(not r["efficiency_basis"].startswith("unmeasured") for r in rows)}
 

@@ -29,6 +29,17 @@ def test_arms_group_by_setting_and_shared_program(tmp_path):
     assert len(got) == 6
 
 
+def test_a_group_pays_each_distinct_pretraining_once(tmp_path):
+    s = grid(tmp_path, settings=["PickCube-panda"],
+             variants=["demos-prefill-bc-none", "demos-prefill-auxbc-bc-none", "demos-prefill-cql-h-none"])
+    (group,) = plan_host.groups(s, s.arms())
+    one, n1 = plan_host.pretrain_seconds(group[:1], s, RECORDS)
+    two, n2 = plan_host.pretrain_seconds(group[:2], s, RECORDS)
+    three, n3 = plan_host.pretrain_seconds(group, s, RECORDS)
+    assert (n1, n2, n3) == (1, 1, 2) and two == one  # aux-BC or not: the same Gaussian-BC pretraining
+    assert three == pytest.approx(one * (1 + plan.CRITIC_PRETRAIN_COST))  # CQL-H: one more, at twice the cost
+
+
 def test_makespan_is_longest_first_onto_the_least_loaded():
     span, assignment = plan_host.makespan([3, 5, 3, 4, 3], 2)
     assert span == 10  # loads 5|4, 5|7, 8|7, 8|10: longest first is a heuristic (5+4 | 3+3+3 would be 9)
@@ -56,11 +67,10 @@ def test_efficiency_is_the_nearest_measured_shape_else_one():
 def test_projection_prices_sharding_and_queueing(tmp_path):
     s = grid(tmp_path)
     arms = s.arms()
-    one = plan_host.project(s, arms, 1, RECORDS, [], 0.7, {})
+    one = plan_host.project(s, arms, 1, RECORDS, [], 0.7)
     assert one["sharded_hours"] == pytest.approx(one["queued_hours"])  # one device: the same program sequence
-    ideal = plan_host.project(s, arms, 3, RECORDS, [], 0.7, {})
-    half = plan_host.project(s, arms, 3, RECORDS, [scaling_record(3, 0.5), scaling_record(3, 0.5, 2, 1024)],
-                             0.7, {})
+    ideal = plan_host.project(s, arms, 3, RECORDS, [], 0.7)
+    half = plan_host.project(s, arms, 3, RECORDS, [scaling_record(3, 0.5), scaling_record(3, 0.5, 2, 1024)], 0.7)
     assert not ideal["efficiency_measured"] and half["efficiency_measured"]
     for a, b in zip(ideal["groups"], half["groups"]):
         fixed = plan.COMPILE_S / 60 + a["pretrain_min"]
