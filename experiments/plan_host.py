@@ -4,8 +4,9 @@ On a host the arms do not run one by one: ``rdrl sweep`` stacks the variants tha
 (``rdrl_jax.variants.stack_groups``) into one vmapped program of entries x seeds lanes, per setting. So the
 projection first groups the missing arms that way, then prices each group two ways:
 
-* ``sharded``: the group's lanes spread over all D devices (``rdrl_jax.sharding``), groups one after another:
-  minutes = compile + pretraining + updates x lanes/D / (R(lanes/D) x efficiency(D) x loop_factor);
+* ``sharded``: the group's lanes spread over the D' <= D devices they divide over, as ``rdrl arm --group`` runs
+  it (``arm_group.usable_devices``: 3 lanes take 3 of 8 GPUs, the rest idle), groups one after another:
+  minutes = compile + pretraining + updates x lanes/D' / (R(lanes/D') x efficiency(D') x loop_factor);
 * ``queued``: each GPU takes whole groups on its own (no sharding), longest first onto the least-loaded GPU:
   the host's time is the busiest GPU's (the makespan); a group costs compile + pretraining + updates x lanes /
   (R(lanes) x loop_factor) there.
@@ -18,8 +19,6 @@ update_throughput.json`` (``plan.update_rate``); the loop factor and pretraining
 efficiency(D) is the same-load efficiency measured by ``benchmarks.scaling`` on this device kind at D devices
 (``benchmarks/results/scaling.json``; the nearest measured shape by critics x batch slices); where nothing is
 measured it is taken as 1.0 and the basis says so: the projection is then a lower bound on the sharded time.
-Lanes that do not divide over D are padded to the next multiple (``rdrl sweep`` would refuse them: a real
-sweep picks seeds x stacked entries to divide).
 """
 
 from __future__ import annotations
@@ -28,6 +27,7 @@ import json
 import math
 import pathlib
 
+from experiments.arm_group import usable_devices
 from experiments.plan import COMPILE_S, CRITIC_PRETRAIN_COST, arm_config, arm_shape, update_rate
 from experiments.study import REPO, Arm, Study
 
@@ -44,16 +44,18 @@ def load_scaling(device: str, precision: str, path: pathlib.Path = SCALING) -> l
 
 
 def efficiency(records: list[dict], devices: int, shape: dict) -> tuple[float, str]:
-    """(same-load efficiency at ``devices``, basis): the measured record nearest in critics x batch slices."""
+    """(same-load efficiency at ``devices``, basis): the measured record nearest in critics x batch slices, at
+    ``devices`` or else at the next larger count measured (efficiency does not grow with devices: conservative)."""
     if devices == 1:
         return 1.0, "one device"
-    pool = [r for r in records if r["devices"] == devices]
-    if not pool:
+    larger = sorted({r["devices"] for r in records if r["devices"] >= devices})
+    if not larger:
         return 1.0, f"unmeasured at {devices} devices (taken as 1.0: a lower bound)"
+    pool = [r for r in records if r["devices"] == larger[0]]
     work = shape["critics"] * shape["batch_slices"]
     best = min(pool, key=lambda r: (abs(math.log(r["critics"] * r["batch_slices"] / work)), r["date"]))
-    return float(best["efficiency_same_load"]), (f"measured ({best['variant']}, {best['lanes_per_device']} "
-                                                 f"lanes/device, {best['date'][:10]})")
+    return float(best["efficiency_same_load"]), (f"measured at {best['devices']} devices ({best['variant']}, "
+                                                 f"{best['lanes_per_device']} lanes/device, {best['date'][:10]})")
 
 
 def groups(study: Study, arms: list[Arm]) -> list[list[Arm]]:
@@ -91,16 +93,17 @@ def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_f
     """One group's minutes sharded over ``devices`` and on one device, with their bases."""
     shape = arm_shape(group[0], study)
     lanes = len(group) * group[0].seeds
-    per = -(-lanes // devices)
+    used = usable_devices(lanes, devices)
+    per = lanes // used
     pre_s, pretrainings = pretrain_seconds(group, study, records)
     r_shard, basis = update_rate(records, shape, per)
-    eff, eff_basis = efficiency(scaling, devices, shape)
+    eff, eff_basis = efficiency(scaling, used, shape)
     r_one, _ = update_rate(records, shape, lanes)
     ups = shape["updates_per_seed"]
     sharded_s = COMPILE_S + pre_s + ups * per / (r_shard * eff * loop_factor)
     one_s = COMPILE_S + pre_s + ups * lanes / (r_one * loop_factor)
     return {"setting": group[0].setting, "variants": [a.variant for a in group], "lanes": lanes,
-            "lanes_per_device": per, "padded": per * devices != lanes, "critics": shape["critics"],
+            "devices_used": used, "lanes_per_device": per, "critics": shape["critics"],
             "utd": shape["utd"], "updates_per_seed": ups, "pretrainings": pretrainings, "pretrain_min": pre_s / 60.0,
             "sharded_min": sharded_s / 60.0, "one_device_min": one_s / 60.0, "efficiency": eff,
             "efficiency_basis": eff_basis, "rate_basis": basis}
@@ -131,15 +134,13 @@ def project(study: Study, arms: list[Arm], devices: int, records, scaling, loop_
 def print_projection(p: dict, study: Study, device: str) -> None:
     print(f"study {study.name}: {p['arms']} missing arms in {len(p['groups'])} stacked programs, projected onto "
           f"{p['devices']} x {device} ({study.matmul_precision})")
-    print(f"{'setting':<16} {'entries':>7} {'lanes':>5} {'lanes/dev':>9} {'critics':>7} {'utd':>4} "
+    print(f"{'setting':<16} {'entries':>7} {'lanes':>5} {'GPUs':>4} {'critics':>7} {'utd':>4} "
           f"{'sharded min':>11} {'1-GPU min':>9}  first variant")
     for r in p["groups"]:
-        print(f"{r['setting']:<16} {len(r['variants']):>7} {r['lanes']:>5} {r['lanes_per_device']:>8}"
-              f"{'*' if r['padded'] else ' '} {r['critics']:>7} {r['utd']:>4g} {r['sharded_min']:>11.1f} "
-              f"{r['one_device_min']:>9.1f}  {r['variants'][0]}")
+        print(f"{r['setting']:<16} {len(r['variants']):>7} {r['lanes']:>5} {r['devices_used']:>4} {r['critics']:>7} "
+              f"{r['utd']:>4g} {r['sharded_min']:>11.1f} {r['one_device_min']:>9.1f}  {r['variants'][0]}")
     eff = sorted({r["efficiency_basis"] for r in p["groups"]})
-    print(f"sharded (every group over all {p['devices']} GPUs, one after another): {p['sharded_hours']:.1f} h; "
+    print(f"sharded (each group over the GPUs its lanes divide over, one after another): {p['sharded_hours']:.1f} h; "
           f"queued (whole groups per GPU, longest first): {p['queued_hours']:.1f} h; best: {p['best']}, "
           f"{p['hours']:.1f} h")
-    print(f"scaling efficiency: {'; '.join(eff)}" + ("; * = lanes padded to a multiple of the devices"
-                                                     if any(r["padded"] for r in p["groups"]) else ""))
+    print(f"scaling efficiency: {'; '.join(eff)}")

@@ -59,6 +59,8 @@ def test_efficiency_is_the_nearest_measured_shape_else_one():
     assert plan_host.efficiency(recs, 2, shape)[0] == 0.8
     assert plan_host.efficiency(recs, 2, {"critics": 2, "batch_slices": 1024})[0] == 0.95
     assert plan_host.efficiency(recs, 4, shape)[0] == 0.7
+    eff, basis = plan_host.efficiency(recs, 3, shape)  # unmeasured count: the next larger one measured
+    assert eff == 0.7 and basis.startswith("measured at 4 devices")
     eff, basis = plan_host.efficiency(recs, 8, shape)
     assert eff == 1.0 and basis.startswith("unmeasured")
     assert plan_host.efficiency([], 1, shape) == (1.0, "one device")
@@ -76,7 +78,8 @@ def test_projection_prices_sharding_and_queueing(tmp_path):
         fixed = plan.COMPILE_S / 60 + a["pretrain_min"]
         assert b["sharded_min"] - fixed == pytest.approx(2 * (a["sharded_min"] - fixed))  # loop time / efficiency
         assert b["one_device_min"] == a["one_device_min"]
-        assert a["lanes"] == 3 * len(a["variants"]) and a["lanes_per_device"] == -(-a["lanes"] // 3)
+        assert a["lanes"] == 3 * len(a["variants"]) and a["devices_used"] == 3  # 3 seeds x entries: all 3 GPUs
+        assert a["lanes_per_device"] * a["devices_used"] == a["lanes"]
     assert ideal["queued_hours"] < one["queued_hours"]
     assert ideal["hours"] == min(ideal["sharded_hours"], ideal["queued_hours"])
 
