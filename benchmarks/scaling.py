@@ -120,15 +120,18 @@ def measure(trainer, config, lanes: int, devices: int, iterations: int, repeats:
 
 def run(task: str, robot: str, variant: str, lanes: int, device_counts: list[int], iterations: int, repeats: int,
         load_baseline: bool = True, out: pathlib.Path | None = RESULTS, **overrides) -> list[dict]:
-    """Times the group on every count in ``device_counts`` (1 first); appends each record to ``out`` at once."""
-    counts = sorted(set(device_counts) | {1})
+    """Times the group on every count in ``device_counts``; appends each record to ``out`` at once.
+
+    Order: 1 device, then the largest count, then the others downwards, so that a job cut off by its lease has
+    the two ends of the curve first (each configuration compiles its own program: ~1 min on a GPU)."""
+    counts = [1] + sorted(set(device_counts) - {1}, reverse=True)
     visible = len(jax.devices())
-    if counts[-1] > visible:
-        raise ValueError(f"--devices {counts[-1]}: only {visible} device(s) visible")
+    if max(counts) > visible:
+        raise ValueError(f"--devices {max(counts)}: only {visible} device(s) visible")
     for d in counts:
         if lanes % d:
             raise ValueError(f"{lanes} lanes do not divide over {d} devices; pick --lanes as a multiple of "
-                             f"{np.lcm.reduce(counts)}")
+                             f"{np.lcm.reduce(np.asarray(counts))}")
     trainer, config = build(task, robot, variant, **overrides)
     dev = jax.devices()[0]
     common = {"benchmark": "scaling", "task": task, "robot": robot, "variant": variant,
