@@ -15,10 +15,11 @@ Pretraining counts each distinct pretraining of a group once (``variants.prepare
 group's entries), on one device, as ``variants.prepare`` runs it.
 
 R(n) is the bare update's seed-updates/s on one device at n lanes, from ``benchmarks/results/
-update_throughput.json`` (``plan.update_rate``); the loop factor and pretraining times are ``rdrl plan``'s.
-efficiency(D) is the same-load efficiency measured by ``benchmarks.scaling`` on this device kind at D devices
-(``benchmarks/results/scaling.json``; the nearest measured shape by critics x batch slices); where nothing is
-measured it is taken as 1.0 and the basis says so: the projection is then a lower bound on the sharded time.
+update_throughput.json`` (``plan.update_rate``); the loop factor is ``rdrl plan``'s. efficiency(D') is the
+same-load efficiency measured by ``benchmarks.scaling`` on this device kind at D' devices, or at the next larger
+count measured (``benchmarks/results/scaling.json``; the nearest measured shape by critics x batch slices); where
+nothing is measured it is taken as 1.0 and the basis says so: the projection is then a lower bound on the sharded
+time.
 """
 
 from __future__ import annotations
