@@ -31,7 +31,7 @@ while :; do
   timeout $(( left - 5 )) python3 -m experiments.cli arm --study "$STUDY" --next $ARM_FLAGS --time-limit "$minutes" 2>&1 \
     | tee "$OUT_DIR/arm.txt" | tee -a "$LOG"
   rc=${PIPESTATUS[0]}
-  grep -q "every arm is in the ledger" "$OUT_DIR/arm.txt" && break
+  grep -q "every arm is in the ledger\|claimed by another worker" "$OUT_DIR/arm.txt" && break
   [ "$rc" -eq 0 ] || { echo "== arm exited $rc" | tee -a "$LOG"; break; }
 done
 rm -f "$OUT_DIR/arm.txt"
