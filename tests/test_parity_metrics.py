@@ -254,3 +254,19 @@ def test_first_touch_finds_the_pads_on_top_of_demo_22_and_behind_the_cube_in_dem
     assert len(lines) == 24
     assert lines[22].startswith("demo 22 T=95 cube moves at 24: top |")
     assert lines[3].startswith("demo 3 T=218 cube moves at 171: pads behind |")
+
+
+def test_arm_commands_replace_only_the_arm_part():
+    """The one-step comparison's three arm commands (shared by its ManiSkill and MJX sides)."""
+    from envs.validation.arm_commands import arm_command
+
+    acts = np.array([[0.5, -0.2, 0.1, 0.0, 0.3, -0.4, 0.8], [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, -1.0]])
+    qvel = np.array([[2.0, -0.5, 0.0, 0.1, -3.0, 0.2, 9.0, 9.0], [0.0] * 8])
+    hold = arm_command("hold", acts, qvel)
+    np.testing.assert_allclose(hold[0], [1.0, -0.5, 0.0, 0.1, -1.0, 0.2, 0.8])  # clipped to the action box
+    np.testing.assert_allclose(arm_command("zero", acts, qvel)[:, :6], 0.0)
+    np.testing.assert_allclose(arm_command("zero", acts, qvel)[:, 6], acts[:, 6])  # the gripper keeps its command
+    np.testing.assert_array_equal(arm_command("orig", acts, qvel), acts.astype(np.float32))
+    np.testing.assert_allclose(arm_command("hold", acts[0], qvel[0]), hold[0])  # one action as a batch of one
+    with pytest.raises(ValueError, match="unknown arm command"):
+        arm_command("freeze", acts, qvel)

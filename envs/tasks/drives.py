@@ -11,14 +11,14 @@ each modelling choice is in the methods' docstrings and ``envs/validation/NOTES*
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
 from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import smooth as mjx_smooth
 from mujoco.mjx._src import solver as mjx_solver
-
-from typing import NamedTuple
 
 from envs.robots.base import RobotSpec
 from envs.tasks.physics import LinkageServo

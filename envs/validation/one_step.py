@@ -19,18 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.validation import parity
-
-MODES = ("orig", "hold", "zero")
-
-
-def arm_command(mode, actions, qvel, arm_dofs):
-    """Actions [T, A] with the arm part as ``mode`` says (as ``one_step_maniskill.arm_command``)."""
-    a = np.array(actions, np.float32)
-    if mode == "hold":
-        a[:, :arm_dofs] = np.clip(qvel[: len(a), :arm_dofs], -1, 1)
-    elif mode == "zero":
-        a[:, :arm_dofs] = 0.0
-    return a
+from envs.validation.arm_commands import MODES, arm_command
 
 
 def one_step(runner: parity.Runner, fx, e: int, actions: np.ndarray) -> np.ndarray:
@@ -56,7 +45,7 @@ def errors(runner: parity.Runner, fx, maniskill=None, modes=MODES):
         errs = []
         for e in range(fx["actions"].shape[0]):
             T = int(fx["T"][e])
-            acts = arm_command(m, np.nan_to_num(fx["actions"][e, :T]), fx["qvel"][e], n_arm)
+            acts = arm_command(m, np.nan_to_num(fx["actions"][e, :T]), fx["qvel"][e, :T], n_arm)
             ref = fx["qpos"][e, 1:T + 1] if maniskill is None else maniskill[f"{m}{e}"]
             errs.append(one_step(runner, fx, e, acts) - ref)
         out[m] = errs

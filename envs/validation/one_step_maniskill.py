@@ -24,19 +24,7 @@ sys.path.insert(0, str(HERE))
 import generate_reference as G  # noqa: E402  (sets MS_ASSET_DIR, imports ManiSkill)
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-
-MODES = ("orig", "hold", "zero")
-
-
-def arm_command(mode, action, qvel, arm_dofs=6):
-    """The step's action with the arm part replaced as ``mode`` says (the xArm6's arm actions are rad/s in
-    [-1, 1])."""
-    a = np.array(action, np.float32)
-    if mode == "hold":
-        a[:arm_dofs] = np.clip(qvel[:arm_dofs], -1, 1)
-    elif mode == "zero":
-        a[:arm_dofs] = 0.0
-    return a
+from arm_commands import MODES, arm_command  # noqa: E402  (the MJX side's twin: one file, numpy only)
 
 
 def one_steps(task, d, e):
