@@ -172,10 +172,9 @@ def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
             return 0
     else:
         group = arm_group.group_of(arm, todo, study)
-        if not arm_group.try_claim(arm_group.group_dirs(group, runs)[1]):
-            raise CliError(f"{arm.label}: its group is claimed by another worker "
-                           f"({arm_group.group_dirs(group, runs)[1] / arm_group.CLAIM})")
     out = arm_group.group_dirs(group, runs)[1]
+    if not args.next and not arm_group.try_claim(out):
+        raise CliError(f"{arm.label}: its group is claimed by another worker ({out / arm_group.CLAIM})")
     try:
         for a in group:
             check_demos(study, a)

@@ -61,42 +61,51 @@ def efficiency(records: list[dict], devices: int, shape: dict) -> tuple[float, s
 
 def groups(study: Study, arms: list[Arm]) -> list[list[Arm]]:
     """``arms`` grouped as ``rdrl sweep`` stacks them: per setting, by shared program, in study order."""
+    return [g for g, _ in grouped_configs(study, arms)]
+
+
+def grouped_configs(study: Study, arms: list[Arm]) -> list[tuple[list[Arm], list]]:
+    """:func:`groups` with each arm's variant config beside it (built once: pricing reads them too)."""
     from rdrl_jax import variants
 
     out = []
     for setting in dict.fromkeys(a.setting for a in arms):
         mine = [a for a in arms if a.setting == setting]
         configs = [arm_config(a, study) for a in mine]
-        out += [[mine[i] for i in g] for g in variants.stack_groups(configs)]
+        out += [([mine[i] for i in g], [configs[i] for i in g]) for g in variants.stack_groups(configs)]
     return out
 
 
-def pretrain_seconds(group: list[Arm], study: Study, records) -> tuple[float, int]:
+def pretrain_seconds(group: list[Arm], study: Study, records, configs=None) -> tuple[float, int]:
     """(seconds, count) of the group's distinct pretrainings: ``variants.prepare`` runs each (method, steps) once
     per job and shares it between the entries (its cache), at the SAC shape's rate like ``plan.estimate``
-    (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by arm)."""
+    (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by arm). ``configs``:
+    the arms' variant configs if already built."""
     from rdrl_jax import mixers, variants
 
+    configs = configs or [arm_config(a, study) for a in group]
     runs: dict = {}
-    for a in group:
-        c = arm_config(a, study)
+    for c in configs:
         for m in variants.pretrain_plan(c):
             if m is not None:
                 runs[(m, c.pretrain_steps)] = c.pretrain_steps * (1.0 if m.startswith("bc") else CRITIC_PRETRAIN_COST)
         if mixers.learning(c.variant.mixer).mixes:
             runs[(variants.PRIOR_METHOD, c.prior_steps)] = float(c.prior_steps)
-    shape = arm_shape(group[0], study)
-    sac_rate, _ = update_rate(records, {**shape, "critics": 2, "batch_slices": 1024}, group[0].seeds)
+    c0 = configs[0]
+    sac_shape = {"critics": 2, "batch_slices": 1024, "horizon": c0.agent.horizon, "hidden": list(c0.agent.hidden)}
+    sac_rate, _ = update_rate(records, sac_shape, group[0].seeds)
     return sum(runs.values()) * group[0].seeds / sac_rate, len(runs)
 
 
-def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor) -> dict:
-    """One group's minutes sharded over ``devices`` and on one device, with their bases."""
-    shape = arm_shape(group[0], study)
+def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor, configs=None) -> dict:
+    """One group's minutes sharded over ``devices`` and on one device, with their bases (``configs``: the arms'
+    variant configs if already built)."""
+    configs = configs or [arm_config(a, study) for a in group]
+    shape = arm_shape(group[0], study, configs[0])
     lanes = len(group) * group[0].seeds
     used = usable_devices(lanes, devices)
     per = lanes // used
-    pre_s, pretrainings = pretrain_seconds(group, study, records)
+    pre_s, pretrainings = pretrain_seconds(group, study, records, configs)
     r_shard, basis = update_rate(records, shape, per)
     eff, eff_basis = efficiency(scaling, used, shape)
     r_one, _ = update_rate(records, shape, lanes)
@@ -122,7 +131,7 @@ def makespan(minutes: list[float], devices: int) -> tuple[float, list[list[int]]
 
 
 def project(study: Study, arms: list[Arm], devices: int, records, scaling, loop_factor) -> dict:
-    rows = [price(g, study, devices, records, scaling, loop_factor) for g in groups(study, arms)]
+    rows = [price(g, study, devices, records, scaling, loop_factor, cs) for g, cs in grouped_configs(study, arms)]
     sharded = sum(r["sharded_min"] for r in rows)
     queued, assignment = makespan([r["one_device_min"] for r in rows], devices)
     return {"devices": devices, "groups": rows, "arms": len(arms), "sharded_hours": sharded / 60.0,
