@@ -43,13 +43,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def train_argv(arm: Arm, study: Study, out: pathlib.Path) -> list[str]:
-    """The ``rdrl train`` arguments of an arm (also what ``rdrl plan`` parses to know the arm's shape)."""
+def train_argv(arm: Arm, study: Study, out: pathlib.Path, store: pathlib.Path | None = None) -> list[str]:
+    """The ``rdrl train`` arguments of an arm (also what ``rdrl plan`` parses to know the arm's shape); ``store``:
+    the pretraining store its pretrainings are shared through (``pretrain_store_of``)."""
     argv = ["--variant", arm.variant, "--task", arm.task, "--robot", arm.robot, "--seeds", str(arm.seeds),
             "--seed", str(arm.seed), "--steps", str(arm.steps), "--out", str(out)]
     if arm.uses_demos:
         argv += ["--demos", str(REPO / arm.demos)]
+        if store is not None:
+            argv += ["--pretrain-store", str(store)]
     return argv + list(arm.train_args)
+
+
+def pretrain_store_of(runs: pathlib.Path) -> pathlib.Path:
+    """Where every arm under ``runs`` keeps its pretrainings: one store for all studies of the machine (an entry's
+    fingerprint holds everything its result depends on, so arms of any study share what they can)."""
+    return runs / "pretrained"
 
 
 def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
@@ -105,7 +114,7 @@ def study_ref(study: Study) -> str:
 
 def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
     out = runs / arm.study / arm.setting / arm.variant
-    wall = run_stretch("train", train_argv(arm, study, out), out, time_limit)
+    wall = run_stretch("train", train_argv(arm, study, out, pretrain_store_of(runs)), out, time_limit)
     command = ["rdrl", "arm", "--study", study_ref(study), "--variant", arm.variant, "--setting", arm.setting]
     table, meta = file_arm(arm, out, command, ledger, extra=record_extra(out, wall))
     print(f"filed {arm.label}: {table.relative_to(ledger.parent) if ledger.parent in table.parents else table}")
@@ -163,7 +172,7 @@ def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
         root, _ = arm_group.group_dirs(group, runs)
         lanes = len(group) * arm.seeds
         print("rdrl sweep " + " ".join(arm_group.sweep_argv(
-            group, study, root, arm_group.usable_devices(lanes, len(jax.devices())))))
+            group, study, root, arm_group.usable_devices(lanes, len(jax.devices())), pretrain_store_of(runs))))
         return 0
     if args.next:
         group = arm_group.next_unclaimed(study, [a for a in study.arms() if a in todo], todo, runs)
@@ -202,7 +211,8 @@ def main(argv=None) -> int:
     if args.group:
         return _run_group(args, study, arm, ledger)
     if args.dry_run:
-        print("rdrl train " + " ".join(train_argv(arm, study, pathlib.Path(args.runs) / arm.study / arm.setting
-                                                  / arm.variant)))
+        runs = pathlib.Path(args.runs)
+        print("rdrl train " + " ".join(train_argv(arm, study, runs / arm.study / arm.setting / arm.variant,
+                                                  pretrain_store_of(runs))))
         return 0
     return run_arm(arm, study, pathlib.Path(args.runs), ledger, args.time_limit)

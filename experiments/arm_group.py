@@ -21,13 +21,11 @@ process is gone (same host, dead pid) is taken over. This is the "queued" strate
 from __future__ import annotations
 
 import csv
-import datetime
 import json
-import os
 import pathlib
-import socket
 
 from experiments.common import CliError
+from rdrl_jax import claims
 from experiments.study import REPO, Arm, Study, file_arm
 
 
@@ -46,49 +44,12 @@ CLAIM = "claim.json"
 
 def try_claim(out: pathlib.Path) -> bool:
     """Claims the group in ``out`` for this process; False if a live process (or another host) holds it."""
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / CLAIM
-    for _ in range(2):
-        try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            if not _stale(path):
-                return False
-            path.unlink(missing_ok=True)  # the holder is gone: take it over (once)
-            continue
-        with os.fdopen(fd, "w") as f:
-            json.dump({"host": socket.gethostname(), "pid": os.getpid(),
-                       "devices": os.environ.get("CUDA_VISIBLE_DEVICES"),
-                       "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}, f)
-        return True
-    return False
+    return claims.try_claim(out / CLAIM)
 
 
 def release(out: pathlib.Path) -> None:
     """Drops this process's claim on ``out`` (leaves another holder's alone)."""
-    path = out / CLAIM
-    try:
-        if json.loads(path.read_text()).get("pid") == os.getpid():
-            path.unlink()
-    except (OSError, ValueError):
-        pass
-
-
-def _stale(path: pathlib.Path) -> bool:
-    """A claim made on this host by a process that no longer runs (or an unreadable one: a half-written file)."""
-    try:
-        info = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return True
-    if info.get("host") != socket.gethostname():
-        return False  # another machine's process: it cannot be checked from here
-    try:
-        os.kill(int(info["pid"]), 0)
-    except ProcessLookupError:
-        return True
-    except (PermissionError, KeyError, ValueError, TypeError):
-        return False
-    return False
+    claims.release(out / CLAIM)
 
 
 def next_unclaimed(study: Study, queue: list[Arm], todo: list[Arm], runs: pathlib.Path) -> list[Arm] | None:
@@ -121,26 +82,30 @@ def group_dirs(arms: list[Arm], runs: pathlib.Path) -> tuple[pathlib.Path, pathl
     return root, root / arms[0].setting / name
 
 
-def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int) -> list[str]:
+def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int,
+               store: pathlib.Path | None = None) -> list[str]:
+    """The ``rdrl sweep`` arguments of a group; ``store``: the pretraining store (``arm.pretrain_store_of``)."""
     a = arms[0]
     argv = ["--variants", *[x.variant for x in arms], "--settings", a.setting, "--seeds", str(a.seeds),
             "--seed", str(a.seed), "--steps", str(a.steps), "--out", str(root), "--devices", str(devices)]
     if any(x.uses_demos for x in arms):
         argv += ["--demos", str(REPO / a.demos)]
+        if store is not None:
+            argv += ["--pretrain-store", str(store)]
     return argv + list(a.train_args)
 
 
 def run_group(arms: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
     import jax
 
-    from experiments.arm import run_stretch, study_ref
+    from experiments.arm import pretrain_store_of, run_stretch, study_ref
 
     lanes = len(arms) * arms[0].seeds
     devices = usable_devices(lanes, len(jax.devices()))
     root, out = group_dirs(arms, runs)
     print(f"group of {len(arms)} arms, {lanes} lanes over {devices} of {len(jax.devices())} device(s): "
           + ", ".join(a.label for a in arms), flush=True)
-    wall = run_stretch("sweep", sweep_argv(arms, study, root, devices), out, time_limit)
+    wall = run_stretch("sweep", sweep_argv(arms, study, root, devices, pretrain_store_of(runs)), out, time_limit)
     for arm, sub in zip(arms, split_arms(out, arms)):
         command = ["rdrl", "arm", "--study", study_ref(study), "--group", "--variant", arm.variant,
                    "--setting", arm.setting]

@@ -11,8 +11,10 @@ projection first groups the missing arms that way, then prices each group two wa
   the host's time is the busiest GPU's (the makespan); a group costs compile + pretraining + updates x lanes /
   (R(lanes) x loop_factor) there.
 
-Pretraining counts each distinct pretraining of a group once (``variants.prepare`` shares them between the
-group's entries), on one device, as ``variants.prepare`` runs it.
+Pretraining counts each distinct pretraining once on the whole host, on one device, charged to the first group in
+study order that needs it: ``variants.prepare`` shares them between a group's entries, and every arm and group
+of the host shares them through the machine's pretraining store (``rdrl_jax.pretrain_store``, ``<runs>/
+pretrained``; a worker that needs one another worker is computing waits for it).
 
 R(n) is the bare update's seed-updates/s on one device at n lanes, from ``benchmarks/results/
 update_throughput.json`` (``plan.update_rate``); the loop factor is ``rdrl plan``'s. efficiency(D') is the
@@ -76,36 +78,44 @@ def grouped_configs(study: Study, arms: list[Arm]) -> list[tuple[list[Arm], list
     return out
 
 
-def pretrain_seconds(group: list[Arm], study: Study, records, configs=None) -> tuple[float, int]:
-    """(seconds, count) of the group's distinct pretrainings: ``variants.prepare`` runs each (method, steps) once
-    per job and shares it between the entries (its cache), at the SAC shape's rate like ``plan.estimate``
-    (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by arm). ``configs``:
-    the arms' variant configs if already built."""
+def pretrain_seconds(group: list[Arm], study: Study, records, configs=None, seen: set | None = None
+                     ) -> tuple[float, int]:
+    """(seconds, count) of the group's distinct pretrainings: ``variants.prepare`` runs each (method, critics,
+    steps) once per job and shares it between the entries (its cache), at the SAC shape's rate like
+    ``plan.estimate`` (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by
+    arm). ``configs``: the arms' variant configs if already built; ``seen``: pretrainings earlier groups of the host
+    ran (the pretraining store shares them): those are free here, and this group's are added."""
     from rdrl_jax import mixers, variants
 
     configs = configs or [arm_config(a, study) for a in group]
+    seen = set() if seen is None else seen
     runs: dict = {}
+    head = (group[0].setting, group[0].seeds, group[0].seed)
     for c in configs:
-        for m in variants.pretrain_plan(c):
-            if m is not None:
-                runs[(m, c.pretrain_steps)] = c.pretrain_steps * (1.0 if m.startswith("bc") else CRITIC_PRETRAIN_COST)
+        wanted = [(m, c.pretrain_steps) for m in variants.pretrain_plan(c) if m is not None]
         if mixers.learning(c.variant.mixer).mixes:
-            runs[(variants.PRIOR_METHOD, c.prior_steps)] = float(c.prior_steps)
+            wanted.append((variants.PRIOR_METHOD, c.prior_steps))
+        for m, steps in wanted:
+            key = (*head, m, variants.pretrain_critics(m, c), steps, c.agent.hidden, c.pretrain_batch)
+            if key not in seen:
+                runs[key] = steps * (1.0 if m.startswith("bc") else CRITIC_PRETRAIN_COST)
+    seen.update(runs)
     c0 = configs[0]
     sac_shape = {"critics": 2, "batch_slices": 1024, "horizon": c0.agent.horizon, "hidden": list(c0.agent.hidden)}
     sac_rate, _ = update_rate(records, sac_shape, group[0].seeds)
     return sum(runs.values()) * group[0].seeds / sac_rate, len(runs)
 
 
-def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor, configs=None) -> dict:
+def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor, configs=None,
+          seen: set | None = None) -> dict:
     """One group's minutes sharded over ``devices`` and on one device, with their bases (``configs``: the arms'
-    variant configs if already built)."""
+    variant configs if already built; ``seen``: the pretrainings earlier groups pay, see ``pretrain_seconds``)."""
     configs = configs or [arm_config(a, study) for a in group]
     shape = arm_shape(group[0], study, configs[0])
     lanes = len(group) * group[0].seeds
     used = usable_devices(lanes, devices)
     per = lanes // used
-    pre_s, pretrainings = pretrain_seconds(group, study, records, configs)
+    pre_s, pretrainings = pretrain_seconds(group, study, records, configs, seen)
     r_shard, basis = update_rate(records, shape, per)
     eff, eff_basis = efficiency(scaling, used, shape)
     r_one, _ = update_rate(records, shape, lanes)
@@ -131,7 +141,8 @@ def makespan(minutes: list[float], devices: int) -> tuple[float, list[list[int]]
 
 
 def project(study: Study, arms: list[Arm], devices: int, records, scaling, loop_factor) -> dict:
-    rows = [price(g, study, devices, records, scaling, loop_factor, cs) for g, cs in grouped_configs(study, arms)]
+    seen: set = set()  # pretrainings paid so far, in study order (the store shares them host-wide)
+    rows = [price(g, study, devices, records, scaling, loop_factor, cs, seen) for g, cs in grouped_configs(study, arms)]
     sharded = sum(r["sharded_min"] for r in rows)
     queued, assignment = makespan([r["one_device_min"] for r in rows], devices)
     return {"devices": devices, "groups": rows, "arms": len(arms), "sharded_hours": sharded / 60.0,

@@ -48,6 +48,10 @@ def add_train_args(p, *, variant=True) -> None:
                             "per use, as the reference: top15 for the BC prior, top10 for Gaussian BC, all for "
                             "CQL / Cal-QL / MCQ and the demos ring; each capped at the file's newest 10,000 "
                             "transitions)")
+        p.add_argument("--pretrain-store", default=None, metavar="DIR",
+                       help="reuse pretrainings stored in DIR by earlier runs and store the new ones there (same "
+                            "method, data, seeds, env, code and device -> the same bits; rdrl_jax.pretrain_store); "
+                            "default: pretrain in this run only")
         p.add_argument("--pretrain-steps", type=int, default=None,
                        help=f"offline pretraining gradient steps ({preset_default(PRESETS, 'pretrain_steps')})")
         p.add_argument("--prior-steps", type=int, default=None,
@@ -283,7 +287,17 @@ def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cac
         demos = load_demos(args, env, c0.agent.gamma, c0.train.episode_length, needed=any(n != SAC for n in names),
                            max_transitions=c0.offline_capacity)
     return jobs.variants_job(out, args.task, args.robot, env, entry_names, labels, configs, demos,
-                             settings(args)["steps"], args.seed, args.seeds, cache, progress=pretrain_progress())
+                             settings(args)["steps"], args.seed, args.seeds, cache, progress=pretrain_progress(),
+                             store=pretrain_store(args))
+
+
+def pretrain_store(args):
+    """The ``--pretrain-store`` directory as a store that reports its hits and misses on stdout, or None."""
+    if not getattr(args, "pretrain_store", None):
+        return None
+    from rdrl_jax.pretrain_store import PretrainStore
+
+    return PretrainStore(args.pretrain_store, log=lambda msg: print(msg, flush=True))
 
 
 def pretrain_progress():

@@ -154,13 +154,14 @@ def check_one_program(names: list, configs: list) -> None:
 
 
 def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, points: list, configs: list,
-                 demos, steps: int, seed: int, seeds: int, cache: dict | None = None, progress=None) -> Job:
+                 demos, steps: int, seed: int, seeds: int, cache: dict | None = None, progress=None,
+                 store=None) -> Job:
     """Variant configs (harmonised, one program: ``variants.harmonise``) stacked on the seed axis.
 
     ``names`` / ``points``: each entry's table name and hyperparameter label ("" at the defaults); ``demos``:
     (``variants.DemoSets`` or None, what the file holds); ``cache``: pretraining results shared by the jobs of a
-    sweep; ``progress``: ``variants.prepare``'s pretraining callback. Raises ValueError if the configs do not
-    share one program.
+    sweep; ``progress``: ``variants.prepare``'s pretraining callback; ``store``: its pretraining store (or None).
+    Raises ValueError if the configs do not share one program.
     """
     check_one_program(names, configs)
     c0 = configs[0]
@@ -173,7 +174,8 @@ def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, poi
     cache = {} if cache is None else cache
 
     def make_initial():
-        states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache, progress=progress)[1]
+        states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache, progress=progress,
+                                   store=store)[1]
                   for c in configs]
         return states[0] if len(states) == 1 else variants.concat_seeds(states)
 

@@ -8,17 +8,21 @@ and a deterministic BC prior (moved out of ``rdrl_jax.strategies``, issue 21 ite
   ``rollout_and_fill_traj_buffer(fill_offline_buffer=True)``);
 * ``stack_seeds``: one pytree broadcast over the seed axis;
 * ``train_bc_prior``: a deterministic BC actor fitted by MSE (the reference's ``BCDeterministicAgent``); the
-  variants take their prior from ``rdrl_jax.pretrain``'s ``bc`` method instead.
+  variants take their prior from ``rdrl_jax.pretrain``'s ``bc`` method instead;
+* ``DemoSets`` / ``demo_sets`` / ``dataset_for``: one filtered, capped dataset per use of the demos (the online
+  ring and each pretraining method, issue 19 item 2).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rdrl_jax import replay
+from rdrl_jax import data, replay
 from rdrl_jax.train import SeedState, Trainer
 
 OFFLINE_CAPACITY = 10_000  # reference offline_buffer_size
@@ -103,3 +107,59 @@ def train_bc_prior(agent, key, offline: replay.EpisodeBuffer, steps: int, batch_
 
     (params, _), _ = jax.lax.scan(body, (params, tx.init(params)), jax.random.split(k_run, steps))
     return params
+
+
+# --- demonstration datasets, one per use (moved from rdrl_jax.variants) -----------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoSets:
+    """The demonstration datasets of one run, one per use (issue 19, item 2): the reference pretrains each method
+    on its own file and reads at most ``offline_buffer_size`` = 10,000 transitions of it.
+
+    Uses: ``"online"`` (the ``demos`` source's offline ring) and the ``rdrl_jax.pretrain`` methods (``"bc"`` is
+    the deterministic BC prior of the mixers, ``"bc_gauss"`` the ``bc`` pretraining token). ``buffers`` holds
+    one EpisodeBuffer per distinct filter, so uses with the same filter share it.
+    """
+
+    buffers: dict  # filter name -> EpisodeBuffer
+    filters: dict  # use -> filter name
+    info: dict  # filter name -> what ``data.select_dataset`` used (filter, episodes, transitions, ...)
+
+    def buffer(self, use: str) -> replay.EpisodeBuffer:
+        return self.buffers[self.filters[use]]
+
+    def used(self, uses) -> dict:
+        """{use: the filter, episodes and transitions it reads} for ``uses`` (what run.json records)."""
+        return {u: self.info[self.filters[u]] for u in uses}
+
+
+DEMO_USES = ("online",) + tuple(data.METHOD_FILTERS)
+
+
+def demo_sets(traj: data.Trajectories, *, gamma: float, episode_length: int | None = None,
+              filter: str | None = None, online_filter: str | None = None,
+              max_transitions: int | None = OFFLINE_CAPACITY) -> DemoSets:
+    """Every use's dataset from one file's episodes (host-side).
+
+    By default each pretraining method reads ``data.METHOD_FILTERS[method]`` (the reference's top 15 % for the
+    BC prior, top 10 % for Gaussian BC, everything for CQL / Cal-QL / MCQ) and the online ring reads
+    ``online_filter`` (default: everything); an explicit ``filter`` overrides them all. A motion-planned file
+    (``data.return_measures_quality`` is False) gives every use all its episodes. Each is capped at
+    ``max_transitions`` by ``data.newest_episodes`` (the file's last episodes).
+    """
+    by_return = data.return_measures_quality(traj)  # False for motion-planned files: then every use reads all
+    filters = {u: filter or ((online_filter or "all") if u == "online" or not by_return else data.METHOD_FILTERS[u])
+               for u in DEMO_USES}
+    buffers, info = {}, {}
+    for f in dict.fromkeys(filters.values()):
+        used, info[f] = data.select_dataset(traj, f, max_transitions)
+        if used.num_episodes == 0:
+            raise ValueError(f"filter {f} keeps no episode of the {traj.num_episodes} in the dataset")
+        buffers[f] = data.to_buffer(used, gamma, episode_length)
+    return DemoSets(buffers, filters, info)
+
+
+def dataset_for(dataset, use: str):
+    """The buffer of ``use``: a DemoSets picks per use; a plain EpisodeBuffer serves every use (library callers)."""
+    return dataset.buffer(use) if isinstance(dataset, DemoSets) else dataset

@@ -77,6 +77,35 @@ def _seed_keys(seed_keys):
     return keys
 
 
+def _schedule(method, env, seed_keys, steps, config, eval_every, overrides):
+    """(agent, steps, chunk, chunks, keys, init keys, run keys) of a pretraining: what ``pretrain`` runs and
+    ``result_template`` mirrors."""
+    if method not in METHODS:
+        raise ValueError(f"unknown offline method {method!r}; valid: {', '.join(METHODS)}")
+    low, high = action_bounds(env)
+    agent = make_offline_agent(method, env.observation_size, env.action_size, low, high, config, **overrides)
+    steps = agent.config.steps if steps is None else int(steps)
+    chunk = max(1, min(int(eval_every), steps))
+    n_chunks = max(1, math.ceil(steps / chunk))
+    keys = _seed_keys(seed_keys)
+    init_keys, run_keys = jnp.split(jax.vmap(lambda k: jax.random.split(k, 2))(keys), 2, axis=1)
+    return agent, steps, chunk, n_chunks, keys, init_keys[:, 0], run_keys[:, 0]
+
+
+def result_template(method: str, env, seed_keys, steps: int | None = None, *, config: OfflineConfig | None = None,
+                    eval_every: int = EVAL_EVERY, **config_overrides) -> PretrainResult:
+    """A PretrainResult of the structure, shapes and dtypes ``pretrain`` returns for the same arguments, holding
+    the initial states (a restore target for a saved result: ``rdrl_jax.pretrain_store``). Trains nothing."""
+    agent, _, _, n_chunks, keys, init_keys, _ = _schedule(method, env, seed_keys, steps, config, eval_every,
+                                                          config_overrides)
+    state = jax.jit(jax.vmap(agent.init), compiler_options=compiler_options(env, run_once=True))(init_keys)
+    n, k = keys.shape[0], n_chunks + 1
+    zeros = jnp.zeros((n, k), jnp.float32)
+    return PretrainResult(final=state, selected=state, eval_step=jnp.zeros(k, jnp.int32), eval_return=zeros,
+                          eval_success=zeros, selected_step=jnp.zeros(n, jnp.int32),
+                          selected_return=jnp.zeros(n, jnp.float32), diverged=jnp.zeros(n, bool), method=method)
+
+
 def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: int | None = None, *,
              config: OfflineConfig | None = None, eval_every: int = EVAL_EVERY, eval_envs: int = 12,
              eval_steps: int = 100, progress: Callable | None = None, **config_overrides) -> PretrainResult:
@@ -90,20 +119,12 @@ def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: 
       config / config_overrides: the offline config (``offline_config(method, **overrides)`` by default).
       progress: optional callable(step, steps, returns [S]) after each evaluation.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown offline method {method!r}; valid: {', '.join(METHODS)}")
     if dataset.obs.shape[-1] != env.observation_size or dataset.action.shape[-1] != env.action_size:
         raise ValueError(f"dataset obs/action sizes ({dataset.obs.shape[-1]}, {dataset.action.shape[-1]}) are not "
                          f"the env's ({env.observation_size}, {env.action_size})")
-    low, high = action_bounds(env)
-    agent = make_offline_agent(method, env.observation_size, env.action_size, low, high, config, **config_overrides)
+    agent, steps, chunk, n_chunks, keys, init_keys, run_keys = _schedule(method, env, seed_keys, steps, config,
+                                                                         eval_every, config_overrides)
     c = agent.config
-    steps = c.steps if steps is None else int(steps)
-    chunk = max(1, min(int(eval_every), steps))
-    n_chunks = max(1, math.ceil(steps / chunk))
-    keys = _seed_keys(seed_keys)
-    init_keys, run_keys = jnp.split(jax.vmap(lambda k: jax.random.split(k, 2))(keys), 2, axis=1)
-    init_keys, run_keys = init_keys[:, 0], run_keys[:, 0]
     eval_key = jax.vmap(lambda k: jax.random.fold_in(k, 7))(run_keys)  # one fixed eval set per seed
 
     def run_chunk(state, key, diverged, data):

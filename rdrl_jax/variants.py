@@ -41,10 +41,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from rdrl_jax import data, mixers, replay, strategies
+from rdrl_jax import mixers, replay, strategies
 from rdrl_jax.agents import sac as sac_agent
 from rdrl_jax.hybrid_td3 import HybridTD3, HybridTD3Config
 from rdrl_jax.mixers import RESRL_BURN_IN
+from rdrl_jax.offline_data import DEMO_USES, DemoSets, dataset_for, demo_sets  # noqa: F401 (the variants' API)
 from rdrl_jax.strategies import HybridSAC, HybridSACConfig, HybridTrainer
 from rdrl_jax.run import train
 from rdrl_jax.train import TrainConfig, action_bounds, compiler_options
@@ -230,54 +231,6 @@ def pretrain_critics(method: str, config: VariantConfig) -> int | None:
     return config.agent.num_critics if method in CRITIC_METHODS else None
 
 
-@dataclasses.dataclass(frozen=True)
-class DemoSets:
-    """The demonstration datasets of one run, one per use (issue 19, item 2): the reference pretrains each method
-    on its own file and reads at most ``offline_buffer_size`` = 10,000 transitions of it.
-
-    Uses: ``"online"`` (the ``demos`` source's offline ring) and the ``rdrl_jax.pretrain`` methods (``"bc"`` is
-    the deterministic BC prior of the mixers, ``"bc_gauss"`` the ``bc`` pretraining token). ``buffers`` holds
-    one EpisodeBuffer per distinct filter, so uses with the same filter share it.
-    """
-
-    buffers: dict  # filter name -> EpisodeBuffer
-    filters: dict  # use -> filter name
-    info: dict  # filter name -> what ``data.select_dataset`` used (filter, episodes, transitions, ...)
-
-    def buffer(self, use: str) -> replay.EpisodeBuffer:
-        return self.buffers[self.filters[use]]
-
-    def used(self, uses) -> dict:
-        """{use: the filter, episodes and transitions it reads} for ``uses`` (what run.json records)."""
-        return {u: self.info[self.filters[u]] for u in uses}
-
-
-DEMO_USES = ("online",) + tuple(data.METHOD_FILTERS)
-
-
-def demo_sets(traj: data.Trajectories, *, gamma: float, episode_length: int | None = None,
-              filter: str | None = None, online_filter: str | None = None,
-              max_transitions: int | None = strategies.OFFLINE_CAPACITY) -> DemoSets:
-    """Every use's dataset from one file's episodes (host-side).
-
-    By default each pretraining method reads ``data.METHOD_FILTERS[method]`` (the reference's top 15 % for the
-    BC prior, top 10 % for Gaussian BC, everything for CQL / Cal-QL / MCQ) and the online ring reads
-    ``online_filter`` (default: everything); an explicit ``filter`` overrides them all. A motion-planned file
-    (``data.return_measures_quality`` is False) gives every use all its episodes. Each is capped at
-    ``max_transitions`` by ``data.newest_episodes`` (the file's last episodes).
-    """
-    by_return = data.return_measures_quality(traj)  # False for motion-planned files: then every use reads all
-    filters = {u: filter or ((online_filter or "all") if u == "online" or not by_return else data.METHOD_FILTERS[u])
-               for u in DEMO_USES}
-    buffers, info = {}, {}
-    for f in dict.fromkeys(filters.values()):
-        used, info[f] = data.select_dataset(traj, f, max_transitions)
-        if used.num_episodes == 0:
-            raise ValueError(f"filter {f} keeps no episode of the {traj.num_episodes} in the dataset")
-        buffers[f] = data.to_buffer(used, gamma, episode_length)
-    return DemoSets(buffers, filters, info)
-
-
 def pretrain_plan(config: VariantConfig) -> tuple[str | None, str | None]:
     """(method whose critics ``config`` loads, method whose actor it loads); None where nothing is loaded.
 
@@ -309,14 +262,10 @@ def demo_uses(config: VariantConfig) -> list[str]:
     return list(dict.fromkeys(uses))  # TD3's bc token and its prior read the same BC_DET dataset
 
 
-def dataset_for(dataset, use: str):
-    """The buffer of ``use``: a DemoSets picks per use; a plain EpisodeBuffer serves every use (library callers)."""
-    return dataset.buffer(use) if isinstance(dataset, DemoSets) else dataset
-
-
-def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantConfig, progress=None):
+def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantConfig, progress=None, store=None):
     """``rdrl_jax.pretrain.pretrain`` once per (method, data, critics, steps, seeds) and cache (a dict shared by
-    the caller); ``progress(method, step, steps, returns [S])`` after each of its evaluations."""
+    the caller); ``progress(method, step, steps, returns [S])`` after each of its evaluations; ``store``: a
+    ``pretrain_store.PretrainStore`` consulted (and filled) before computing."""
     from rdrl_jax import pretrain as pt
 
     critics = pretrain_critics(method, config)
@@ -324,19 +273,30 @@ def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantCo
     key = (method, tag, critics, steps, int(jnp.shape(seed_keys)[0]), config.agent.hidden, config.pretrain_batch)
     if cache is not None and key in cache:
         return cache[key]
-    extra = {} if critics is None else {"num_critics": critics}
-    result = pt.pretrain(method, env, dataset_for(dataset, method), seed_keys, steps,
-                         hidden=tuple(config.agent.hidden), batch_size=config.pretrain_batch or config.agent.batch_size,
-                         eval_every=config.pretrain_eval_every, eval_envs=config.train.eval_envs,
-                         eval_steps=config.train.eval_steps,
-                         progress=None if progress is None else (lambda *a: progress(method, *a)), **extra)
+    kwargs = {"hidden": tuple(config.agent.hidden), "batch_size": config.pretrain_batch or config.agent.batch_size,
+              "eval_every": config.pretrain_eval_every, "eval_envs": config.train.eval_envs,
+              "eval_steps": config.train.eval_steps, **({} if critics is None else {"num_critics": critics})}
+    buffer = dataset_for(dataset, method)
+
+    def compute():
+        return pt.pretrain(method, env, buffer, seed_keys, steps, **kwargs,
+                           progress=None if progress is None else (lambda *a: progress(method, *a)))
+
+    if store is None:
+        result = compute()
+    else:
+        from rdrl_jax import pretrain_store
+
+        fp = pretrain_store.fingerprint(method, env, buffer, seed_keys, steps, kwargs)
+        shape = {k: v for k, v in kwargs.items() if k not in ("eval_envs", "eval_steps")}
+        result = store.get_or_run(fp, compute, lambda: pt.result_template(method, env, seed_keys, steps, **shape))
     if cache is not None:
         cache[key] = result
     return result
 
 
 def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer | DemoSets | None = None, *,
-            trainer: HybridTrainer | None = None, cache: dict | None = None, progress=None):
+            trainer: HybridTrainer | None = None, cache: dict | None = None, progress=None, store=None):
     """Initial seed states [S] of a variant: pretrained networks, the BC prior, the offline buffer, rollouts.
 
     Args:
@@ -347,6 +307,7 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
         method, steps and number of seeds (same ``seed_keys`` -> same pretrained networks).
       progress: optional callable(method, step, steps, returns [S]) after each pretraining evaluation (the
         pretraining of one variant takes minutes on a GPU and an hour on a CPU).
+      store: optional ``pretrain_store.PretrainStore``: pretrainings found there are loaded, the others stored.
     Returns:
       (trainer, SeedState stacked over seeds) ready for ``train(trainer, seed_keys, steps, initial=...)``.
     """
@@ -374,12 +335,13 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
 
     critic_method, actor_method = pretrain_plan(config)
     for method in dict.fromkeys(m for m in (critic_method, actor_method) if m is not None):
-        result = _pretrained(cache, method, env, dataset, seed_keys, config.pretrain_steps, config, progress)
+        result = _pretrained(cache, method, env, dataset, seed_keys, config.pretrain_steps, config, progress, store)
         agents = pt.finetune_state(agent, seeds.agent, result, load_actor=method == actor_method,
                                    load_critics=method == critic_method)
         seeds = seeds.replace(agent=agents)
     if mixers.learning(v.mixer).mixes:
-        prior = _pretrained(cache, PRIOR_METHOD, env, dataset, seed_keys, config.prior_steps, config, progress)
+        prior = _pretrained(cache, PRIOR_METHOD, env, dataset, seed_keys, config.prior_steps, config, progress,
+                            store)
         seeds = seeds.replace(agent=seeds.agent.replace(prior_params=prior.selected.actor_params))
     if v.source == "rollout":
         collect = _cached(("rollout", program_key(config), config.rollout_steps), lambda: jax.jit(jax.vmap(

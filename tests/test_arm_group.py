@@ -55,6 +55,9 @@ def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file, capsys
     printed = capsys.readouterr().out
     assert "group of 2 arms, 4 lanes over 1 of 1 device(s)" in printed
     assert "pretraining bc_gauss: 20 of 20 gradient steps" in printed  # long pretraining reports its progress
+    stored = [p for p in (runs / "pretrained").iterdir() if p.is_dir() and not p.name.startswith(".")]
+    assert len(stored) == 1  # the group's BC pretraining went to the machine's store, for the arms after it
+    assert json.loads((stored[0] / "meta.json").read_text())["fingerprint"]["method"] == "bc_gauss"
     base = ["--study", str(path), "--runs", str(runs), "--ledger", str(ledger), "--group"]
     assert arm_cli.main([*base, "--next"]) == 0  # resumes the stopped group and files both arms
     for a in (sac, bc):

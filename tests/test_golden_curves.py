@@ -8,8 +8,10 @@ augmented observation and bootstrap). A deliberate change of the numbers re-reco
     RDRL_RECORD_GOLDEN=1 python -m pytest tests/test_golden_curves.py
 
 and says why in its commit. The test is in the slow tier (about 3 minutes on 2 cores): run it before and after
-every refactor. The file also records the jax version and the CPU it was made with: floats are
-only comparable bit for bit on the same device and the same XLA (the project's determinism promise).
+every refactor. It also runs the prefill variant a second time with its pretraining loaded from the pretraining
+store the first run filled (``--pretrain-store``), which must give the same curves. The file also records the
+jax version and the CPU it was made with: floats are only comparable bit for bit on the same device and the same
+XLA (the project's determinism promise).
 """
 
 from __future__ import annotations
@@ -67,22 +69,28 @@ def curves(out: pathlib.Path) -> dict:
     return by_seed
 
 
+def run_one(v, out, demos, store) -> dict:
+    args = ["train", *TINY, *FLAGS, "--variant", v, "--out", str(out)]
+    if v != "none-none-none-none":
+        args += ["--demos", str(demos), "--pretrain-store", str(store)]
+    assert main(args) == 0
+    return curves(out)
+
+
 def run_all(tmp_path, demos) -> dict:
+    """Every variant once; their pretrainings go to a store under ``tmp_path``."""
     enable_compile_cache()
-    got = {}
-    for v in VARIANTS:
-        out = tmp_path / v
-        args = ["train", *TINY, *FLAGS, "--variant", v, "--out", str(out)]
-        if v != "none-none-none-none":
-            args += ["--demos", str(demos)]
-        assert main(args) == 0
-        got[v] = curves(out)
-    return got
+    return {v: run_one(v, tmp_path / v, demos, tmp_path / "store") for v in VARIANTS}
 
 
 @pytest.mark.slow
-def test_curves_are_bit_identical_to_the_recorded_ones(tmp_path, demos):
+def test_curves_are_bit_identical_to_the_recorded_ones(tmp_path, demos, capsys):
     got = run_all(tmp_path, demos)
+    # Again with its BC pretraining loaded from the store the first run filled: the same curves, bit for bit.
+    capsys.readouterr()
+    again = run_one("demos-prefill-bc-none", tmp_path / "again", demos, tmp_path / "store")
+    assert "pretraining bc_gauss (32 steps, 2 seeds): loaded from the pretraining store" in capsys.readouterr().out
+    assert again == got["demos-prefill-bc-none"]
     if RECORD:
         GOLDEN.parent.mkdir(exist_ok=True)
         GOLDEN.write_text(json.dumps({"jax": jax.__version__, "cpu": cpu_name(), "flags": TINY + FLAGS,

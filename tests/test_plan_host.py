@@ -40,6 +40,22 @@ def test_a_group_pays_each_distinct_pretraining_once(tmp_path):
     assert three == pytest.approx(one * (1 + plan.CRITIC_PRETRAIN_COST))  # CQL-H: one more, at twice the cost
 
 
+def test_the_host_pays_each_pretraining_once_across_groups_and_settings_apart(tmp_path):
+    # none-none-bc-none (SAC's program) and demos-prefill-bc-none (the prefill program) pretrain the same Gaussian
+    # BC actor: the store shares it between their groups, in one setting, not across settings (other data)
+    s = grid(tmp_path, settings=["PickCube-panda", "PushCube-panda"],
+             variants=["none-none-bc-none", "demos-prefill-bc-none", "demos-prefill-cql-h-none"])
+    groups = plan_host.groups(s, s.arms())
+    assert len(groups) == 4  # per setting: [bc], [prefill-bc, prefill-cql-h]
+    seen: set = set()
+    counts = [plan_host.pretrain_seconds(g, s, RECORDS, seen=seen)[1] for g in groups]
+    assert counts == [1, 1, 1, 1]  # bc_gauss | cql_h (bc_gauss paid) | again per setting
+    alone = [plan_host.pretrain_seconds(g, s, RECORDS)[1] for g in groups]
+    assert alone == [1, 2, 1, 2]
+    p = plan_host.project(s, s.arms(), 1, RECORDS, [], 1.0)
+    assert sum(r["pretrainings"] for r in p["groups"]) == 4
+
+
 def test_makespan_is_longest_first_onto_the_least_loaded():
     span, assignment = plan_host.makespan([3, 5, 3, 4, 3], 2)
     assert span == 10  # loads 5|4, 5|7, 8|7, 8|10: longest first is a heuristic (5+4 | 3+3+3 would be 9)
