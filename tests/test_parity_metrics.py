@@ -51,11 +51,33 @@ def test_per_joint_tracking_is_relative_to_each_joints_motion():
     assert np.isclose(rows["a"]["max_rel"], 0.1) and np.isclose(rows["b"]["max_rel"], 0.2)
 
 
-def test_holdout_demo_tracks_start_at_the_recorded_state_and_end_with_the_episode():
+def test_the_validation_sets_share_no_reset_seed():
+    # a held-out set is only held out if none of its episodes is one the port was tuned on
+    from envs.validation import parity
+
+    roots = {"fixtures": parity.FIXTURES, **parity.HELD_OUT_SETS}
+    compared = 0
+    for task, robot in ((t, r) for t in ("PickCube", "PushCube", "StackCube") for r in ("panda", "xarm6")):
+        seeds = {}
+        for name, root in roots.items():
+            for path in sorted(root.glob(f"{task}_{robot}_*.npz")):
+                with np.load(path) as f:
+                    if "seed" in f.files:
+                        seeds.setdefault(name, set()).update(int(x) for x in np.ravel(f["seed"]))
+        names = sorted(seeds)
+        for i, a in enumerate(names):
+            for b in names[i + 1:]:
+                assert not seeds[a] & seeds[b], (task, robot, a, b, sorted(seeds[a] & seeds[b])[:5])
+                compared += 1
+    assert compared >= 3 * 3 + 3  # xarm6: fixtures, holdout, holdout2 per task; panda: fixtures, holdout2
+
+
+@pytest.mark.parametrize("held_out", ["holdout", "holdout2"])
+def test_holdout_demo_tracks_start_at_the_recorded_state_and_end_with_the_episode(held_out):
     from envs.validation import parity
 
     for task, cubes in (("PickCube", ["cube"]), ("PushCube", ["cube"]), ("StackCube", ["cubeA", "cubeB"])):
-        fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+        fx = parity.load(task, "xarm6", "demo", parity.HELD_OUT_SETS[held_out])
         for c in cubes:
             track = fx[f"track__{c}"]
             assert track.shape[:2] == fx["qpos"].shape[:2]

@@ -3,8 +3,9 @@
 Prints a per-task table, a per-joint tracking table (every arm and gripper joint on its own row, so that one
 joint's regression is not hidden by the others) and writes ``envs/validation/parity_{robot}.json``.  Uses only the
 committed fixtures (no ManiSkill needed): ``fixtures/`` (the set the ports were developed against) and, where it
-exists for the robot, ``holdout/`` (issue 20: new seeds, gripper sweeps and steps, >= 24 demos per task), reported
-side by side (``--sets`` picks).  ``--physics`` checks other MJX settings
+exists for the robot, ``holdout/`` (issue 20: new seeds, gripper sweeps and steps, >= 24 demos per task) and
+``holdout2/`` (the same kinds with seeds +10,000, recorded after all tuning), reported side by side (``--sets``
+picks).  ``--physics`` checks other MJX settings
 (speed tuning is allowed only where these gates still pass); write those reports elsewhere with ``--out``.
 """
 
@@ -30,8 +31,9 @@ def main(argv=None):
                    help="PhysicsOptions overrides, e.g. iterations=4,ls_iterations=8,max_contact_points=-1 "
                         "(default: none, i.e. PhysicsOptions' defaults)")
     p.add_argument("--out", type=pathlib.Path, default=None)
-    p.add_argument("--sets", nargs="+", choices=["fixtures", "holdout"], default=["fixtures", "holdout"],
-                   help="validation sets to run (default: both; holdout only where its files exist)")
+    sets = ["fixtures", *parity.HELD_OUT_SETS]
+    p.add_argument("--sets", nargs="+", choices=sets, default=sets,
+                   help="validation sets to run (default: all; the held-out ones where their files exist)")
     a = p.parse_args(argv)
     try:
         physics = scene.parse_physics(a.physics)
@@ -54,15 +56,18 @@ def main(argv=None):
             row["demo_replay"] = r.demo_replay()
             report["tasks"][task] = row
             print(json.dumps({task: row}), flush=True)
-        kinds = [k for k in HOLDOUT_KINDS if parity.available(task, a.robot, k, parity.HOLDOUT)]
-        if "holdout" in a.sets and kinds:
-            r.fixtures = parity.HOLDOUT  # same compiled step, other files
-            row = {"identical_state": r.identical_state_errors([k for k in kinds if k != "demo"])}
+        for name, root in parity.HELD_OUT_SETS.items():
+            kinds = [k for k in HOLDOUT_KINDS if parity.available(task, a.robot, k, root)]
+            if name not in a.sets or not kinds:
+                continue
+            r.fixtures = root  # same compiled step, other files
+            rollouts = [k for k in kinds if k != "demo"]  # a demos-only set (the Panda's) has no per-step states
+            row = {"identical_state": r.identical_state_errors(rollouts)} if rollouts else {}
             for k in kinds:
                 row[f"{k}_tracking" if k != "demo" else "demo_replay"] = (
                     r.demo_replay() if k == "demo" else r.joint_tracking(k))
-            report.setdefault("holdout", {})[task] = row
-            print(json.dumps({f"holdout {task}": row}), flush=True)
+            report.setdefault(name, {})[task] = row
+            print(json.dumps({f"{name} {task}": row}), flush=True)
             r.fixtures = parity.FIXTURES
     report["wall_s"] = time.time() - t0
     hdr = (f"{'task':<10} {'obs err':>9} {'rew err':>9} {'succ mm':>7} {'sweep rel':>9} {'sweep rad':>9} "
@@ -74,7 +79,7 @@ def main(argv=None):
         print(f"{task:<10} {i['obs']:9.2e} {i['reward_dense']:9.2e} {i['success_mismatch']:7d} {s['max_rel']:9.4f} "
               f"{s['max_abs_rad']:9.4f} {rn['max_abs_rad']:9.4f} {dm['success_any']:8.2f} {dm['success_final']:8.2f} "
               f"{'n/a' if ga is None else f'{ga:.3f}':>9}")
-    for name, rows in (("fixtures", report["tasks"]), ("holdout", report.get("holdout", {}))):
+    for name, rows in (("fixtures", report["tasks"]), *((n, report.get(n, {})) for n in parity.HELD_OUT_SETS)):
         for task, row in rows.items():
             print(per_joint_table(f"{name} {task}", row))
             dm = row.get("demo_replay")

@@ -19,6 +19,12 @@ What it records (CPU PhysX, ``pd_joint_vel``, ``obs_mode="state"``, every episod
              stored actions (``add_tracks``; ``demos`` and ``all`` run it too)
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/generate_holdout.py all
+    ... generate_holdout.py all --set holdout2 --seed-offset 10000     # the third set (session 21)
+    ... generate_holdout.py demos --set holdout2 --seed-offset 10000 --robot panda   # the Panda's first held-out set
+
+``holdout2`` is a third set of the same kinds with seeds 10,000 higher, recorded after the models were tuned on
+``fixtures/`` and ``holdout/`` (sessions 14-19 used the held-out PushCube demos for what-ifs), so that one set stays
+untouched by tuning: ``python -m envs.validation --robot xarm6 --sets holdout2`` reports it.
 
 Keys follow ``fixtures/README.md``; the reward intermediates (``inter__*``) and the per-step info copies
 (``info__*``) are dropped to keep the files small, and the demo files keep the per-state actor/articulation
@@ -171,7 +177,7 @@ def gen_rollouts(task, kind):
     meta = G.common_meta(env.unwrapped, task, ROBOT)
     env.close()
     meta.update(seed=np.array(seeds, np.int64), kind=np.array(kind), max_episode_steps=np.int32(50),
-                split=np.array("holdout"))
+                split=np.array(OUT.name))
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_{kind}.npz", G.stack_episodes(eps, meta))
 
 
@@ -207,7 +213,7 @@ def gen_demos(task, n_success=24, max_tries=120, max_steps=400, time_budget=6 * 
                 n_tried=np.int32(len(st)), n_planner_failed=np.int32((st == "planner_failed").sum()),
                 n_conversion_failed=np.int32((st == "conversion_failed").sum()),
                 n_too_long=np.int32((st == "too_long").sum()), max_demo_steps=np.int32(max_steps),
-                max_episode_steps=np.int32(1000), split=np.array("holdout"))
+                max_episode_steps=np.int32(1000), split=np.array(OUT.name))
     out = G.stack_episodes(eps, meta, compact=True)
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_demo.npz", out)
 
@@ -248,7 +254,21 @@ def main(argv=None):
     ap.add_argument("--tasks", nargs="+", default=TASKS, choices=TASKS)
     ap.add_argument("--n-demos", type=int, default=24)
     ap.add_argument("--max-tries", type=int, default=120)
+    ap.add_argument("--set", default="holdout", metavar="NAME",
+                    help="the set's directory under envs/validation/ (default %(default)s; holdout2: the fresh set "
+                         "of session 21, seeds +10,000, never tuned on)")
+    ap.add_argument("--seed-offset", type=int, default=0,
+                    help="added to every base seed (default 0: the holdout set's seeds 3000-5999)")
+    ap.add_argument("--robot", default="xarm6", choices=["xarm6", "panda"],
+                    help="xarm6 (default; every kind) or panda (demos and tracks only: the gripper kinds drive the "
+                         "Robotiq's range)")
     a = ap.parse_args(argv)
+    global OUT, ROBOT
+    OUT, ROBOT = HERE / a.set, a.robot
+    if ROBOT != "xarm6" and a.what not in ("demos", "tracks"):
+        ap.error(f"--robot {ROBOT} records demos and tracks only")
+    for k in SEEDS:
+        SEEDS[k] += a.seed_offset
     torch.set_num_threads(1)
     kinds = {"gsweep": ["gsweep"], "gstep": ["gstep"], "gcube": ["gcube"], "rollouts": ["gsweep", "gstep", "gcube"],
              "all": ["gsweep", "gstep", "gcube"], "demos": [], "tracks": []}[a.what]

@@ -59,10 +59,12 @@ def main(argv=None):
     p.add_argument("--perturb", type=int, default=4, metavar="K", help="perturbed replays (seeds 0..K-1)")
     p.add_argument("--scale", type=float, default=1e-6, help="std of the initial joint-angle change (rad)")
     p.add_argument("--out", type=Path, help="write the per-demo outcomes here (JSON)")
+    p.add_argument("--set", default="holdout", choices=["holdout", "holdout2"],
+                   help="the held-out set whose demos are replayed (default %(default)s)")
     a = p.parse_args(argv)
     if a.perturb < 0 or not a.scale >= 0:
         p.error("--perturb takes a count >= 0 and --scale a size >= 0")
-    with np.load(HERE / "holdout" / f"{a.task}_xarm6_demo.npz", allow_pickle=False) as f:
+    with np.load(HERE / a.set / f"{a.task}_xarm6_demo.npz", allow_pickle=False) as f:
         d = {k: f[k] for k in f.files}
     E = len(d["T"])
     nq = d["qpos"].shape[-1]

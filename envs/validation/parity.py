@@ -21,6 +21,9 @@ from envs.tasks.kinematics import quat_rotate
 FIXTURES = pathlib.Path(__file__).parent / "fixtures"
 # the held-out xArm6 set (issue 20; generate_holdout.py): new seeds, never tuned on
 HOLDOUT = pathlib.Path(__file__).parent / "holdout"
+# a third set of the same kinds, seeds +10,000, recorded in session 21 after all tuning: never tuned on
+HOLDOUT2 = pathlib.Path(__file__).parent / "holdout2"
+HELD_OUT_SETS = {"holdout": HOLDOUT, "holdout2": HOLDOUT2}
 BATCH = 12
 
 
