@@ -58,3 +58,32 @@ def test_max_contact_points_limits_the_contacts_mjx_allocates():
     assert n_full > 24 and n_limited == 24
     assert int(envs.make("StackCube", "panda")._data0._impl.ncon) == 24  # the default keeps the 24 deepest
     assert int(limited._data0._impl.nefc) < int(full._data0._impl.nefc)
+
+
+def test_pair_impedances_reach_only_their_pairs_and_default_to_solimp():
+    import mujoco
+    import numpy as np
+
+    def pair_solimp(env):
+        m = env.mj_model
+        name = lambda kind, i: mujoco.mj_id2name(m, kind, i)  # noqa: E731
+        out = {}
+        for p in range(m.npair):
+            g1, g2 = (name(mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in (m.pair_geom1[p], m.pair_geom2[p]))
+            out[(g1, g2)] = tuple(np.round(m.pair_solimp[p], 6))
+        return out
+
+    base = pair_solimp(envs.make("PushCube", "panda"))
+    assert set(base.values()) == {PhysicsOptions().solimp}  # one impedance for every pair today
+    table, finger = (0.99, 0.999, 0.001, 0.5, 2.0), (0.9, 0.95, 0.001, 0.5, 2.0)
+    got = pair_solimp(envs.make("PushCube", "panda", physics={"table_solimp": table, "finger_solimp": finger}))
+    assert got.keys() == base.keys()
+    env = envs.make("PushCube", "panda")
+    fingers, cubes = {g for gs in env.robot.finger_geoms for g in gs}, set(env.cubes)
+    for (g1, g2), value in got.items():  # the gripper-table pairs keep solimp: only the cube's support is set
+        pair = {g1, g2}
+        want = (table if pair & cubes and "table" in pair else finger if pair & cubes and pair & fingers
+                else PhysicsOptions().solimp)
+        assert value == want, (g1, g2)
+    with pytest.raises(ValueError, match="5 numbers"):
+        parse_physics("table_solimp=0.9:0.95")

@@ -64,6 +64,9 @@ class PhysicsOptions:
         soft friction alone.
       grasp_drift: apply the robot's squeeze-driven arm load where it has one (``RobotSpec.grasp_drift``: the
         xArm6); False: none.
+      finger_solimp / table_solimp: the solimp of the finger-cube and the cube-table pairs alone (empty: ``solimp``).
+        What-if knobs for the pads-on-top PushCube contacts (NOTES_xarm6_gripper.md, session 21): PhysX's pads
+        yield into the cube while its table holds, which asks for softer finger-cube than cube-table contacts.
     """
 
     iterations: int = 2
@@ -79,12 +82,18 @@ class PhysicsOptions:
     max_contact_points: int = 24
     sticky_grasp: bool = True
     grasp_drift: bool = True
+    finger_solimp: tuple = ()
+    table_solimp: tuple = ()
 
     def __post_init__(self):
         if self.cone not in ("pyramidal", "elliptic"):
             raise ValueError(f"bad physics setting cone={self.cone!r}: want 'pyramidal' or 'elliptic'")
         if not self.impratio > 0:
             raise ValueError(f"bad physics setting impratio={self.impratio!r}: want a ratio > 0")
+        for name in ("solimp", "finger_solimp", "table_solimp"):
+            value = getattr(self, name)
+            if len(value) not in ((5,) if name == "solimp" else (0, 5)):
+                raise ValueError(f"bad physics setting {name}={value!r}: want 5 numbers (dmin:dmax:width:mid:power)")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -117,11 +126,12 @@ def parse_physics(text: str) -> dict:
     return out
 
 
-def _pair(g1: str, g2: str, friction: float, condim: int, opts: PhysicsOptions, torsional: float = 0.005) -> str:
+def _pair(g1: str, g2: str, friction: float, condim: int, opts: PhysicsOptions, torsional: float = 0.005,
+          solimp: tuple = ()) -> str:
     return (
         f'<pair geom1="{g1}" geom2="{g2}" condim="{condim}" '
         f'friction="{fmt((friction, friction, torsional, 1e-4, 1e-4))}" '
-        f'solref="{fmt(opts.solref)}" solimp="{fmt(opts.solimp)}"/>'
+        f'solref="{fmt(opts.solref)}" solimp="{fmt(solimp or opts.solimp)}"/>'
     )
 
 
@@ -140,9 +150,9 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
     pairs = []
     fingers = [g for gs in robot.finger_geoms for g in gs]
     for c in cubes:
-        pairs.append(_pair(c, "table", DEFAULT_FRICTION, 3, opts))
+        pairs.append(_pair(c, "table", DEFAULT_FRICTION, 3, opts, solimp=opts.table_solimp))
         for g in fingers:
-            pairs.append(_pair(g, c, finger_mu, opts.finger_condim, opts, opts.torsional))
+            pairs.append(_pair(g, c, finger_mu, opts.finger_condim, opts, opts.torsional, opts.finger_solimp))
         for g in robot.gripper_geoms:
             pairs.append(_pair(g, c, DEFAULT_FRICTION, 3, opts))
     for i, a in enumerate(cubes):

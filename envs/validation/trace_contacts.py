@@ -45,10 +45,10 @@ def contact_rows(names, geom1, geom2, dist, normal_force, normal, geom, min_forc
     return rows
 
 
-def _held_out_demo(task: str, demo: int, lo: int, hi: int):
+def _held_out_demo(task: str, demo: int, lo: int, hi: int, root=parity.HOLDOUT):
     """The held-out demo file, once ``demo`` and the window ``lo .. hi-1`` are checked against it (before the
     minute-long env build)."""
-    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT)
+    fx = parity.load(task, "xarm6", "demo", root)
     if not 0 <= demo < len(fx["T"]):
         raise ValueError(f"--demo {demo}: the held-out {task} set has demos 0..{len(fx['T']) - 1}")
     if not 0 <= lo < hi <= int(fx["T"][demo]):
@@ -56,11 +56,11 @@ def _held_out_demo(task: str, demo: int, lo: int, hi: int):
     return fx
 
 
-def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
+def trace(task: str, demo: int, lo: int, hi: int, physics: str = "", root=parity.HOLDOUT):
     """Yields one line per substep of control steps ``lo .. hi-1`` of held-out demo ``demo``."""
-    fx = _held_out_demo(task, demo, lo, hi)
+    fx = _held_out_demo(task, demo, lo, hi, root)
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
-    r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT, **opts)
+    r = parity.Runner(task, "xarm6", fixtures=root, **opts)
     env, m = r.env, r.env.mj_model
     sd = jax.tree.map(lambda x: np.asarray(x)[demo:demo + 1, 0], parity.state_dicts(fx, env))
     s, _ = r.from_ms(sd, np.zeros(1, np.float32))
@@ -88,15 +88,15 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = ""):
                    + "; ".join(rows))
 
 
-def _posed_at_maniskill(task: str, fx=None):
+def _posed_at_maniskill(task: str, fx=None, root=parity.HOLDOUT):
     """(runner, fixtures, pose) for posing the MJX model at ManiSkill's recorded states of the held-out demos
     (``fx``: the demo file, when the caller has read it already): ``pose(demo, t)`` sets MuJoCo data (returned)
     to the robot joints and first-cube pose after control step ``t - 1`` (``t`` indexes ``qpos`` /
     ``track__<cube>``)."""
-    fx = parity.load(task, "xarm6", "demo", parity.HOLDOUT) if fx is None else fx
+    fx = parity.load(task, "xarm6", "demo", root) if fx is None else fx
     if not any(k.startswith("track__") for k in fx):
         raise ValueError(f"the held-out {task} demos record no cube track (track__<cube>)")
-    r = parity.Runner(task, "xarm6", fixtures=parity.HOLDOUT)
+    r = parity.Runner(task, "xarm6", fixtures=root)
     env, m = r.env, r.env.mj_model
     nq, cube = env.robot.nq, env.cubes[0]
     base = parity.state_dicts(fx, env)
@@ -136,10 +136,10 @@ def _rows_text(rows) -> str:
     return "; ".join(f"{n} {1000 * dist:.1f}mm dir=({u[0]:.2f},{u[1]:.2f},{u[2]:.2f})" for n, dist, u in rows)
 
 
-def maniskill_overlaps(task: str, demo: int, lo: int, hi: int, within: float = 0.005):
+def maniskill_overlaps(task: str, demo: int, lo: int, hi: int, within: float = 0.005, root=parity.HOLDOUT):
     """Yields one line per control step ``lo .. hi-1``: the robot geoms within ``within`` m of the first cube at
     ManiSkill's recorded state after that step (needs the held-out demos' ``track__<cube>``)."""
-    r, _, pose = _posed_at_maniskill(task, _held_out_demo(task, demo, lo, hi))
+    r, _, pose = _posed_at_maniskill(task, _held_out_demo(task, demo, lo, hi, root), root)
     for t in range(lo + 1, hi + 1):
         yield f"t={t - 1} (state after it) " + _rows_text(_near_cube(r, pose(demo, t), within))
 
@@ -155,10 +155,10 @@ def touch_kind(rows) -> str:
     return "pads behind" if all("pad" in n for n, _, _ in rows) else "finger side"
 
 
-def first_touch(task: str, within: float = 0.003, moved: float = 1e-3):
+def first_touch(task: str, within: float = 0.003, moved: float = 1e-3, root=parity.HOLDOUT):
     """Yields one line per held-out demo: the control step at which ManiSkill's cube has first moved ``moved`` m,
     the robot geoms within ``within`` m of it at ManiSkill's state then, and ``touch_kind`` of them."""
-    r, fx, pose = _posed_at_maniskill(task)
+    r, fx, pose = _posed_at_maniskill(task, root=root)
     track = fx[f"track__{r.env.cubes[0]}"][..., :3]
     for demo, T in enumerate(fx["T"]):
         shift = np.linalg.norm(track[demo, :T + 1] - track[demo, 0], axis=1)
@@ -177,9 +177,12 @@ def main(argv=None):
                    help="no stepping: MuJoCo's distances from the robot's geoms to the cube at ManiSkill's states")
     p.add_argument("--first-touch", action="store_true",
                    help="per held-out demo: which geoms touch the cube, and how, when ManiSkill's cube first moves")
+    p.add_argument("--set", default="holdout", choices=sorted(parity.HELD_OUT_SETS),
+                   help="the held-out set whose demos are traced (default %(default)s)")
     a = p.parse_args(argv)
+    root = parity.HELD_OUT_SETS[a.set]
     if a.first_touch:
-        for line in first_touch(a.task):
+        for line in first_touch(a.task, root=root):
             print(line, flush=True)
         return
     if a.demo is None or a.steps is None:
@@ -191,8 +194,8 @@ def main(argv=None):
     except ValueError:
         p.error(f"--steps takes LO:HI, got {a.steps!r}")
     try:
-        lines = (maniskill_overlaps(a.task, a.demo, lo, hi) if a.at_maniskill_states
-                 else trace(a.task, a.demo, lo, hi, a.physics))
+        lines = (maniskill_overlaps(a.task, a.demo, lo, hi, root=root) if a.at_maniskill_states
+                 else trace(a.task, a.demo, lo, hi, a.physics, root))
         for line in lines:
             print(line, flush=True)
     except ValueError as e:
