@@ -78,8 +78,13 @@ PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
 # gripper's force limit, ten times the drift.  So: -5.64 N m / 1.94 N (ManiSkill's squeeze per pad) per newton.
 GRASP_DRIFT = (0.0, 0.0, 0.0, 0.0, -5.64 / 1.94, 0.0) + (0.0,) * 6
 # Elliptic friction cones: PhysX's friction is isotropic, MuJoCo's default pyramid is not; with them perturbed PushCube
-# replays come within noise of PhysX's own (16.9 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md, session 18)
-PHYSICS_DEFAULTS = (("cone", "elliptic"),)
+# replays come within noise of PhysX's own (16.9 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md, session 18).
+# A stiffer cube-table contact (d 0.99 -> 0.999 past 1 mm: ~160 N/mm on the 64 g cube against the pads' ~16, PhysX's
+# ratio): when the closed pads come down on the cube's top, PhysX's table holds and its pads sink into the cube;
+# with one impedance for both MuJoCo shared the overlap and drove the cube into the table.  Fresh-seed PushCube
+# (holdout2, 18 of 24 demos pads-on-top): perturbed mean 9.9 -> 16.7 of 24, PhysX 20.9 (session 21).
+TABLE_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
+PHYSICS_DEFAULTS = (("cone", "elliptic"), ("table_solimp", TABLE_SOLIMP))
 
 # ---- kinematics (xarm6_robotiq.urdf) ----------------------------------------------------------------------------
 # name, origin xyz, origin rpy, (lower, upper) or None for the +-2 pi joints, inertial com, mass,
