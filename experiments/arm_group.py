@@ -25,8 +25,8 @@ import json
 import pathlib
 
 from experiments.common import CliError
-from rdrl_jax import claims
 from experiments.study import REPO, Arm, Study, file_arm
+from rdrl_jax import claims
 
 
 def group_of(head: Arm, todo: list[Arm], study: Study) -> list[Arm]:

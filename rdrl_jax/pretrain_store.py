@@ -46,9 +46,7 @@ _SKIP = ("validation",)  # envs/validation: ManiSkill comparison tools, never on
 def digest(tree) -> str:
     """sha256 over a pytree's leaves (shape, dtype and bytes; typed PRNG keys by their key data)."""
     h = hashlib.sha256()
-    for x in jax.tree.leaves(tree):
-        if isinstance(x, jax.Array) and jax.numpy.issubdtype(x.dtype, jax.dtypes.prng_key):
-            x = jax.random.key_data(x)
+    for x in jax.tree.leaves(checkpoint._unkey(tree)):  # typed keys as their raw data, as checkpoints store them
         a = np.ascontiguousarray(np.asarray(x))
         h.update(f"{a.shape}{a.dtype}".encode())
         h.update(a.tobytes())
