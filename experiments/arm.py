@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import time
 
@@ -39,8 +40,37 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the arm together with the study's other missing arms of its setting that share its "
                         "program, as one stacked job over as many devices as divide its lanes "
                         "(experiments.arm_group); each arm is filed on its own")
+    p.add_argument("--compile-cache", default=None, metavar="DIR",
+                   help="persistent XLA compilation cache, so that a resumed stretch skips the compile (on 2 CPU "
+                        "cores a PickCube arm's takes about 10 minutes); default: $JAX_COMPILATION_CACHE_DIR if "
+                        "set, else <runs>/jax_cache; 'off': none")
     p.add_argument("--dry-run", action="store_true", help="print the rdrl train (or sweep) command and exit")
     return p
+
+
+def compile_cache_dir(option: str | None, runs: pathlib.Path, environ) -> pathlib.Path | None:
+    """Where ``rdrl arm`` keeps compiled programs: ``--compile-cache`` (``off``: nowhere), else the environment's
+    ``JAX_COMPILATION_CACHE_DIR``, else ``<runs>/jax_cache`` (every arm's run directory is under ``runs``, so its
+    compiled programs stay on the machine that holds its checkpoints)."""
+    if option is not None:
+        return None if option.lower() == "off" else pathlib.Path(option)
+    if environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return pathlib.Path(environ["JAX_COMPILATION_CACHE_DIR"])
+    return runs / "jax_cache"
+
+
+def use_compile_cache(where: pathlib.Path, min_compile_s: float = 2.0) -> None:
+    """Turn on JAX's persistent compilation cache in ``where`` for this process (the arm runs in it).  A cached
+    executable is the one the compiler would build, so results are unchanged; only the compile is skipped."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache
+
+    where.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(where))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+    # a cache JAX has already opened (from $JAX_COMPILATION_CACHE_DIR, say) stays open, whatever the option now
+    # says, until it is reset
+    compilation_cache.reset_cache()
 
 
 def train_argv(arm: Arm, study: Study, out: pathlib.Path, store: pathlib.Path | None = None) -> list[str]:
@@ -208,6 +238,9 @@ def main(argv=None) -> int:
 
     # Deliberate, per study, and recorded with the arm: TF32 is ~1.5x faster than full float32 on an H100.
     jax.config.update("jax_default_matmul_precision", study.matmul_precision)
+    cache = compile_cache_dir(args.compile_cache, pathlib.Path(args.runs), os.environ)
+    if cache is not None and not args.dry_run:
+        use_compile_cache(cache)
     if args.group:
         return _run_group(args, study, arm, ledger)
     if args.dry_run:

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import pathlib
 
 import pytest
 
@@ -124,7 +125,11 @@ def test_arm_stops_resumes_and_files_a_record(tmp_path, monkeypatch):
     with pytest.raises(RunStopped):  # a limit this small stops at the first checkpoint
         arm_cli.run_arm(a, s, runs, ledger, time_limit=1e-4)
     assert study.read_record(a, ledger) is None
+    caches = []  # the cache itself is process-wide state: checked in a subprocess below, recorded here
+    monkeypatch.setattr(arm_cli, "use_compile_cache", caches.append)
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     assert arm_cli.main(["--study", str(path), "--next", "--runs", str(runs), "--ledger", str(ledger)]) == 0
+    assert caches == [runs / "jax_cache"]
     record = study.read_record(a, ledger)
     assert record is not None and record["stretches"] == 2
     for key in ("command", "git_commit", "device", "matmul_precision", "wall_s", "env_steps_per_s", "updates_per_s"):
@@ -163,3 +168,41 @@ def test_report_lists_a_studys_filed_and_missing_arms(tmp_path):
     assert cells[1] == "filed" and float(cells[2]) == 2 and float(cells[3]) == 250.0 and float(cells[4]) == 0.0
     assert "Missing: PointReach-panda/demos-prefill-none-none" in md
     assert report.main([str(ledger), "--out", str(out), "--study", "no_such_study"]) == 2
+
+
+def test_compile_cache_option_env_and_default(tmp_path):
+    runs = tmp_path / "runs"
+    assert arm_cli.compile_cache_dir(None, runs, {}) == runs / "jax_cache"
+    assert arm_cli.compile_cache_dir(None, runs, {"JAX_COMPILATION_CACHE_DIR": "/x/cache"}) == pathlib.Path("/x/cache")
+    assert arm_cli.compile_cache_dir("/y", runs, {"JAX_COMPILATION_CACHE_DIR": "/x"}) == pathlib.Path("/y")
+    assert arm_cli.compile_cache_dir("off", runs, {"JAX_COMPILATION_CACHE_DIR": "/x"}) is None
+
+
+CACHE_PROBE = """
+import sys, jax, jax.numpy as jnp
+from jax import monitoring
+from experiments.arm import use_compile_cache
+hits = []
+monitoring.register_event_listener(lambda name, **kw: hits.append(name) if name.endswith("cache_hits") else None)
+jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "_env")  # as if $JAX_COMPILATION_CACHE_DIR
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.jit(lambda x: x * 2.0)(jnp.ones(3)).block_until_ready()  # it opens that cache
+use_compile_cache(__import__("pathlib").Path(sys.argv[1]), min_compile_s=0.0)
+print(float(jax.jit(lambda x: jnp.tanh(x @ x.T).sum())(jnp.ones((8, 8)))), len(hits))
+"""
+
+
+def test_the_compile_cache_serves_a_second_process(tmp_path):
+    """What a resumed arm relies on: a program compiled by one process is loaded, not compiled, by the next,
+    with the same result; and ``--compile-cache`` wins over a cache the process had opened before."""
+    import subprocess
+    import sys
+
+    cache = tmp_path / "jax_cache"
+    run = lambda: subprocess.run([sys.executable, "-c", CACHE_PROBE, str(cache)], capture_output=True,  # noqa: E731
+                                 text=True, check=True, cwd=study.REPO).stdout.split()
+    first = run()
+    assert any(cache.iterdir())
+    second = run()
+    assert first[0] == second[0]
+    assert int(first[1]) == 0 and int(second[1]) >= 1
