@@ -41,8 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "program, as one stacked job over as many devices as divide its lanes "
                         "(experiments.arm_group); each arm is filed on its own")
     p.add_argument("--compile-cache", default=None, metavar="DIR",
-                   help="persistent XLA compilation cache, so that a resumed stretch skips the compile (on 2 CPU "
-                        "cores a PickCube arm's takes about 10 minutes); default: $JAX_COMPILATION_CACHE_DIR if "
+                   help="persistent XLA compilation cache, so that a resumed stretch skips the compile (a PickCube "
+                        "arm's took 9.6 minutes on 2 busy CPU cores); default: $JAX_COMPILATION_CACHE_DIR if "
                         "set, else <runs>/jax_cache; 'off': none")
     p.add_argument("--dry-run", action="store_true", help="print the rdrl train (or sweep) command and exit")
     return p
