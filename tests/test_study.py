@@ -188,6 +188,7 @@ jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "_env")  # as if $J
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.jit(lambda x: x * 2.0)(jnp.ones(3)).block_until_ready()  # it opens that cache
 use_compile_cache(__import__("pathlib").Path(sys.argv[1]), min_compile_s=0.0)
+hits.clear()  # count only what the arm's cache serves
 print(float(jax.jit(lambda x: jnp.tanh(x @ x.T).sum())(jnp.ones((8, 8)))), len(hits))
 """
 
@@ -199,8 +200,11 @@ def test_the_compile_cache_serves_a_second_process(tmp_path):
     import sys
 
     cache = tmp_path / "jax_cache"
-    run = lambda: subprocess.run([sys.executable, "-c", CACHE_PROBE, str(cache)], capture_output=True,  # noqa: E731
-                                 text=True, check=True, cwd=study.REPO).stdout.split()
+
+    def run():
+        return subprocess.run([sys.executable, "-c", CACHE_PROBE, str(cache)], capture_output=True, text=True,
+                              check=True, cwd=study.REPO).stdout.split()
+
     first = run()
     assert any(cache.iterdir())
     second = run()
