@@ -179,7 +179,7 @@ def test_compile_cache_option_env_and_default(tmp_path):
 
 
 CACHE_PROBE = """
-import sys, jax, jax.numpy as jnp
+import pathlib, sys, jax, jax.numpy as jnp
 from jax import monitoring
 from experiments.arm import use_compile_cache
 hits = []
@@ -187,7 +187,7 @@ monitoring.register_event_listener(lambda name, **kw: hits.append(name) if name.
 jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "_env")  # as if $JAX_COMPILATION_CACHE_DIR
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.jit(lambda x: x * 2.0)(jnp.ones(3)).block_until_ready()  # it opens that cache
-use_compile_cache(__import__("pathlib").Path(sys.argv[1]), min_compile_s=0.0)
+use_compile_cache(pathlib.Path(sys.argv[1]), min_compile_s=0.0)
 hits.clear()  # count only what the arm's cache serves
 print(float(jax.jit(lambda x: jnp.tanh(x @ x.T).sum())(jnp.ones((8, 8)))), len(hits))
 """
