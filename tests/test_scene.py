@@ -60,30 +60,36 @@ def test_max_contact_points_limits_the_contacts_mjx_allocates():
     assert int(limited._data0._impl.nefc) < int(full._data0._impl.nefc)
 
 
-def test_pair_impedances_reach_only_their_pairs_and_default_to_solimp():
+def test_pair_impedances_and_solrefs_reach_only_their_pairs_and_default_to_the_global_ones():
     import mujoco
     import numpy as np
 
-    def pair_solimp(env):
+    def pair_values(env):  # (g1, g2) -> (solimp, solref) of each contact pair
         m = env.mj_model
         name = lambda kind, i: mujoco.mj_id2name(m, kind, i)  # noqa: E731
         out = {}
         for p in range(m.npair):
             g1, g2 = (name(mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in (m.pair_geom1[p], m.pair_geom2[p]))
-            out[(g1, g2)] = tuple(np.round(m.pair_solimp[p], 6))
+            out[(g1, g2)] = (tuple(np.round(m.pair_solimp[p], 6)), tuple(np.round(m.pair_solref[p], 6)))
         return out
 
-    base = pair_solimp(envs.make("PushCube", "panda"))
-    assert set(base.values()) == {PhysicsOptions().solimp}  # one impedance for every pair today
+    base = pair_values(envs.make("PushCube", "panda"))
+    default = (PhysicsOptions().solimp, PhysicsOptions().solref)
+    assert set(base.values()) == {default}  # one impedance and one solref for every pair today
     table, finger = (0.99, 0.999, 0.001, 0.5, 2.0), (0.9, 0.95, 0.001, 0.5, 2.0)
-    got = pair_solimp(envs.make("PushCube", "panda", physics={"table_solimp": table, "finger_solimp": finger}))
+    table_ref, finger_ref = (0.02, 2.0), (0.04, 0.5)
+    got = pair_values(envs.make("PushCube", "panda", physics={
+        "table_solimp": table, "finger_solimp": finger, "table_solref": table_ref, "finger_solref": finger_ref}))
     assert got.keys() == base.keys()
     env = envs.make("PushCube", "panda")
     fingers, cubes = {g for gs in env.robot.finger_geoms for g in gs}, set(env.cubes)
     for (g1, g2), value in got.items():  # the gripper-table pairs keep solimp: only the cube's support is set
         pair = {g1, g2}
-        want = (table if pair & cubes and "table" in pair else finger if pair & cubes and pair & fingers
-                else PhysicsOptions().solimp)
+        want = ((table, table_ref) if pair & cubes and "table" in pair
+                else (finger, finger_ref) if pair & cubes and pair & fingers else default)
         assert value == want, (g1, g2)
+    assert parse_physics("table_solref=0.02:2")["table_solref"] == (0.02, 2.0)
+    with pytest.raises(ValueError, match="2 numbers"):
+        parse_physics("finger_solref=0.02")
     with pytest.raises(ValueError, match="5 numbers"):
         parse_physics("table_solimp=0.9:0.95")

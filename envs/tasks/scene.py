@@ -67,6 +67,8 @@ class PhysicsOptions:
       finger_solimp / table_solimp: the solimp of the finger-cube and the cube-table pairs alone (empty: ``solimp``).
         What-if knobs for the pads-on-top PushCube contacts (NOTES_xarm6_gripper.md, session 21): PhysX's pads
         yield into the cube while its table holds, which asks for softer finger-cube than cube-table contacts.
+      finger_solref / table_solref: the same pairs' solref (time constant, damping ratio; empty: ``solref``), the
+        damping side of the same what-if (session 23).
     """
 
     iterations: int = 2
@@ -84,6 +86,8 @@ class PhysicsOptions:
     grasp_drift: bool = True
     finger_solimp: tuple = ()
     table_solimp: tuple = ()
+    finger_solref: tuple = ()
+    table_solref: tuple = ()
 
     def __post_init__(self):
         if self.cone not in ("pyramidal", "elliptic"):
@@ -94,6 +98,10 @@ class PhysicsOptions:
             value = getattr(self, name)
             if len(value) not in ((5,) if name == "solimp" else (0, 5)):
                 raise ValueError(f"bad physics setting {name}={value!r}: want 5 numbers (dmin:dmax:width:mid:power)")
+        for name in ("solref", "finger_solref", "table_solref"):
+            value = getattr(self, name)
+            if len(value) not in ((2,) if name == "solref" else (0, 2)):
+                raise ValueError(f"bad physics setting {name}={value!r}: want 2 numbers (timeconst:dampratio)")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -127,11 +135,11 @@ def parse_physics(text: str) -> dict:
 
 
 def _pair(g1: str, g2: str, friction: float, condim: int, opts: PhysicsOptions, torsional: float = 0.005,
-          solimp: tuple = ()) -> str:
+          solimp: tuple = (), solref: tuple = ()) -> str:
     return (
         f'<pair geom1="{g1}" geom2="{g2}" condim="{condim}" '
         f'friction="{fmt((friction, friction, torsional, 1e-4, 1e-4))}" '
-        f'solref="{fmt(opts.solref)}" solimp="{fmt(solimp or opts.solimp)}"/>'
+        f'solref="{fmt(solref or opts.solref)}" solimp="{fmt(solimp or opts.solimp)}"/>'
     )
 
 
@@ -150,9 +158,11 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
     pairs = []
     fingers = [g for gs in robot.finger_geoms for g in gs]
     for c in cubes:
-        pairs.append(_pair(c, "table", DEFAULT_FRICTION, 3, opts, solimp=opts.table_solimp))
+        pairs.append(_pair(c, "table", DEFAULT_FRICTION, 3, opts, solimp=opts.table_solimp,
+                           solref=opts.table_solref))
         for g in fingers:
-            pairs.append(_pair(g, c, finger_mu, opts.finger_condim, opts, opts.torsional, opts.finger_solimp))
+            pairs.append(_pair(g, c, finger_mu, opts.finger_condim, opts, opts.torsional, opts.finger_solimp,
+                               opts.finger_solref))
         for g in robot.gripper_geoms:
             pairs.append(_pair(g, c, DEFAULT_FRICTION, 3, opts))
     for i, a in enumerate(cubes):
