@@ -292,3 +292,44 @@ def test_arm_commands_replace_only_the_arm_part():
     np.testing.assert_allclose(arm_command("hold", acts[0], qvel[0]), hold[0])  # one action as a batch of one
     with pytest.raises(ValueError, match="unknown arm command"):
         arm_command("freeze", acts, qvel)
+
+
+def test_loop_offsets_measure_how_far_each_four_bar_leaves_its_manifold():
+    from envs.validation.linkage_offsets import loop_offsets
+
+    names = ["j1", "left_outer_knuckle_joint", "right_outer_knuckle_joint", "left_inner_finger_joint",
+             "right_inner_finger_joint"]
+    q = np.zeros((2, 4, 5))
+    q[:, :, 1:3] = 0.5
+    q[:, :, 3:5] = -0.5  # on the manifold: inner finger = -outer knuckle
+    q[0, 2, 4] = -0.2  # episode 0's right loop opens by 0.3 rad at step 2
+    q[1, 3, 3] = 9.0  # episode 1's only offset lies in its padding (T = 2)
+    np.testing.assert_allclose(loop_offsets(q, names, [3, 2]), [0.3, 0.0])
+    with pytest.raises(ValueError, match="no Robotiq four-bar joints"):
+        loop_offsets(q[..., :3], names[:3], [3, 2])
+    with pytest.raises(ValueError, match="want"):
+        loop_offsets(q[0], names, [3])
+
+
+def test_maniskills_own_push_demos_open_the_robotiq_loop_and_its_grasps_do_not():
+    # session 23 of NOTES_xarm6_gripper.md: PhysX's D6 loop closure opens once the closed pads press on the table
+    from envs.validation import parity
+    from envs.validation.linkage_offsets import loop_offsets
+
+    push = parity.load("PushCube", "xarm6", "demo", parity.HOLDOUT2)
+    pick = parity.load("PickCube", "xarm6", "demo", parity.HOLDOUT2)
+    assert loop_offsets(push["qpos"], push["joint_names"], push["T"]).min() > 0.2
+    assert loop_offsets(pick["qpos"], pick["joint_names"], pick["T"]).max() < 0.1
+
+
+@pytest.mark.slow
+def test_trace_lists_the_contacts_on_a_named_geom():
+    # holdout2 PushCube demo 2, step 54: the closed pads are pressed into the table (session 23 of the notes)
+    from envs.validation import parity
+    from envs.validation.trace_contacts import trace
+
+    lines = list(trace("PushCube", 2, 54, 55, root=parity.HOLDOUT2, geom="table"))
+    assert len(lines) == 5  # one per substep
+    assert all("table-left_inner_finger_pad" in line and "table-right_inner_finger_pad" in line for line in lines)
+    with pytest.raises(ValueError, match="no such geom"):
+        list(trace("PushCube", 2, 54, 55, root=parity.HOLDOUT2, geom="tabel"))

@@ -56,8 +56,9 @@ def _held_out_demo(task: str, demo: int, lo: int, hi: int, root=parity.HOLDOUT):
     return fx
 
 
-def trace(task: str, demo: int, lo: int, hi: int, physics: str = "", root=parity.HOLDOUT):
-    """Yields one line per substep of control steps ``lo .. hi-1`` of held-out demo ``demo``."""
+def trace(task: str, demo: int, lo: int, hi: int, physics: str = "", root=parity.HOLDOUT, geom: str = ""):
+    """Yields one line per substep of control steps ``lo .. hi-1`` of held-out demo ``demo``: the cube's height and
+    the contacts on ``geom`` (a geom name, e.g. ``table``; empty: the cube)."""
     fx = _held_out_demo(task, demo, lo, hi, root)
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
     r = parity.Runner(task, "xarm6", fixtures=root, **opts)
@@ -73,6 +74,10 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = "", root=parity
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom)]
     cube = env.cubes[0]
     adr, gid = env.cube_qadr[cube], env.cube_geom[cube]
+    if geom:
+        gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, geom)
+        if gid < 0:
+            raise ValueError(f"--geom {geom!r}: the {task} scene has no such geom (try 'table' or a finger's geom)")
     ref = fx[f"track__{cube}"][demo] if f"track__{cube}" in fx else None
     d = s.pipeline_state
     squeeze = jnp.zeros(()) if env._drift is None else env._squeeze(d)
@@ -179,6 +184,7 @@ def main(argv=None):
                    help="per held-out demo: which geoms touch the cube, and how, when ManiSkill's cube first moves")
     p.add_argument("--set", default="holdout", choices=sorted(parity.HELD_OUT_SETS),
                    help="the held-out set whose demos are traced (default %(default)s)")
+    p.add_argument("--geom", default="", help="list the contacts on this geom instead of the cube's (e.g. table)")
     a = p.parse_args(argv)
     root = parity.HELD_OUT_SETS[a.set]
     if a.first_touch:
@@ -195,7 +201,7 @@ def main(argv=None):
         p.error(f"--steps takes LO:HI, got {a.steps!r}")
     try:
         lines = (maniskill_overlaps(a.task, a.demo, lo, hi, root=root) if a.at_maniskill_states
-                 else trace(a.task, a.demo, lo, hi, a.physics, root))
+                 else trace(a.task, a.demo, lo, hi, a.physics, root, a.geom))
         for line in lines:
             print(line, flush=True)
     except ValueError as e:
