@@ -8,7 +8,9 @@ interpreter, like ``generate_holdout.py``:
 The demo's actions are replayed from its reset seed (bit-for-bit the recorded episode: ``add_tracks`` checks the
 same replay against the stored joint positions).  After each control step in the window: the cube's height and x,
 and per PhysX contact pair on the cube (last physics substep) its point count, smallest separation (negative:
-penetration) and force (the points' impulses over the 0.01 s substep).
+penetration) and force (the points' impulses over the 0.01 s substep).  ``--body table-workspace`` lists the
+pairs on that body instead, with the Robotiq's four-bar opening and outer knuckles (session 23); ``--set holdout2``
+replays the third set's demos.
 """
 
 from __future__ import annotations
@@ -33,8 +35,11 @@ def main(argv=None):
     p.add_argument("--demo", type=int, required=True)
     p.add_argument("--steps", required=True, metavar="LO:HI", help="report after control steps LO .. HI-1")
     p.add_argument("--min-force", type=float, default=0.05, help="leave out pairs below this force (N)")
+    p.add_argument("--set", default="holdout", choices=["holdout", "holdout2"], help="the held-out demo set")
+    p.add_argument("--body", default="", help="list the contacts on this body instead of the cube's "
+                   "(e.g. table-workspace); each line also gives the Robotiq's loop opening and outer knuckles")
     a = p.parse_args(argv)
-    with np.load(HERE / "holdout" / f"{a.task}_xarm6_demo.npz", allow_pickle=False) as f:
+    with np.load(HERE / a.set / f"{a.task}_xarm6_demo.npz", allow_pickle=False) as f:
         d = {k: f[k] for k in ("seed", "T", "actions", "max_episode_steps")}
     try:
         lo, hi = (int(x) for x in a.steps.split(":"))
@@ -48,6 +53,9 @@ def main(argv=None):
     u = env.unwrapped
     cube = u.scene.actors[cube_name]
     physx = u.scene.sub_scenes[0]
+    target = a.body or cube_name
+    robot = u.agent.robot
+    joint = {j.name: i for i, j in enumerate(robot.get_active_joints())}
     for t in range(hi):
         env.step(torch.as_tensor(d["actions"][a.demo, t])[None])
         if t < lo:
@@ -56,13 +64,20 @@ def main(argv=None):
         rows = []
         for c in physx.get_contacts():
             names = [b.entity.name.removeprefix("scene-0_") for b in c.bodies]
-            if cube_name not in names or not c.points:
+            if target not in names or not c.points:
                 continue
             force = sum(float(np.linalg.norm(q.impulse)) for q in c.points) / SIM_DT
             if force >= a.min_force:
                 sep = min(q.separation for q in c.points)
                 rows.append(f"{names[0]}-{names[1]} n={len(c.points)} sep={1000 * sep:.2f}mm F={force:.1f}N")
-        print(f"t={t} {cube_name} z={1000 * pos[2]:.1f}mm x={1000 * pos[0]:.1f}mm | " + "; ".join(rows), flush=True)
+        q = G.np1(robot.get_qpos())
+        loop = ""
+        if a.body:  # the four-bar's opening (inner finger + outer knuckle: 0 on the manifold) and the knuckles
+            knuckle = {s: q[joint[f"{s}_outer_knuckle_joint"]] for s in ("left", "right")}
+            loop = " ".join(f"{s} loop {q[joint[f'{s}_inner_finger_joint']] + knuckle[s]:+.3f} knuckle {knuckle[s]:.3f}"
+                            for s in ("left", "right")) + " "
+        print(f"t={t} {cube_name} z={1000 * pos[2]:.1f}mm x={1000 * pos[0]:.1f}mm {loop}| " + "; ".join(rows),
+              flush=True)
     env.close()
 
 
