@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from envs.validation import parity
+from envs.validation import fk_check, parity
 
 LINKS = {
     "panda": {"panda_hand_tcp", "panda_leftfinger", "panda_rightfinger", "panda_leftfinger_pad"},
@@ -18,7 +18,7 @@ LINKS = {
 def test_forward_kinematics_matches_maniskill(robot):
     if not (parity.FIXTURES / f"fk_{robot}.npz").exists():
         pytest.skip(f"fk_{robot}.npz not generated")
-    r = parity.fk_errors(robot)
+    r = fk_check.fk_errors(robot)
     assert r["configs"] >= 100
     assert LINKS[robot] <= set(r["links_compared"])
     assert r["max_pos_err_m"] < 1e-3

@@ -20,7 +20,7 @@ import time
 import jax
 
 from envs.tasks import scene
-from envs.validation import parity
+from envs.validation import fk_check, parity
 
 
 def main(argv=None):
@@ -41,7 +41,7 @@ def main(argv=None):
         p.error(str(e))
     t0 = time.time()
     report = {"robot": a.robot, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "jax": jax.__version__, "device": str(jax.devices()[0]), "fk": parity.fk_errors(a.robot), "tasks": {}}
+              "jax": jax.__version__, "device": str(jax.devices()[0]), "fk": fk_check.fk_errors(a.robot), "tasks": {}}
     fk = report["fk"]
     print(f"FK ({fk['configs']} configs): max pos err {fk['max_pos_err_m']:.2e} m, "
           f"max rot err {fk['max_rot_err_rad']:.2e} rad, "
