@@ -55,6 +55,9 @@ def main(argv=None):
     physx = u.scene.sub_scenes[0]
     target = a.body or cube_name
     robot = u.agent.robot
+    bodies = set(u.scene.actors) | {link.name for link in robot.get_links()}
+    if target not in bodies:
+        p.error(f"--body {target!r}: the {a.task} scene has no such actor or link (one of {sorted(bodies)})")
     joint = {j.name: i for i, j in enumerate(robot.get_active_joints())}
     for t in range(hi):
         env.step(torch.as_tensor(d["actions"][a.demo, t])[None])
