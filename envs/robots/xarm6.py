@@ -124,12 +124,10 @@ INNER_FINGER_RANGE = (-0.8757, 0.0)
 # SAPIEN drive anchors closing the loop (agent._after_loading_articulation), inner_knuckle / inner_finger frames
 LOOP_ANCHOR_KNUCKLE = (0.0, 0.0376, 0.043)
 LOOP_ANCHOR_FINGER = (0.0, -0.017901, 0.0065160)
-# Gripper joint limits and four-bar loops, stiff (dmax 0.9999, as the Panda's finger limits; solref unchanged).
-# MuJoCo's regulariser uses the compile-time inverse weight of the bare 13-27 g Robotiq links, so with the default
-# solimp (dmax 0.95) the demos' contact loads (up to ~100 N) bent the loops by 0.07-0.14 rad (grasped cubes slid
-# out of non-parallel pads) and, without limits on the passive joints, flipped an inner finger to +2.5 rad (PhysX
-# limits it to [-0.8757, 0]).  PhysX's own loop does open, by 0.2-0.65 rad, where PushCube's closed pads press on
-# the table (NOTES_xarm6_gripper.md, session 23): not modelled.
+# Gripper limits and four-bar loops, stiff (dmax 0.9999 as the Panda's finger limits, solref unchanged): MuJoCo's
+# regulariser uses the inverse weight of the bare 13-27 g links, so at dmax 0.95 the demos' ~100 N loads bent the
+# loops by 0.07-0.14 rad (cubes slid out of non-parallel pads) and flipped an unlimited inner finger to +2.5 rad.
+# PhysX's own loop opens by 0.2-0.65 rad where PushCube's pads press on the table (NOTES_xarm6_gripper.md s. 23).
 GRIPPER_SOLIMP_HARD = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 
 # density-1000 inertials of the collision hulls (see module docstring): com, mass, (ixx iyy izz ixy ixz iyz)
