@@ -94,14 +94,11 @@ class PhysicsOptions:
             raise ValueError(f"bad physics setting cone={self.cone!r}: want 'pyramidal' or 'elliptic'")
         if not self.impratio > 0:
             raise ValueError(f"bad physics setting impratio={self.impratio!r}: want a ratio > 0")
-        for name in ("solimp", "finger_solimp", "table_solimp"):
-            value = getattr(self, name)
-            if len(value) not in ((5,) if name == "solimp" else (0, 5)):
-                raise ValueError(f"bad physics setting {name}={value!r}: want 5 numbers (dmin:dmax:width:mid:power)")
-        for name in ("solref", "finger_solref", "table_solref"):
-            value = getattr(self, name)
-            if len(value) not in ((2,) if name == "solref" else (0, 2)):
-                raise ValueError(f"bad physics setting {name}={value!r}: want 2 numbers (timeconst:dampratio)")
+        for kind, size, fields in (("solimp", 5, "dmin:dmax:width:mid:power"), ("solref", 2, "timeconst:dampratio")):
+            for name in (kind, f"finger_{kind}", f"table_{kind}"):  # the per-pair ones may be empty: the global one
+                value = getattr(self, name)
+                if len(value) not in ((size,) if name == kind else (0, size)):
+                    raise ValueError(f"bad physics setting {name}={value!r}: want {size} numbers ({fields})")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)

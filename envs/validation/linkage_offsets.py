@@ -45,11 +45,11 @@ def main(argv=None):
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", default="PushCube", choices=["PickCube", "PushCube", "StackCube"])
-    p.add_argument("--set", default="holdout2", choices=["fixtures", *sorted(parity.HELD_OUT_SETS)])
+    p.add_argument("--set", default="holdout2", choices=sorted(parity.DEMO_SETS))
     p.add_argument("--replay", action="store_true", help="also replay the demos in MJX (a minute or more)")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...", help="MJX physics for --replay")
     a = p.parse_args(argv)
-    root = parity.FIXTURES if a.set == "fixtures" else parity.HELD_OUT_SETS[a.set]
+    root = parity.DEMO_SETS[a.set]
     fx = parity.load(a.task, "xarm6", "demo", root)
     ms = loop_offsets(fx["qpos"], fx["joint_names"], fx["T"])
     print(f"{a.task} ({a.set}) ManiSkill loop opening (rad), per demo: {np.round(ms, 2).tolist()}")

@@ -23,6 +23,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import generate_reference as G  # noqa: E402  (sets MS_ASSET_DIR, imports ManiSkill)
+from linkage_offsets import SIDES  # noqa: E402  (numpy only: importable under the ManiSkill interpreter)
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
@@ -73,12 +74,11 @@ def main(argv=None):
             if force >= a.min_force:
                 sep = min(q.separation for q in c.points)
                 rows.append(f"{names[0]}-{names[1]} n={len(c.points)} sep={1000 * sep:.2f}mm F={force:.1f}N")
-        q = G.np1(robot.get_qpos())
         loop = ""
         if a.body:  # the four-bar's opening (inner finger + outer knuckle: 0 on the manifold) and the knuckles
-            knuckle = {s: q[joint[f"{s}_outer_knuckle_joint"]] for s in ("left", "right")}
-            loop = " ".join(f"{s} loop {q[joint[f'{s}_inner_finger_joint']] + knuckle[s]:+.3f} knuckle {knuckle[s]:.3f}"
-                            for s in ("left", "right")) + " "
+            q = G.np1(robot.get_qpos())
+            loop = " ".join(f"{o.split('_')[0]} loop {q[joint[i]] + q[joint[o]]:+.3f} knuckle {q[joint[o]]:.3f}"
+                            for o, i in SIDES) + " "
         print(f"t={t} {cube_name} z={1000 * pos[2]:.1f}mm x={1000 * pos[0]:.1f}mm {loop}| " + "; ".join(rows),
               flush=True)
     env.close()

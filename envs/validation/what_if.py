@@ -63,7 +63,7 @@ def cube_heights(cube_xyz, lo: int, hi: int) -> dict:
     return {"steps": [lo, hi], "min_m": np.nanmin(z, 1).tolist(), "max_m": np.nanmax(z, 1).tolist()}
 
 
-SETS = {**parity.HELD_OUT_SETS, "fixtures": parity.FIXTURES}
+SETS = parity.DEMO_SETS
 
 
 def run(task, maniskill_arm=False, physics="", perturb=0, scale=1e-6, heights=None, demo_set="holdout", seed0=0):
