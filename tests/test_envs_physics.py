@@ -156,6 +156,38 @@ def test_projection_closes_the_loop_within_the_limits():
     np.testing.assert_allclose(vp[left], vp[left[0]] * s, atol=1e-6)
 
 
+def test_projection_leaves_a_side_further_off_than_project_below_as_it_is():
+    """``loop_project_below``: a side off its manifold by more than the threshold is a yielding loop, left to the
+    soft equality; one within it is projected as always; inf (the default) projects both.  Under jit and vmap."""
+    m = mujoco.MjModel.from_xml_string(X.standalone_xml(with_actuators=False))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    left = [X.JOINT_NAMES.index(f"left_{n}_joint") for n in ("outer_knuckle", "inner_finger", "inner_knuckle")]
+    right = [X.JOINT_NAMES.index(f"right_{n}_joint") for n in ("outer_knuckle", "inner_finger", "inner_knuckle")]
+    q = np.zeros(12)
+    q[left] = (0.60, -0.30, 0.58)  # open by 0.30 rad: a loaded loop
+    q[right] = (0.40, -0.42, 0.41)  # open by 0.02 rad: reset noise
+    v = np.ones(12)
+
+    def project(below):
+        servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd,
+                                     X.XARM6.drive_force_limit, project_below=below)
+        f = jax.jit(jax.vmap(servo.project, in_axes=(0, 0, None)))
+        qp, vp = f(jnp.asarray(np.stack([q, q])), jnp.asarray(np.stack([v, v])), jnp.asarray(M))
+        np.testing.assert_array_equal(qp[0], qp[1])
+        return np.asarray(qp[0]), np.asarray(vp[0])
+
+    qp, vp = project(0.1)
+    np.testing.assert_allclose(qp[left], q[left], atol=1e-7)  # left alone, positions and velocities
+    np.testing.assert_allclose(vp[left], v[left], atol=1e-7)
+    np.testing.assert_allclose(qp[right], qp[right[0]] * np.array([1, -1, 1]), atol=1e-7)
+    qp_inf, _ = project(float("inf"))
+    np.testing.assert_allclose(qp_inf[left], qp_inf[left[0]] * np.array([1, -1, 1]), atol=1e-7)
+    np.testing.assert_allclose(qp_inf[right], qp[right], atol=1e-7)
+
+
 def _servo_and_mass_matrix():
     m = mujoco.MjModel.from_xml_string(X.standalone_xml(with_actuators=False))
     d = mujoco.MjData(m)

@@ -93,3 +93,21 @@ def test_pair_impedances_and_solrefs_reach_only_their_pairs_and_default_to_the_g
         parse_physics("finger_solref=0.02")
     with pytest.raises(ValueError, match="5 numbers"):
         parse_physics("table_solimp=0.9:0.95")
+
+
+def test_loop_softness_reaches_the_four_bar_equalities_and_bad_thresholds_are_refused():
+    import numpy as np
+
+    base = envs.make("PushCube", "xarm6").mj_model
+    assert base.neq == 2 and np.all(base.eq_solimp[:, 0] > 0.999)  # the near-rigid loops of the robot spec
+    soft = envs.make("PushCube", "xarm6", physics=parse_physics(
+        "loop_solimp=0.99:0.995:0.001:0.5:2,loop_solref=0.01:2")).mj_model
+    np.testing.assert_allclose(soft.eq_solimp, [[0.99, 0.995, 0.001, 0.5, 2.0]] * 2)
+    np.testing.assert_allclose(soft.eq_solref, [[0.01, 2.0]] * 2)
+    np.testing.assert_array_equal(soft.pair_solimp, base.pair_solimp)  # the contacts are untouched
+    assert parse_physics("loop_project_below=0.1")["loop_project_below"] == 0.1
+    assert PhysicsOptions().loop_project_below == float("inf")
+    with pytest.raises(ValueError, match="radians >= 0"):
+        PhysicsOptions(loop_project_below=-1.0)
+    with pytest.raises(ValueError, match="5 numbers"):
+        parse_physics("loop_solimp=0.9")

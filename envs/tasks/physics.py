@@ -197,8 +197,9 @@ class LinkageServo:
     """Per-substep glue between ``LinkageDrive`` and ``envs.tasks.drives.JointDrives.armature`` (built once per env)."""
 
     def __init__(self, spec: LinkageDrive, m: mujoco.MjModel, nr: int, kp, kd, force_limit, pads=None,
-                 obstacles=()):
+                 obstacles=(), project_below: float = float("inf")):
         self.spec = spec
+        self.project_below = project_below
         self.gaps = PadGaps(m, spec, pads, obstacles) if pads is not None and len(obstacles) else None
         self.nr = nr
         self.driven = np.array(spec.driven)
@@ -281,13 +282,20 @@ class LinkageServo:
         point (``argmin (q - s t)^T M (q - s t)`` over the side's joints) for positions, and likewise the
         velocities (momentum along the manifold kept).  PhysX closes the loop and enforces the limits at position
         level within each substep (ManiSkill's reset leaves both violated by ~0.02 rad and the first physics step
-        snaps them shut, without velocity); MuJoCo's soft loop and limit constraints take ~3 control steps."""
+        snaps them shut, without velocity); MuJoCo's soft loop and limit constraints take ~3 control steps.
+        A side further than ``project_below`` rad off its manifold (any joint) is left as it is: a loaded loop
+        that yields through a soft equality (``PhysicsOptions.loop_project_below``)."""
         out_q, out_v = qpos, qvel
         for i in range(len(self.driven)):
             j, c = self.side_joints[i], self.side_coef[i]
             Ms = M[np.ix_(j, j)]
             den = c @ Ms @ c
-            t = jnp.clip((c @ Ms @ qpos[j]) / den, self.range[i, 0], self.range[i, 1])
+            t_free = (c @ Ms @ qpos[j]) / den
+            t = jnp.clip(t_free, self.range[i, 0], self.range[i, 1])
             w = (c @ Ms @ qvel[j]) / den
-            out_q, out_v = out_q.at[j].set(t * c), out_v.at[j].set(w * c)
+            q_new, v_new = t * c, w * c
+            if np.isfinite(self.project_below):  # inf: always (the default program, unchanged)
+                keep = jnp.max(jnp.abs(qpos[j] - t_free * c)) > self.project_below
+                q_new, v_new = jnp.where(keep, qpos[j], q_new), jnp.where(keep, qvel[j], v_new)
+            out_q, out_v = out_q.at[j].set(q_new), out_v.at[j].set(v_new)
         return out_q, out_v

@@ -69,6 +69,11 @@ class PhysicsOptions:
         yield into the cube while its table holds, which asks for softer finger-cube than cube-table contacts.
       finger_solref / table_solref: the same pairs' solref (time constant, damping ratio; empty: ``solref``), the
         damping side of the same what-if (session 23).
+      loop_solimp / loop_solref: the softness of the robot's closed-linkage equalities (the Robotiq's four-bar
+        ``connect``s; empty: the robot's own, near-rigid).  loop_project_below: each substep a linkage side whose
+        joints lie within this many radians of its manifold is projected back onto it (``LinkageServo.project``);
+        one further off is left to the equality alone.  inf (the default) always projects; with a soft loop, a
+        finite value lets a loaded four-bar yield as PhysX's does (session 24).
     """
 
     iterations: int = 2
@@ -88,6 +93,9 @@ class PhysicsOptions:
     table_solimp: tuple = ()
     finger_solref: tuple = ()
     table_solref: tuple = ()
+    loop_solimp: tuple = ()
+    loop_solref: tuple = ()
+    loop_project_below: float = float("inf")
 
     def __post_init__(self):
         if self.cone not in ("pyramidal", "elliptic"):
@@ -95,10 +103,12 @@ class PhysicsOptions:
         if not self.impratio > 0:
             raise ValueError(f"bad physics setting impratio={self.impratio!r}: want a ratio > 0")
         for kind, size, fields in (("solimp", 5, "dmin:dmax:width:mid:power"), ("solref", 2, "timeconst:dampratio")):
-            for name in (kind, f"finger_{kind}", f"table_{kind}"):  # the per-pair ones may be empty: the global one
+            for name in (kind, f"finger_{kind}", f"table_{kind}", f"loop_{kind}"):  # the per-pair ones may be empty: the global one
                 value = getattr(self, name)
                 if len(value) not in ((size,) if name == kind else (0, size)):
                     raise ValueError(f"bad physics setting {name}={value!r}: want {size} numbers ({fields})")
+        if not self.loop_project_below >= 0:
+            raise ValueError(f"bad physics setting loop_project_below={self.loop_project_below!r}: want radians >= 0")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -195,5 +205,11 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
 
 def build_model(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions = PhysicsOptions(),
                 goal: bool = True) -> mujoco.MjModel:
-    """Compiles the scene MJCF into a ``mujoco.MjModel`` (MJX takes it from there)."""
-    return mujoco.MjModel.from_xml_string(build_scene_xml(robot, cubes, opts, goal))
+    """Compiles the scene MJCF into a ``mujoco.MjModel`` (MJX takes it from there); ``opts.loop_solimp`` /
+    ``loop_solref`` replace the softness of every equality (the robot's closed linkages are the scene's only ones)."""
+    m = mujoco.MjModel.from_xml_string(build_scene_xml(robot, cubes, opts, goal))
+    if opts.loop_solimp:
+        m.eq_solimp[:] = opts.loop_solimp
+    if opts.loop_solref:
+        m.eq_solref[:] = opts.loop_solref
+    return m
