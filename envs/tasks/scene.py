@@ -103,7 +103,8 @@ class PhysicsOptions:
         if not self.impratio > 0:
             raise ValueError(f"bad physics setting impratio={self.impratio!r}: want a ratio > 0")
         for kind, size, fields in (("solimp", 5, "dmin:dmax:width:mid:power"), ("solref", 2, "timeconst:dampratio")):
-            for name in (kind, f"finger_{kind}", f"table_{kind}", f"loop_{kind}"):  # the per-pair ones may be empty: the global one
+            # the per-pair and loop ones may be empty: the global one (the robot's own for the loop)
+            for name in (kind, f"finger_{kind}", f"table_{kind}", f"loop_{kind}"):
                 value = getattr(self, name)
                 if len(value) not in ((size,) if name == kind else (0, size)):
                     raise ValueError(f"bad physics setting {name}={value!r}: want {size} numbers ({fields})")
