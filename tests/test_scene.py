@@ -111,3 +111,22 @@ def test_loop_softness_reaches_the_four_bar_equalities_and_bad_thresholds_are_re
         PhysicsOptions(loop_project_below=-1.0)
     with pytest.raises(ValueError, match="5 numbers"):
         parse_physics("loop_solimp=0.9")
+
+
+def test_gripper_table_solreffriction_reaches_only_the_gripper_table_pairs():
+    import mujoco
+    import numpy as np
+
+    env = envs.make("PushCube", "xarm6", physics=parse_physics("gripper_table_solreffriction=0:-1000"))
+    m = env.mj_model
+    gripper = {g for gs in env.robot.finger_geoms for g in gs} | set(env.robot.gripper_geoms)
+    name = lambda i: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(i))  # noqa: E731
+    seen = 0
+    for p in range(m.npair):
+        pair = {name(m.pair_geom1[p]), name(m.pair_geom2[p])}
+        want = [0.0, -1000.0] if "table" in pair and pair & gripper else [0.0, 0.0]  # 0 0: friction uses solref
+        np.testing.assert_array_equal(m.pair_solreffriction[p], want, err_msg=str(pair))
+        seen += want[1] != 0
+    assert seen == len(gripper)  # every gripper geom has its table pair
+    with pytest.raises(ValueError, match="gripper_table_solreffriction"):
+        PhysicsOptions(gripper_table_solreffriction=(0.02,))

@@ -74,6 +74,10 @@ class PhysicsOptions:
         joints lie within this many radians of its manifold is projected back onto it (``LinkageServo.project``);
         one further off is left to the equality alone.  inf (the default) always projects; with a soft loop, a
         finite value lets a loaded four-bar yield as PhysX's does (session 24).
+      gripper_table_solreffriction: the solref of the friction rows of the gripper-table pairs (MuJoCo's pair
+        ``solreffriction``; empty: their solref). Negative numbers set stiffness / damping directly, e.g.
+        ``0:-1000``: a sliding friction ten times more damped than the default (b ~ 101 / s), towards PhysX's
+        rigid friction (session 24: MJX's pads slide on the table with ~0.2 N per newton of load, PhysX's 1.15).
     """
 
     iterations: int = 2
@@ -96,6 +100,7 @@ class PhysicsOptions:
     loop_solimp: tuple = ()
     loop_solref: tuple = ()
     loop_project_below: float = float("inf")
+    gripper_table_solreffriction: tuple = ()
 
     def __post_init__(self):
         if self.cone not in ("pyramidal", "elliptic"):
@@ -108,6 +113,9 @@ class PhysicsOptions:
                 value = getattr(self, name)
                 if len(value) not in ((size,) if name == kind else (0, size)):
                     raise ValueError(f"bad physics setting {name}={value!r}: want {size} numbers ({fields})")
+        if len(self.gripper_table_solreffriction) not in (0, 2):
+            raise ValueError(f"bad physics setting gripper_table_solreffriction={self.gripper_table_solreffriction!r}: "
+                             "want 2 numbers (timeconst:dampratio, or -stiffness:-damping)")
         if not self.loop_project_below >= 0:
             raise ValueError(f"bad physics setting loop_project_below={self.loop_project_below!r}: want radians >= 0")
 
@@ -143,11 +151,12 @@ def parse_physics(text: str) -> dict:
 
 
 def _pair(g1: str, g2: str, friction: float, condim: int, opts: PhysicsOptions, torsional: float = 0.005,
-          solimp: tuple = (), solref: tuple = ()) -> str:
+          solimp: tuple = (), solref: tuple = (), solreffriction: tuple = ()) -> str:
     return (
         f'<pair geom1="{g1}" geom2="{g2}" condim="{condim}" '
         f'friction="{fmt((friction, friction, torsional, 1e-4, 1e-4))}" '
-        f'solref="{fmt(solref or opts.solref)}" solimp="{fmt(solimp or opts.solimp)}"/>'
+        f'solref="{fmt(solref or opts.solref)}" solimp="{fmt(solimp or opts.solimp)}"'
+        + (f' solreffriction="{fmt(solreffriction)}"' if solreffriction else "") + "/>"
     )
 
 
@@ -177,10 +186,11 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
         for b in cubes[i + 1:]:
             pairs.append(_pair(a, b, DEFAULT_FRICTION, 3, opts))
     if opts.table_contacts_for_gripper:
+        gt = opts.gripper_table_solreffriction
         for g in fingers:
-            pairs.append(_pair(g, "table", finger_mu, 3, opts))
+            pairs.append(_pair(g, "table", finger_mu, 3, opts, solreffriction=gt))
         for g in robot.gripper_geoms:
-            pairs.append(_pair(g, "table", DEFAULT_FRICTION, 3, opts))
+            pairs.append(_pair(g, "table", DEFAULT_FRICTION, 3, opts, solreffriction=gt))
     return f"""<mujoco model="{robot.name}_{'_'.join(cubes)}">
   <compiler angle="radian" autolimits="true"/>
   {f"<asset>{robot.mjcf_asset()}</asset>" if robot.mjcf_asset else ""}
