@@ -10,7 +10,9 @@ interpreter, like ``generate_holdout.py``:
         --task PushCube --perturb 4
 
 Prints, per replay, the successes at the end and at any step, and the cube's final distance from where the
-recorded episode left it; ``--out FILE.json`` keeps the per-demo outcomes.
+recorded episode left it; ``--out FILE.json`` keeps the per-demo outcomes.  ``--pad-friction MU`` replays with
+the Robotiq pads' friction coefficient set to MU after the reset (ManiSkill's is 2.0; PhysX averages it with the
+table's 0.3): the PhysX side of the pad-table friction what-if of session 24.
 """
 
 from __future__ import annotations
@@ -29,13 +31,28 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 
-def replay(task, d, e, noise):
-    """One demo's actions from its reset seed, the robot's initial qpos moved by ``noise`` (None: unmoved):
-    (success at the end, success at any step, the first cube's final position, the goal's position)."""
+def set_pad_friction(robot, mu: float) -> int:
+    """Sets the static and dynamic friction of every pad link's collision shapes; returns how many were set."""
+    n = 0
+    for link in robot._objs[0].links:
+        if link.name.endswith("inner_finger_pad"):
+            for shape in link.collision_shapes:
+                shape.physical_material.set_static_friction(mu)
+                shape.physical_material.set_dynamic_friction(mu)
+                n += 1
+    return n
+
+
+def replay(task, d, e, noise, pad_friction=None):
+    """One demo's actions from its reset seed, the robot's initial qpos moved by ``noise`` (None: unmoved), the
+    pads' friction set to ``pad_friction`` (None: ManiSkill's): (success at the end, success at any step, the
+    first cube's final position, the goal's position)."""
     env = G.make_env(f"{task}-v1", "xarm6", max_episode_steps=int(d["max_episode_steps"]))
     env.reset(seed=int(d["seed"][e]))
     u = env.unwrapped
     robot = u.agent.robot
+    if pad_friction is not None and set_pad_friction(robot, pad_friction) != 2:
+        raise RuntimeError("expected two Robotiq pad shapes to set the friction of")
     if noise is not None:
         q = robot.get_qpos()
         robot.set_qpos(q + torch.as_tensor(noise, dtype=q.dtype)[None])
@@ -61,9 +78,13 @@ def main(argv=None):
     p.add_argument("--out", type=Path, help="write the per-demo outcomes here (JSON)")
     p.add_argument("--set", default="holdout", choices=["holdout", "holdout2"],
                    help="the held-out set whose demos are replayed (default %(default)s)")
+    p.add_argument("--pad-friction", type=float, default=None, metavar="MU",
+                   help="the pads' friction coefficient for these replays (default: ManiSkill's, 2.0)")
     a = p.parse_args(argv)
     if a.perturb < 0 or not a.scale >= 0:
         p.error("--perturb takes a count >= 0 and --scale a size >= 0")
+    if a.pad_friction is not None and not a.pad_friction >= 0:
+        p.error("--pad-friction takes a coefficient >= 0")
     with np.load(HERE / a.set / f"{a.task}_xarm6_demo.npz", allow_pickle=False) as f:
         d = {k: f[k] for k in f.files}
     E = len(d["T"])
@@ -74,14 +95,17 @@ def main(argv=None):
     for seed in [None, *range(a.perturb)]:
         rng = None if seed is None else np.random.default_rng(seed)
         t0 = time.time()
-        rows = [replay(a.task, d, e, None if rng is None else a.scale * rng.standard_normal(nq)) for e in range(E)]
+        rows = [replay(a.task, d, e, None if rng is None else a.scale * rng.standard_normal(nq), a.pad_friction)
+                for e in range(E)]
         end, ever, pos, goal = (np.array(x) for x in zip(*rows))
         dist_mm = 1000 * np.linalg.norm(pos - rec_end, axis=1)
         tag = "unperturbed" if seed is None else f"perturbed (seed {seed}, {a.scale:g} rad)"
+        tag += "" if a.pad_friction is None else f", pad friction {a.pad_friction:g}"
         print(f"{a.task} ManiSkill replay {tag}: success at the end {end.sum()}/{E}, at some step {ever.sum()}/{E}; "
               f"cube's final distance from the recording median {np.median(dist_mm):.2f} mm, "
               f"max {dist_mm.max():.2f} mm ({time.time() - t0:.0f} s)", flush=True)
-        reports.append({"seed": seed, "scale": 0.0 if seed is None else a.scale, "success_end": end.tolist(),
+        reports.append({"seed": seed, "scale": 0.0 if seed is None else a.scale, "pad_friction": a.pad_friction,
+                        "success_end": end.tolist(),
                         "success_any": ever.tolist(), "cube_final_dist_mm": dist_mm.round(3).tolist(),
                         "cube_final_xyz": pos.round(5).tolist(), "goal_xyz": goal.round(5).tolist()})
     if a.out:
