@@ -156,9 +156,9 @@ def test_projection_closes_the_loop_within_the_limits():
     np.testing.assert_allclose(vp[left], vp[left[0]] * s, atol=1e-6)
 
 
-def test_projection_leaves_a_side_further_off_than_project_below_as_it_is():
-    """``loop_project_below``: a side off its manifold by more than the threshold is a yielding loop, left to the
-    soft equality; one within it is projected as always; inf (the default) projects both.  Under jit and vmap."""
+def test_projection_leaves_a_side_further_off_than_yield_above_as_it_is():
+    """``loop_yield_above``: a side off its manifold by more than the threshold is a yielding loop, left to the
+    soft equality; one within it is projected as always; 0 (the default) projects both.  Under jit and vmap."""
     m = mujoco.MjModel.from_xml_string(X.standalone_xml(with_actuators=False))
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
@@ -173,7 +173,7 @@ def test_projection_leaves_a_side_further_off_than_project_below_as_it_is():
 
     def project(below):
         servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd,
-                                     X.XARM6.drive_force_limit, project_below=below)
+                                     X.XARM6.drive_force_limit, yield_above=below)
         f = jax.jit(jax.vmap(servo.project, in_axes=(0, 0, None)))
         qp, vp = f(jnp.asarray(np.stack([q, q])), jnp.asarray(np.stack([v, v])), jnp.asarray(M))
         np.testing.assert_array_equal(qp[0], qp[1])
@@ -183,9 +183,9 @@ def test_projection_leaves_a_side_further_off_than_project_below_as_it_is():
     np.testing.assert_allclose(qp[left], q[left], atol=1e-7)  # left alone, positions and velocities
     np.testing.assert_allclose(vp[left], v[left], atol=1e-7)
     np.testing.assert_allclose(qp[right], qp[right[0]] * np.array([1, -1, 1]), atol=1e-7)
-    qp_inf, _ = project(float("inf"))
-    np.testing.assert_allclose(qp_inf[left], qp_inf[left[0]] * np.array([1, -1, 1]), atol=1e-7)
-    np.testing.assert_allclose(qp_inf[right], qp[right], atol=1e-7)
+    qp_all, _ = project(0.0)
+    np.testing.assert_allclose(qp_all[left], qp_all[left[0]] * np.array([1, -1, 1]), atol=1e-7)
+    np.testing.assert_allclose(qp_all[right], qp[right], atol=1e-7)
 
 
 def _servo_and_mass_matrix():

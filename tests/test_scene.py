@@ -105,10 +105,10 @@ def test_loop_softness_reaches_the_four_bar_equalities_and_bad_thresholds_are_re
     np.testing.assert_allclose(soft.eq_solimp, [[0.99, 0.995, 0.001, 0.5, 2.0]] * 2)
     np.testing.assert_allclose(soft.eq_solref, [[0.01, 2.0]] * 2)
     np.testing.assert_array_equal(soft.pair_solimp, base.pair_solimp)  # the contacts are untouched
-    assert parse_physics("loop_project_below=0.1")["loop_project_below"] == 0.1
-    assert PhysicsOptions().loop_project_below == float("inf")
+    assert parse_physics("loop_yield_above=0.1")["loop_yield_above"] == 0.1
+    assert PhysicsOptions().loop_yield_above == 0.0  # JSON-safe default: no yield, every side projected
     with pytest.raises(ValueError, match="radians >= 0"):
-        PhysicsOptions(loop_project_below=-1.0)
+        PhysicsOptions(loop_yield_above=-1.0)
     with pytest.raises(ValueError, match="5 numbers"):
         parse_physics("loop_solimp=0.9")
 

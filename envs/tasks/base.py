@@ -132,7 +132,7 @@ class CubeTaskEnv(Env):
         self._data0 = mjx.make_data(self.sys)
         self.drives = JointDrives(self.sys, robot, pads=[name(G, gs[0]) for gs in robot.finger_geoms],
                                   obstacles=[self.cube_geom[c] for c in self.cubes], mj_model=m,
-                                  project_below=self.physics.loop_project_below)
+                                  yield_above=self.physics.loop_yield_above)
         self.fk = ChainFK(m, [self.tcp_body, *self.finger_body])
         stick = robot.sticky_grasp and self.physics.sticky_grasp
         drift = robot.grasp_drift is not None and self.physics.grasp_drift

@@ -44,7 +44,7 @@ class JointDrives:
     checks); ``mj_model``: the scene's compiled MuJoCo model (``sys`` is its MJX copy).
     """
 
-    def __init__(self, sys, robot: RobotSpec, *, pads, obstacles, mj_model, project_below: float = float("inf")):
+    def __init__(self, sys, robot: RobotSpec, *, pads, obstacles, mj_model, yield_above: float = 0.0):
         if robot.drive_scheme not in SCHEMES:
             raise ValueError(f"unknown drive_scheme {robot.drive_scheme!r}; valid: {', '.join(SCHEMES)}")
         if robot.drive_solver_iterations is not None and robot.drive_scheme != "armature":
@@ -61,7 +61,7 @@ class JointDrives:
                 raise ValueError("linkage_drive needs drive_scheme='armature'")
             self.linkage = LinkageServo(robot.linkage_drive, mj_model, self.nr, robot.drive_kp, robot.drive_kd,
                                         robot.drive_force_limit, pads=pads, obstacles=obstacles,
-                                        project_below=project_below)
+                                        yield_above=yield_above)
 
     def substep(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array, f_ext: jax.Array | None = None) -> mjx.Data:
         """One physics substep of the whole scene under the drives' position / velocity targets.  ``f_ext``: an

@@ -197,9 +197,9 @@ class LinkageServo:
     """Per-substep glue between ``LinkageDrive`` and ``envs.tasks.drives.JointDrives.armature`` (built once per env)."""
 
     def __init__(self, spec: LinkageDrive, m: mujoco.MjModel, nr: int, kp, kd, force_limit, pads=None,
-                 obstacles=(), project_below: float = float("inf")):
+                 obstacles=(), yield_above: float = 0.0):
         self.spec = spec
-        self.project_below = project_below
+        self.yield_above = yield_above
         self.gaps = PadGaps(m, spec, pads, obstacles) if pads is not None and len(obstacles) else None
         self.nr = nr
         self.driven = np.array(spec.driven)
@@ -283,8 +283,8 @@ class LinkageServo:
         velocities (momentum along the manifold kept).  PhysX closes the loop and enforces the limits at position
         level within each substep (ManiSkill's reset leaves both violated by ~0.02 rad and the first physics step
         snaps them shut, without velocity); MuJoCo's soft loop and limit constraints take ~3 control steps.
-        A side further than ``project_below`` rad off its manifold (any joint) is left as it is: a loaded loop
-        that yields through a soft equality (``PhysicsOptions.loop_project_below``)."""
+        With ``yield_above`` > 0, a side further than that many radians off its manifold (any joint) is left as
+        it is: a loaded loop that yields through a soft equality (``PhysicsOptions.loop_yield_above``)."""
         out_q, out_v = qpos, qvel
         for i in range(len(self.driven)):
             j, c = self.side_joints[i], self.side_coef[i]
@@ -294,8 +294,8 @@ class LinkageServo:
             t = jnp.clip(t_free, self.range[i, 0], self.range[i, 1])
             w = (c @ Ms @ qvel[j]) / den
             q_new, v_new = t * c, w * c
-            if np.isfinite(self.project_below):  # inf: always (the default program, unchanged)
-                keep = jnp.max(jnp.abs(qpos[j] - t_free * c)) > self.project_below
+            if self.yield_above > 0:  # 0: every side, always (the default program, unchanged)
+                keep = jnp.max(jnp.abs(qpos[j] - t_free * c)) > self.yield_above
                 q_new, v_new = jnp.where(keep, qpos[j], q_new), jnp.where(keep, qvel[j], v_new)
             out_q, out_v = out_q.at[j].set(q_new), out_v.at[j].set(v_new)
         return out_q, out_v

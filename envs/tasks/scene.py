@@ -70,10 +70,10 @@ class PhysicsOptions:
       finger_solref / table_solref: the same pairs' solref (time constant, damping ratio; empty: ``solref``), the
         damping side of the same what-if (session 23).
       loop_solimp / loop_solref: the softness of the robot's closed-linkage equalities (the Robotiq's four-bar
-        ``connect``s; empty: the robot's own, near-rigid).  loop_project_below: each substep a linkage side whose
-        joints lie within this many radians of its manifold is projected back onto it (``LinkageServo.project``);
-        one further off is left to the equality alone.  inf (the default) always projects; with a soft loop, a
-        finite value lets a loaded four-bar yield as PhysX's does (session 24).
+        ``connect``s; empty: the robot's own, near-rigid).  loop_yield_above: radians; a linkage side further than
+        this off its manifold is left to the equality alone, where every substep projects the others back onto it
+        (``LinkageServo.project``).  0 (the default): every side is projected; with a soft loop, a threshold lets a
+        loaded four-bar yield as PhysX's does (session 24); 1e-9 projects none.
       gripper_table_solreffriction: the solref of the friction rows of the gripper-table pairs (MuJoCo's pair
         ``solreffriction``; empty: their solref). Negative numbers set stiffness / damping directly, e.g.
         ``0:-1000``: a sliding friction ten times more damped than the default (b ~ 101 / s), towards PhysX's
@@ -99,7 +99,7 @@ class PhysicsOptions:
     table_solref: tuple = ()
     loop_solimp: tuple = ()
     loop_solref: tuple = ()
-    loop_project_below: float = float("inf")
+    loop_yield_above: float = 0.0
     gripper_table_solreffriction: tuple = ()
 
     def __post_init__(self):
@@ -116,8 +116,8 @@ class PhysicsOptions:
         if len(self.gripper_table_solreffriction) not in (0, 2):
             raise ValueError(f"bad physics setting gripper_table_solreffriction={self.gripper_table_solreffriction!r}: "
                              "want 2 numbers (timeconst:dampratio, or -stiffness:-damping)")
-        if not self.loop_project_below >= 0:
-            raise ValueError(f"bad physics setting loop_project_below={self.loop_project_below!r}: want radians >= 0")
+        if not self.loop_yield_above >= 0:
+            raise ValueError(f"bad physics setting loop_yield_above={self.loop_yield_above!r}: want radians >= 0")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
