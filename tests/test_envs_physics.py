@@ -139,8 +139,7 @@ def test_projection_closes_the_loop_within_the_limits():
                                  X.XARM6.drive_force_limit)
     q = np.zeros(12)
     q[:6] = 0.3
-    left = [X.JOINT_NAMES.index(f"left_{n}_joint") for n in ("outer_knuckle", "inner_finger", "inner_knuckle")]
-    right = [X.JOINT_NAMES.index(f"right_{n}_joint") for n in ("outer_knuckle", "inner_finger", "inner_knuckle")]
+    left, right = _side_joints("left"), _side_joints("right")
     q[left] = (0.40, -0.43, 0.45)
     q[right] = (-0.02, 0.015, 0.01)  # below the lower limit and off the manifold
     v = np.zeros(12)
@@ -159,21 +158,14 @@ def test_projection_closes_the_loop_within_the_limits():
 def test_projection_leaves_a_side_further_off_than_yield_above_as_it_is():
     """``loop_yield_above``: a side off its manifold by more than the threshold is a yielding loop, left to the
     soft equality; one within it is projected as always; 0 (the default) projects both.  Under jit and vmap."""
-    m = mujoco.MjModel.from_xml_string(X.standalone_xml(with_actuators=False))
-    d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
-    M = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, M)
-    left = [X.JOINT_NAMES.index(f"left_{n}_joint") for n in ("outer_knuckle", "inner_finger", "inner_knuckle")]
-    right = [X.JOINT_NAMES.index(f"right_{n}_joint") for n in ("outer_knuckle", "inner_finger", "inner_knuckle")]
+    left, right = _side_joints("left"), _side_joints("right")
     q = np.zeros(12)
     q[left] = (0.60, -0.30, 0.58)  # open by 0.30 rad: a loaded loop
     q[right] = (0.40, -0.42, 0.41)  # open by 0.02 rad: reset noise
     v = np.ones(12)
 
     def project(below):
-        servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd,
-                                     X.XARM6.drive_force_limit, yield_above=below)
+        servo, M = _servo_and_mass_matrix(yield_above=below)
         f = jax.jit(jax.vmap(servo.project, in_axes=(0, 0, None)))
         qp, vp = f(jnp.asarray(np.stack([q, q])), jnp.asarray(np.stack([v, v])), jnp.asarray(M))
         np.testing.assert_array_equal(qp[0], qp[1])
@@ -188,7 +180,12 @@ def test_projection_leaves_a_side_further_off_than_yield_above_as_it_is():
     np.testing.assert_allclose(qp_all[right], qp[right], atol=1e-7)
 
 
-def _servo_and_mass_matrix():
+def _side_joints(side):
+    """One Robotiq side's (outer knuckle, inner finger, inner knuckle) indices in the robot's joint order."""
+    return [X.JOINT_NAMES.index(f"{side}_{n}_joint") for n in ("outer_knuckle", "inner_finger", "inner_knuckle")]
+
+
+def _servo_and_mass_matrix(**servo_options):
     m = mujoco.MjModel.from_xml_string(X.standalone_xml(with_actuators=False))
     d = mujoco.MjData(m)
     d.qpos[:6] = 0.3
@@ -196,7 +193,7 @@ def _servo_and_mass_matrix():
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
     servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd,
-                                 X.XARM6.drive_force_limit)
+                                 X.XARM6.drive_force_limit, **servo_options)
     return servo, M
 
 
