@@ -69,10 +69,10 @@ def test_the_validation_sets_share_no_reset_seed():
             for b in names[i + 1:]:
                 assert not seeds[a] & seeds[b], (task, robot, a, b, sorted(seeds[a] & seeds[b])[:5])
                 compared += 1
-    assert compared >= 3 * 3 + 3  # xarm6: fixtures, holdout, holdout2 per task; panda: fixtures, holdout2
+    assert compared >= 3 * 6 + 3 * 3  # xarm6: fixtures and three held-out sets per task; panda: fixtures, holdout2, 3
 
 
-@pytest.mark.parametrize("held_out", ["holdout", "holdout2"])
+@pytest.mark.parametrize("held_out", ["holdout", "holdout2", "holdout3"])
 def test_holdout_demo_tracks_start_at_the_recorded_state_and_end_with_the_episode(held_out):
     from envs.validation import parity
 

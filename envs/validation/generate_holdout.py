@@ -21,10 +21,12 @@ What it records (CPU PhysX, ``pd_joint_vel``, ``obs_mode="state"``, every episod
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/generate_holdout.py all
     ... generate_holdout.py all --set holdout2 --seed-offset 10000     # the third set (session 21)
     ... generate_holdout.py demos --set holdout2 --seed-offset 10000 --robot panda   # the Panda's first held-out set
+    ... generate_holdout.py all --set holdout3 --seed-offset 20000     # the fourth set (session 25)
 
 ``holdout2`` is a third set of the same kinds with seeds 10,000 higher, recorded after the models were tuned on
 ``fixtures/`` and ``holdout/`` (sessions 14-19 used the held-out PushCube demos for what-ifs), so that one set stays
-untouched by tuning: ``python -m envs.validation --robot xarm6 --sets holdout2`` reports it.
+untouched by tuning: ``python -m envs.validation --robot xarm6 --sets holdout2`` reports it.  Sessions 21-25 then
+judged their what-ifs on ``holdout2``'s PushCube demos, so ``holdout3`` (seeds +20,000, session 25) is fresh again.
 
 Keys follow ``fixtures/README.md``; the reward intermediates (``inter__*``) and the per-step info copies
 (``info__*``) are dropped to keep the files small, and the demo files keep the per-state actor/articulation
@@ -255,8 +257,8 @@ def main(argv=None):
     ap.add_argument("--n-demos", type=int, default=24)
     ap.add_argument("--max-tries", type=int, default=120)
     ap.add_argument("--set", default="holdout", metavar="NAME",
-                    help="the set's directory under envs/validation/ (default %(default)s; holdout2: the fresh set "
-                         "of session 21, seeds +10,000, never tuned on)")
+                    help="the set's directory under envs/validation/ (default %(default)s; holdout2: seeds "
+                         "+10,000, session 21; holdout3: seeds +20,000, session 25)")
     ap.add_argument("--seed-offset", type=int, default=0,
                     help="added to every base seed (default 0: the holdout set's seeds 3000-5999)")
     ap.add_argument("--robot", default="xarm6", choices=["xarm6", "panda"],

@@ -22,7 +22,9 @@ FIXTURES = pathlib.Path(__file__).parent / "fixtures"
 HOLDOUT = pathlib.Path(__file__).parent / "holdout"
 # a third set of the same kinds, seeds +10,000, recorded in session 21 after all tuning: never tuned on
 HOLDOUT2 = pathlib.Path(__file__).parent / "holdout2"
-HELD_OUT_SETS = {"holdout": HOLDOUT, "holdout2": HOLDOUT2}
+# a fourth, seeds +20,000, recorded in session 25: sessions 21-25 judged what-ifs on holdout2, this one is fresh again
+HOLDOUT3 = pathlib.Path(__file__).parent / "holdout3"
+HELD_OUT_SETS = {"holdout": HOLDOUT, "holdout2": HOLDOUT2, "holdout3": HOLDOUT3}
 # every set of recorded demos by name: the fixtures the port was tuned on and the held-out sets
 DEMO_SETS = {**HELD_OUT_SETS, "fixtures": FIXTURES}
 BATCH = 12
