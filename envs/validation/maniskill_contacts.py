@@ -36,7 +36,8 @@ def main(argv=None):
     p.add_argument("--demo", type=int, required=True)
     p.add_argument("--steps", required=True, metavar="LO:HI", help="report after control steps LO .. HI-1")
     p.add_argument("--min-force", type=float, default=0.05, help="leave out pairs below this force (N)")
-    p.add_argument("--set", default="holdout", choices=["holdout", "holdout2", "holdout3"], help="the held-out demo set")
+    p.add_argument("--set", default="holdout", choices=["holdout", "holdout2", "holdout3"],
+                   help="the held-out demo set")
     p.add_argument("--body", default="", help="list the contacts on this body instead of the cube's "
                    "(e.g. table-workspace); each line also gives the Robotiq's loop opening and outer knuckles")
     a = p.parse_args(argv)
