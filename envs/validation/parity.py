@@ -20,7 +20,8 @@ from envs.maniskill import GOAL_ACTOR, state_from_maniskill
 FIXTURES = pathlib.Path(__file__).parent / "fixtures"
 # the held-out xArm6 set (issue 20; generate_holdout.py): new seeds, never tuned on
 HOLDOUT = pathlib.Path(__file__).parent / "holdout"
-# a third set of the same kinds, seeds +10,000, recorded in session 21 after all tuning: never tuned on
+# a third set of the same kinds, seeds +10,000, recorded in session 21 after the tuning of sessions 14-19; session
+# 21's stiffer cube-table pair and the what-ifs of sessions 22-25 were then judged on it
 HOLDOUT2 = pathlib.Path(__file__).parent / "holdout2"
 # a fourth, seeds +20,000, recorded in session 25: sessions 21-25 judged what-ifs on holdout2, this one is fresh again
 HOLDOUT3 = pathlib.Path(__file__).parent / "holdout3"
