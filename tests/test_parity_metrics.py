@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from envs.validation.parity import cube_track, held_cube_slip, per_joint_tracking
+from envs.validation.set_names import HELD_OUT
 
 
 def _demo(T, success_from):
@@ -72,7 +73,7 @@ def test_the_validation_sets_share_no_reset_seed():
     assert compared >= 3 * 6 + 3 * 3  # xarm6: fixtures and three held-out sets per task; panda: fixtures, holdout2, 3
 
 
-@pytest.mark.parametrize("held_out", ["holdout", "holdout2", "holdout3"])
+@pytest.mark.parametrize("held_out", HELD_OUT)
 def test_holdout_demo_tracks_start_at_the_recorded_state_and_end_with_the_episode(held_out):
     from envs.validation import parity
 

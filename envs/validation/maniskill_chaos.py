@@ -29,6 +29,7 @@ sys.path.insert(0, str(HERE))
 import generate_reference as G  # noqa: E402  (sets MS_ASSET_DIR, imports ManiSkill)
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from set_names import HELD_OUT  # noqa: E402  (no dependencies: importable here)
 
 
 def set_pad_friction(robot, mu: float) -> int:
@@ -76,7 +77,7 @@ def main(argv=None):
     p.add_argument("--perturb", type=int, default=4, metavar="K", help="perturbed replays (seeds 0..K-1)")
     p.add_argument("--scale", type=float, default=1e-6, help="std of the initial joint-angle change (rad)")
     p.add_argument("--out", type=Path, help="write the per-demo outcomes here (JSON)")
-    p.add_argument("--set", default="holdout", choices=["holdout", "holdout2", "holdout3"],
+    p.add_argument("--set", default="holdout", choices=HELD_OUT,
                    help="the held-out set whose demos are replayed (default %(default)s)")
     p.add_argument("--pad-friction", type=float, default=None, metavar="MU",
                    help="the pads' friction coefficient for these replays (default: ManiSkill's, 2.0)")

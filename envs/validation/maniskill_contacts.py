@@ -26,6 +26,7 @@ import generate_reference as G  # noqa: E402  (sets MS_ASSET_DIR, imports ManiSk
 from linkage_offsets import SIDES  # noqa: E402  (numpy only: importable under the ManiSkill interpreter)
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from set_names import HELD_OUT  # noqa: E402  (no dependencies: importable here)
 
 SIM_DT = 0.01
 
@@ -36,7 +37,7 @@ def main(argv=None):
     p.add_argument("--demo", type=int, required=True)
     p.add_argument("--steps", required=True, metavar="LO:HI", help="report after control steps LO .. HI-1")
     p.add_argument("--min-force", type=float, default=0.05, help="leave out pairs below this force (N)")
-    p.add_argument("--set", default="holdout", choices=["holdout", "holdout2", "holdout3"],
+    p.add_argument("--set", default="holdout", choices=HELD_OUT,
                    help="the held-out demo set")
     p.add_argument("--body", default="", help="list the contacts on this body instead of the cube's "
                    "(e.g. table-workspace); each line also gives the Robotiq's loop opening and outer knuckles")

@@ -16,16 +16,12 @@ import numpy as np
 
 import envs
 from envs.maniskill import GOAL_ACTOR, state_from_maniskill
+from envs.validation.set_names import HELD_OUT
 
 FIXTURES = pathlib.Path(__file__).parent / "fixtures"
-# the held-out xArm6 set (issue 20; generate_holdout.py): new seeds, never tuned on
-HOLDOUT = pathlib.Path(__file__).parent / "holdout"
-# a third set of the same kinds, seeds +10,000, recorded in session 21 after the tuning of sessions 14-19; session
-# 21's stiffer cube-table pair and the what-ifs of sessions 22-25 were then judged on it
-HOLDOUT2 = pathlib.Path(__file__).parent / "holdout2"
-# a fourth, seeds +20,000, recorded in session 25: sessions 21-25 judged what-ifs on holdout2, this one is fresh again
-HOLDOUT3 = pathlib.Path(__file__).parent / "holdout3"
-HELD_OUT_SETS = {"holdout": HOLDOUT, "holdout2": HOLDOUT2, "holdout3": HOLDOUT3}
+# the held-out sets (issue 20; generate_holdout.py), by name: what each is and what was tuned on it in set_names
+HELD_OUT_SETS = {name: pathlib.Path(__file__).parent / name for name in HELD_OUT}
+HOLDOUT, HOLDOUT2 = HELD_OUT_SETS["holdout"], HELD_OUT_SETS["holdout2"]
 # every set of recorded demos by name: the fixtures the port was tuned on and the held-out sets
 DEMO_SETS = {**HELD_OUT_SETS, "fixtures": FIXTURES}
 BATCH = 12
