@@ -23,6 +23,9 @@ from experiments.common import CKPT_DIR, CliError, RunStopped
 from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, status
 
 DEFAULT_RUNS = "runs/studies"
+# The one arm filed so far took 1.5 times its plan estimate (SAC: 220 s against 144 s), and an arm cut off by
+# the end of a session's device time is lost with its machine: so --budget-minutes counts estimates 1.5 times.
+BUDGET_MARGIN = 1.5
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,6 +47,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="persistent XLA compilation cache, so that a resumed stretch skips the compile (a PickCube "
                         "arm's took 9.6 minutes on 2 busy CPU cores); default: $JAX_COMPILATION_CACHE_DIR if "
                         "set, else <runs>/jax_cache; 'off': none")
+    p.add_argument("--budget-minutes", type=float, default=None, metavar="MIN",
+                   help="with --next: skip queued arms whose `rdrl plan` estimate is over MIN device minutes (an "
+                        "arm already started here is continued whatever its cost); none fits: nothing runs")
+    p.add_argument("--budget-margin", type=float, default=BUDGET_MARGIN,
+                   help=f"an arm fits when margin x its estimate is within the budget (default {BUDGET_MARGIN:g})")
+    p.add_argument("--budget-device", default="H100",
+                   help="whose benchmark records price the arms for --budget-minutes (default H100)")
     p.add_argument("--dry-run", action="store_true", help="print the rdrl train (or sweep) command and exit")
     return p
 
@@ -96,7 +106,8 @@ def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
     if args.next:
         todo = stale + missing
         queue = [a for a in study.arms() if a in todo]
-        return queue[0] if queue else None
+        return pick_next(queue, study, pathlib.Path(args.runs), ledger, args.budget_minutes, args.budget_device,
+                         args.budget_margin)
     arms = [a for a in study.arms() if a.variant == args.variant]
     if args.setting is not None:
         arms = [a for a in arms if a.setting == args.setting]
@@ -187,6 +198,38 @@ def log_stretch(out: pathlib.Path, start_step: int, wall: float, how: str) -> No
         f.write(json.dumps(entry) + "\n")
 
 
+class NothingFits(CliError):
+    """``--budget-minutes``: every queued arm is estimated over the budget (exit status 0: not an error)."""
+
+
+def pick_next(queue: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib.Path, budget=None,
+              device: str = "H100", margin: float = BUDGET_MARGIN) -> Arm | None:
+    """The arm ``--next`` runs: one already started under ``runs`` first (its checkpoint is on this machine, so
+    leaving it would waste that work), else the first in queue order whose ``rdrl plan`` estimate on ``device``,
+    times ``margin``, is within ``budget`` minutes (no budget: the first). None when the queue is empty;
+    ``NothingFits`` when no arm fits."""
+    if not queue:
+        return None
+    for arm in queue:
+        if (runs / arm.study / arm.setting / arm.variant / CKPT_DIR / "index.json").is_file():
+            return arm
+    if budget is None:
+        return queue[0]
+    from experiments import plan
+
+    records = plan.load_records(device, study.matmul_precision)
+    factor, _, prepare = plan.calibration(study, device, records, ledger)
+    costs = [(plan.estimate(a, study, records, factor, prepare)["minutes"], a) for a in queue]
+    for minutes, arm in costs:
+        if minutes * margin <= budget:
+            print(f"{arm.label}: estimated {minutes:.1f} {device} minutes (x {margin:g}), within the budget of "
+                  f"{budget:g}", flush=True)
+            return arm
+    cheapest = min(costs, key=lambda c: c[0])
+    raise NothingFits(f"no missing arm of {study.name} fits {budget:g} minutes (cheapest: {cheapest[1].label}, "
+                      f"estimated {cheapest[0]:.1f} on {device}, x {margin:g})")
+
+
 def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
     """``--group``: the arm's group (with ``--next``: the first group no other worker has claimed), claimed while
     it runs."""
@@ -226,7 +269,13 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     study = load_study(args.study)
     ledger = pathlib.Path(args.ledger) if args.ledger else REPO / "results"
-    arm = choose(study, args, ledger)
+    if args.budget_minutes is not None and (not args.next or args.group):
+        raise CliError("--budget-minutes picks among the queue: use it with --next and without --group")
+    try:
+        arm = choose(study, args, ledger)
+    except NothingFits as e:
+        print(e)
+        return 0
     if arm is None:
         print(f"study {study.name}: every arm is in the ledger ({ledger / study.name})")
         return 0

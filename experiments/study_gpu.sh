@@ -4,6 +4,9 @@
 # records and the logs into OUT_DIR. Call it again on the same machine and the interrupted arm resumes.
 #
 #   STUDY=pickcube_panda_v1 DEADLINE=560 OUT_DIR=$OUT bash experiments/study_gpu.sh [WHEELS_DIR]
+#   BUDGET=24 ...           (device minutes this session has left, as the device tool's status says: an arm
+#                            whose `rdrl plan` estimate does not fit what is left is skipped for the next that
+#                            does; an arm started on this machine is continued first; default: no budget)
 #   ARM_FLAGS=--group ...   (on a host with several GPUs: the arms that share a program as one stacked job over
 #                            the GPUs, experiments/arm_group.py)
 #
@@ -14,6 +17,7 @@ set -o pipefail
 STUDY=${STUDY:-pickcube_panda_v1}
 ARM_FLAGS=${ARM_FLAGS:-}
 DEADLINE=${DEADLINE:-560}
+BUDGET=${BUDGET:-}
 OUT_DIR=${OUT_DIR:-runs/study_gpu_out}
 START=$(date +%s)
 mkdir -p "$OUT_DIR"
@@ -26,12 +30,17 @@ while :; do
   left=$(( DEADLINE - ($(date +%s) - START) ))
   if [ "$left" -lt 100 ]; then echo "== $left s left: stopping here" | tee -a "$LOG"; break; fi
   minutes=$(python3 -c "print(round(($left - 25) / 60, 2))")
-  echo "== $(date +%T) [$left s left] rdrl arm --study $STUDY --next $ARM_FLAGS --time-limit $minutes" | tee -a "$LOG"
+  budget_flags=()
+  if [ -n "$BUDGET" ]; then  # what the session has left now, less a minute for the transfers of later calls
+    budget_flags=(--budget-minutes "$(python3 -c "print(round($BUDGET - ($(date +%s) - START) / 60 - 1, 2))")")
+  fi
+  echo "== $(date +%T) [$left s left] rdrl arm --study $STUDY --next $ARM_FLAGS ${budget_flags[*]} --time-limit $minutes" \
+    | tee -a "$LOG"
   # shellcheck disable=SC2086  # ARM_FLAGS: zero or more flags
-  timeout $(( left - 5 )) python3 -m experiments.cli arm --study "$STUDY" --next $ARM_FLAGS --time-limit "$minutes" 2>&1 \
-    | tee "$OUT_DIR/arm.txt" | tee -a "$LOG"
+  timeout $(( left - 5 )) python3 -m experiments.cli arm --study "$STUDY" --next $ARM_FLAGS "${budget_flags[@]}" \
+    --time-limit "$minutes" 2>&1 | tee "$OUT_DIR/arm.txt" | tee -a "$LOG"
   rc=${PIPESTATUS[0]}
-  grep -q "every arm is in the ledger\|claimed by another worker" "$OUT_DIR/arm.txt" && break
+  grep -q "every arm is in the ledger\|claimed by another worker\|fits .* minutes (cheapest" "$OUT_DIR/arm.txt" && break
   [ "$rc" -eq 0 ] || { echo "== arm exited $rc" | tee -a "$LOG"; break; }
 done
 rm -f "$OUT_DIR/arm.txt"

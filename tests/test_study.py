@@ -114,6 +114,38 @@ def test_estimates_grow_with_steps_and_prefill_costs_most(tmp_path):
     assert steps % 4992 == 0 and steps >= 24960 and costliest.variant == "demos-prefill-none-none"
 
 
+def test_next_with_a_budget_skips_arms_over_it_and_continues_a_started_one(tmp_path, monkeypatch, capsys):
+    s = study.load_study(write_study(tmp_path, settings=["PickCube-panda"], steps=24960, train_args=[],
+                                     variants=[SAC, "demos-prefill-none-none", "demos-auxbc-none-none"],
+                                     demos="demos/x.h5"))
+    monkeypatch.setattr(plan, "load_records", lambda device, precision: RECORDS)
+    runs, ledger = tmp_path / "runs", tmp_path / "results"
+    sac, prefill, auxbc = queue = s.arms()
+    cost = {a.variant: plan.estimate(a, s, RECORDS, plan.LOOP_FACTOR, {})["minutes"] for a in queue}
+    assert cost[SAC] < cost["demos-prefill-none-none"]
+    assert arm_cli.pick_next(queue, s, runs, ledger) == sac  # no budget: the queue's head
+    fits = cost["demos-prefill-none-none"] * arm_cli.BUDGET_MARGIN
+    assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits) == prefill
+    # a budget under the prefill arm's estimate (with the margin) skips it for the next arm that fits
+    assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits - 0.1) == auxbc
+    assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits - 0.1, margin=1.0) == prefill
+    with pytest.raises(arm_cli.NothingFits, match="cheapest: PickCube-panda/demos-auxbc-none-none"):
+        arm_cli.pick_next(queue[1:], s, runs, ledger, budget=0.01)
+    # an arm with a checkpoint on this machine comes first, whatever the budget says
+    started = runs / auxbc.study / auxbc.setting / auxbc.variant / "checkpoints"
+    started.mkdir(parents=True)
+    (started / "index.json").write_text("{}")
+    assert arm_cli.pick_next(queue, s, runs, ledger, budget=0.01) == auxbc
+    assert arm_cli.pick_next([], s, runs, ledger, budget=100) is None
+    # the CLI: nothing that fits is a message and exit status 0, a budget without --next a one-line error
+    started.joinpath("index.json").unlink()
+    argv = ["--study", str(s.path), "--runs", str(runs), "--ledger", str(ledger)]
+    assert arm_cli.main([*argv, "--next", "--budget-minutes", "0.01"]) == 0
+    assert "no missing arm of toy_v1 fits 0.01 minutes" in capsys.readouterr().out
+    with pytest.raises(CliError, match="use it with --next"):
+        arm_cli.main([*argv, "--variant", SAC, "--budget-minutes", "5"])
+
+
 # --- rdrl arm: run, stop at the time limit, resume, file ----------------------------------------------
 
 
