@@ -23,8 +23,9 @@ from experiments.common import CKPT_DIR, CliError, RunStopped
 from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, status
 
 DEFAULT_RUNS = "runs/studies"
-# The one arm filed so far took 1.5 times its plan estimate (SAC: 220 s against 144 s), and an arm cut off by
-# the end of a session's device time is lost with its machine: so --budget-minutes counts estimates 1.5 times.
+# The one arm filed so far took 1.75 times its plan estimate (SAC on an H200: 220 s against 126 s), mostly fixed
+# costs (compile, evaluation) that weigh less in longer arms; an arm cut off by the end of a session's device time
+# is lost with its machine. So --budget-minutes counts estimates 1.5 times.
 BUDGET_MARGIN = 1.5
 
 
