@@ -32,7 +32,7 @@ while :; do
   minutes=$(python3 -c "print(round(($left - 25) / 60, 2))")
   budget_flags=()
   if [ -n "$BUDGET" ]; then  # what the session has left now, less a minute for the transfers of later calls
-    budget_flags=(--budget-minutes "$(python3 -c "print(round($BUDGET - ($(date +%s) - START) / 60 - 1, 2))")")
+    budget_flags=(--budget-minutes "$(python3 -c "print(round($BUDGET - ($(date +%s) - $START) / 60 - 1, 2))")")
   fi
   echo "== $(date +%T) [$left s left] rdrl arm --study $STUDY --next $ARM_FLAGS ${budget_flags[*]} --time-limit $minutes" \
     | tee -a "$LOG"
