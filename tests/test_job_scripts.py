@@ -14,7 +14,7 @@ JOBS = ["experiments/study_gpu.sh", "experiments/host_queue.sh", "benchmarks/gpu
         "benchmarks/gpu_batch.sh"]
 
 
-@pytest.mark.parametrize("script", JOBS + ["experiments/gpu_env.sh", ".ci/run"])
+@pytest.mark.parametrize("script", JOBS + ["experiments/gpu_env.sh", "experiments/gpu_wheels.sh", ".ci/run"])
 def test_script_parses(script):
     proc = subprocess.run(["bash", "-n", str(REPO / script)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
