@@ -4,8 +4,9 @@
 #
 #   bash experiments/gpu_wheels.sh [DIR]      # default .whl, git-ignored; pass it as the job scripts' WHEELS_DIR
 #
-# The list is what `import envs, rdrl_jax, experiments.cli` needs beyond the GPU image (checked on the CPU by
-# tests/test_job_scripts.py against a venv of only the image's packages). --no-deps: each need is named here.
+# The list is what the GPU jobs import beyond the GPU image: tests/test_gpu_wheels.py runs their imports, `rdrl
+# plan` and a short `rdrl train` in a process that refuses every other installed distribution. --no-deps: each
+# need is named here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DIR=${1:-.whl}
