@@ -9,6 +9,10 @@ same command again (``--time-limit`` stops cleanly after a checkpoint, exit stat
 study's step budget its ``curves.csv`` goes to ``results/<study>/<task>-<robot>/<variant>.csv`` with a JSON
 record beside it (``experiments.study.file_arm``). Every stretch is logged in the run directory's
 ``stretches.jsonl``; the record's wall-clock is their sum.
+
+``--seed-index K`` runs one seed of the arm alone (a part, ``experiments.seed_parts``), filed as
+``<variant>.seed<K>``; the last part merges them into the arm. ``--next --budget-minutes`` takes a part when the
+whole arm does not fit the budget but one seed does, and continues an arm that has parts filed part by part.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ import pathlib
 import time
 
 from experiments.common import CKPT_DIR, CliError, RunStopped
-from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, status
+from experiments import seed_parts
+from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, run_dir, status
 
 DEFAULT_RUNS = "runs/studies"
 # The one arm filed so far took 1.75 times its plan estimate (SAC on an H200: 220 s against 126 s), mostly fixed
@@ -36,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     pick.add_argument("--next", action="store_true", help="the first arm of the study not yet in the ledger")
     pick.add_argument("--variant", help="this variant (with --setting when the study has several settings)")
     p.add_argument("--setting", default=None, help="TASK-ROBOT of the arm (default: the study's only setting)")
+    p.add_argument("--seed-index", type=int, default=None, metavar="K",
+                   help="with --variant: run only seed K of the arm (a part, filed as <variant>.seed<K>; the last "
+                        "part merges them into the arm's table)")
     p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
                    help="stop cleanly after a checkpoint before MIN minutes (exit status 3); default: no limit")
     p.add_argument("--runs", default=DEFAULT_RUNS, help=f"root of the arms' run directories (default {DEFAULT_RUNS})")
@@ -89,6 +97,8 @@ def train_argv(arm: Arm, study: Study, out: pathlib.Path, store: pathlib.Path | 
     the pretraining store its pretrainings are shared through (``pretrain_store_of``)."""
     argv = ["--variant", arm.variant, "--task", arm.task, "--robot", arm.robot, "--seeds", str(arm.seeds),
             "--seed", str(arm.seed), "--steps", str(arm.steps), "--out", str(out)]
+    if arm.lane is not None:
+        argv += ["--seed-index", str(arm.lane)]
     if arm.uses_demos:
         argv += ["--demos", str(REPO / arm.demos)]
         if store is not None:
@@ -117,7 +127,7 @@ def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
                        f"arms: {', '.join(a.label for a in study.arms())}")
     if len(arms) > 1:
         raise CliError(f"{args.variant} runs in several settings of {study.name}: pass --setting")
-    return arms[0]
+    return arms[0] if args.seed_index is None else arms[0].part(args.seed_index)
 
 
 def run_stretch(command: str, argv: list[str], out: pathlib.Path, time_limit=None) -> float:
@@ -155,12 +165,23 @@ def study_ref(study: Study) -> str:
 
 
 def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
-    out = runs / arm.study / arm.setting / arm.variant
+    out = run_dir(arm, runs)
     wall = run_stretch("train", train_argv(arm, study, out, pretrain_store_of(runs)), out, time_limit)
     command = ["rdrl", "arm", "--study", study_ref(study), "--variant", arm.variant, "--setting", arm.setting]
+    if arm.lane is not None:
+        command += ["--seed-index", str(arm.lane)]
     table, meta = file_arm(arm, out, command, ledger, extra=record_extra(out, wall))
-    print(f"filed {arm.label}: {table.relative_to(ledger.parent) if ledger.parent in table.parents else table}")
+    print(f"filed {arm.label}: {_shown(table, ledger)}")
+    if arm.lane is not None:
+        merged = seed_parts.merge_parts(arm, ledger)
+        left = arm.seeds - len(seed_parts.filed_parts(arm.whole, ledger)) if merged is None else 0
+        print(f"filed {arm.whole.label} from its {arm.seeds} seed parts: {_shown(merged[0], ledger)}" if merged
+              else f"{arm.whole.label}: {left} of its {arm.seeds} seed parts still to run")
     return 0
+
+
+def _shown(path: pathlib.Path, ledger: pathlib.Path) -> pathlib.Path:
+    return path.relative_to(ledger.parent) if ledger.parent in path.parents else path
 
 
 def record_extra(out: pathlib.Path, wall: float) -> dict:
@@ -205,30 +226,38 @@ class NothingFits(CliError):
 
 def pick_next(queue: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib.Path, budget=None,
               device: str = "H100", margin: float = BUDGET_MARGIN) -> Arm | None:
-    """The arm ``--next`` runs: one already started under ``runs`` first (its checkpoint is on this machine, so
-    leaving it would waste that work), else the first in queue order whose ``rdrl plan`` estimate on ``device``,
-    times ``margin``, is within ``budget`` minutes (no budget: the first). None when the queue is empty;
-    ``NothingFits`` when no arm fits."""
+    """What ``--next`` runs: an arm or part already started under ``runs`` first (its checkpoint is on this
+    machine, so leaving it would waste that work); else, in queue order, the next part of an arm that has parts
+    filed, or the whole arm, or (when the whole does not fit) its first part, whichever first has an ``rdrl plan``
+    estimate on ``device``, times ``margin``, within ``budget`` minutes (no budget: the first arm's). None when
+    the queue is empty; ``NothingFits`` when nothing fits."""
     if not queue:
         return None
     for arm in queue:
-        if (runs / arm.study / arm.setting / arm.variant / CKPT_DIR / "index.json").is_file():
-            return arm
+        for unit in [arm] + [arm.part(k) for k in range(arm.seeds)]:
+            if (run_dir(unit, runs) / CKPT_DIR / "index.json").is_file() and read_record(unit, ledger) is None:
+                return unit
+    # an arm with parts filed goes on part by part: running it whole would discard them
+    options = [[seed_parts.next_part(a, ledger)] if seed_parts.filed_parts(a, ledger) else [a, a.part(0)]
+               for a in queue]
     if budget is None:
-        return queue[0]
+        return options[0][0]
     from experiments import plan
 
     records = plan.load_records(device, study.matmul_precision)
     factor, _, prepare = plan.calibration(study, device, records, ledger)
-    costs = [(plan.estimate(a, study, records, factor, prepare)["minutes"], a) for a in queue]
-    for minutes, arm in costs:
-        if minutes * margin <= budget:
-            print(f"{arm.label}: estimated {minutes:.1f} {device} minutes (x {margin:g}), within the budget of "
-                  f"{budget:g}", flush=True)
-            return arm
+    costs = []
+    for units in options:
+        for unit in units:
+            minutes = plan.estimate(unit, study, records, factor, prepare)["minutes"]
+            costs.append((minutes, unit))
+            if minutes * margin <= budget:
+                print(f"{unit.label}: estimated {minutes:.1f} {device} minutes (x {margin:g}), within the budget "
+                      f"of {budget:g}", flush=True)
+                return unit
     cheapest = min(costs, key=lambda c: c[0])
-    raise NothingFits(f"no missing arm of {study.name} fits {budget:g} minutes (cheapest: {cheapest[1].label}, "
-                      f"estimated {cheapest[0]:.1f} on {device}, x {margin:g})")
+    raise NothingFits(f"no missing arm or seed part of {study.name} fits {budget:g} minutes (cheapest: "
+                      f"{cheapest[1].label}, estimated {cheapest[0]:.1f} on {device}, x {margin:g})")
 
 
 def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
@@ -240,7 +269,8 @@ def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
 
     runs = pathlib.Path(args.runs)
     _, stale, missing = status(study, ledger)
-    todo = stale + missing
+    # an arm with seed parts filed goes on part by part (rdrl arm --next), not inside a group
+    todo = [a for a in stale + missing if not seed_parts.filed_parts(a, ledger)]
     if args.dry_run:
         group = arm_group.group_of(arm, todo, study)
         root, _ = arm_group.group_dirs(group, runs)
@@ -272,6 +302,8 @@ def main(argv=None) -> int:
     ledger = pathlib.Path(args.ledger) if args.ledger else REPO / "results"
     if args.budget_minutes is not None and (not args.next or args.group):
         raise CliError("--budget-minutes picks among the queue: use it with --next and without --group")
+    if args.seed_index is not None and (args.next or args.group):
+        raise CliError("--seed-index names one seed of one arm: use it with --variant and without --group")
     try:
         arm = choose(study, args, ledger)
     except NothingFits as e:
@@ -280,9 +312,13 @@ def main(argv=None) -> int:
     if arm is None:
         print(f"study {study.name}: every arm is in the ledger ({ledger / study.name})")
         return 0
-    if read_record(arm, ledger) is not None and not args.next:
+    if not args.next and (read_record(arm, ledger) is not None or read_record(arm.whole, ledger) is not None):
         print(f"{arm.label}: already in the ledger; nothing to do")
         return 0
+    parts = seed_parts.filed_parts(arm.whole, ledger)
+    if arm.lane is None and parts and not args.group:
+        raise CliError(f"{arm.label}: seeds {', '.join(map(str, parts))} are filed as parts; run the rest with "
+                       "--seed-index (or --next), or remove their files to run the arm whole")
     check_demos(study, arm)
     import jax
 
@@ -295,7 +331,6 @@ def main(argv=None) -> int:
         return _run_group(args, study, arm, ledger)
     if args.dry_run:
         runs = pathlib.Path(args.runs)
-        print("rdrl train " + " ".join(train_argv(arm, study, runs / arm.study / arm.setting / arm.variant,
-                                                  pretrain_store_of(runs))))
+        print("rdrl train " + " ".join(train_argv(arm, study, run_dir(arm, runs), pretrain_store_of(runs))))
         return 0
     return run_arm(arm, study, pathlib.Path(args.runs), ledger, args.time_limit)

@@ -65,6 +65,7 @@ def execute(job, args, mesh=None) -> dict:
     rates = logger.rates[1:] or logger.rates  # the first chunk of a process includes the compile
     summary = {
         "variants": job.variants, "task": job.task, "robot": job.robot, "seeds": job.seeds, "lanes": job.lanes,
+        **({"seed_index": job.seed_offset} if "seed_index" in job.fingerprint else {}),
         "env_steps": int(curves.env_step[-1]), "resumed_from_step": start if args.resume else None,
         "wall_s": round(wall, 2), "prepare_s": round(prep_s, 2),
         "env_steps_per_s_all_seeds": round(sum(r[0] for r in rates) / len(rates), 1) if rates else None,
@@ -104,7 +105,8 @@ def stop_at_time_limit(on_eval, t0: float, limit_s: float, total: int):
 
 
 def write_lanes(path: pathlib.Path, curves, job) -> int:
-    """The tidy table; lane i is entry ``i // seeds`` (variant + hyperparameter point), seed ``i % seeds``.
+    """The tidy table; lane i is entry ``i // seeds`` (variant + hyperparameter point), seed ``i % seeds`` (plus
+    the job's ``seed_offset``: a one-seed part of a run keeps its seed's number).
 
     ``hparams`` is the entry's ``--hparams`` point ("critic_lr=0.001,gamma=0.9"), empty at the defaults.
     ``eval_success`` is the success at the end of the rollout (the paper's metric and the report's);
@@ -118,7 +120,7 @@ def write_lanes(path: pathlib.Path, curves, job) -> int:
         w.writerow(["variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged",
                     "hparams", "eval_success_once"])
         for lane in range(curves.success.shape[0]):
-            i, s = lane // job.seeds, lane % job.seeds
+            i, s = lane // job.seeds, lane % job.seeds + job.seed_offset
             for k, step in enumerate(curves.env_step):
                 w.writerow([job.variants[i], job.task, job.robot, s, int(step), float(curves.success[lane, k]),
                             float(curves.ret[lane, k]), bool(curves.diverged[lane]), job.points[i],

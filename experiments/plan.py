@@ -16,7 +16,9 @@ The estimate of an arm, on one device (``--device``, matched against the records
   calibrated from the ledger's finished arms on that device when there are any, else ``LOOP_FACTOR``;
 * pretraining: offline gradient steps at the SAC shape's rate (CQL-style methods count twice: the extra
   sampled actions), calibrated from finished arms' measured preparation time when available.
-The estimate is a plan, not a measurement: each filed arm records its real wall-clock.
+The estimate is a plan, not a measurement: each filed arm records its real wall-clock. The ``1 seed`` column
+is the estimate of one seed part (``rdrl arm --seed-index``, ``experiments.seed_parts``), R(1) in place of
+R(seeds); an arm with parts filed shows how many, and its minutes are those of the parts still to run.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import math
 import pathlib
 
 from experiments.common import CliError
+from experiments.seed_parts import filed_parts
 from experiments.study import REPO, Arm, Study, load_study, read_record, status
 
 RECORDS = REPO / "benchmarks" / "results" / "update_throughput.json"
@@ -123,13 +126,13 @@ def _interp_log(points: list[tuple[int, float]], x: int) -> float:
 def calibration(study: Study, device: str, records: list[dict], ledger: pathlib.Path) -> tuple[float, str, dict]:
     """(loop factor, its basis, measured preparation seconds per pretrain kind) from finished arms."""
     ratios, prepare = [], {}
-    for arm in study.arms():
+    for arm in (u for a in study.arms() for u in (a, *(a.part(k) for k in range(a.seeds)))):  # parts too
         rec = read_record(arm, ledger)
         if rec is None or device.lower() not in str(rec.get("device", "")).lower() or not rec.get("updates_per_s"):
             continue
         shape = arm_shape(arm, study)
         try:
-            bare, basis = update_rate(records, shape, arm.seeds)
+            bare, basis = update_rate(records, shape, arm.run_seeds)
         except CliError:
             continue
         if basis == "measured shape":  # a ratio against a scaled guess would calibrate the guess, not the loop
@@ -143,13 +146,14 @@ def calibration(study: Study, device: str, records: list[dict], ledger: pathlib.
 
 def estimate(arm: Arm, study: Study, records, loop_factor: float, prepare: dict) -> dict:
     shape = arm_shape(arm, study)
-    rate, basis = update_rate(records, shape, arm.seeds)
-    loop_s = shape["updates_per_seed"] * arm.seeds / (rate * loop_factor)
+    n = arm.run_seeds  # a seed part runs one seed
+    rate, basis = update_rate(records, shape, n)
+    loop_s = shape["updates_per_seed"] * n / (rate * loop_factor)
     if shape["pretrain_kind"] in prepare:
         pre_s = prepare[shape["pretrain_kind"]]
     else:
-        sac_rate, _ = update_rate(records, {**shape, "critics": 2, "batch_slices": 1024}, arm.seeds)
-        pre_s = shape["pretrain_updates"] * arm.seeds / sac_rate
+        sac_rate, _ = update_rate(records, {**shape, "critics": 2, "batch_slices": 1024}, n)
+        pre_s = shape["pretrain_updates"] * n / sac_rate
     return {**shape, "rate": rate, "rate_basis": basis, "loop_s": loop_s, "pretrain_s": pre_s,
             "minutes": (COMPILE_S + pre_s + loop_s) / 60.0}
 
@@ -218,12 +222,16 @@ def main(argv=None) -> int:
     rows, left = [], args.budget_minutes
     for arm in study.arms():
         e = estimate(arm, study, records, factor, prepare)
+        one = estimate(arm.part(0), study, records, factor, prepare)["minutes"]
         state = "done" if arm in done else "stale" if arm in stale else "missing"
+        parts = filed_parts(arm, ledger) if state != "done" else []
+        if parts:  # what is left of an arm run seed by seed: its missing parts
+            state, e = f"{len(parts)}/{arm.seeds} seeds", {**e, "minutes": one * (arm.seeds - len(parts))}
         pick = ""
         if state != "done" and left is not None:
             pick = "fits" if e["minutes"] <= left else "over"
             left -= e["minutes"] if pick == "fits" else 0.0
-        rows.append({"arm": arm.label, "state": state, "pick": pick, **e})
+        rows.append({"arm": arm.label, "state": state, "pick": pick, **e, "seed_part_minutes": one})
     if args.json or args.out:
         _emit(args, {"study": study.name, "device": args.device, "loop_factor": factor,
                      "loop_factor_basis": factor_basis, "arms": rows})
@@ -232,10 +240,11 @@ def main(argv=None) -> int:
     print(f"study {study.name}: {len(done)} of {len(rows)} arms in the ledger; {study.seeds} seeds x "
           f"{study.steps:,} env steps; estimates for {args.device}, {study.matmul_precision} "
           f"(loop factor {factor:.2f}: {factor_basis})")
-    print(f"{'arm':<44} {'state':<8} {'critics':>7} {'utd':>4} {'updates/seed':>12} {'est. min':>8}  pick")
+    print(f"{'arm':<44} {'state':<8} {'critics':>7} {'utd':>4} {'updates/seed':>12} {'est. min':>8} {'1 seed':>6}"
+          "  pick")
     for r in rows:
         print(f"{r['arm']:<44} {r['state']:<8} {r['critics']:>7} {r['utd']:>4g} {r['updates_per_seed']:>12,.0f} "
-              f"{r['minutes']:>8.1f}  {r['pick']}")
+              f"{r['minutes']:>8.1f} {r['seed_part_minutes']:>6.1f}  {r['pick']}")
     todo = [r for r in rows if r["state"] != "done"]
     print(f"missing: {len(todo)} arms, {sum(r['minutes'] for r in todo):.1f} estimated device minutes")
     if args.budget_minutes is not None:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
+import re
 import sys
 import warnings
 
@@ -50,7 +51,13 @@ def load(paths: list[pathlib.Path]) -> tuple[pd.DataFrame, list[pathlib.Path]]:
     files = []
     for p in map(pathlib.Path, paths):
         if p.is_dir():
-            files += sorted(p.rglob("*.csv"))
+            found = sorted(p.rglob("*.csv"))
+            # a study arm run seed by seed (experiments.seed_parts) counts once its parts are merged into its table
+            parts = [f for f in found if re.search(r"\.seed\d+\.csv$", f.name)]
+            if parts:
+                names = ", ".join(f.name for f in parts)
+                print(f"note: {len(parts)} seed part(s) of unfinished arms left out ({names})")
+            files += [f for f in found if f not in parts]
         elif p.is_file():
             files.append(p)
         else:

@@ -13,6 +13,10 @@ Ledger layout, per arm (``arm_paths``)::
 
 An arm's record counts only if it matches the study's current definition (seeds, steps, demo hash); a study
 that changes its step budget or demos should get a new name (``..._v2``) rather than mixing arms.
+
+An arm too long for the device time at hand runs seed by seed: its *parts* (``Arm.part(k)``: seed k of the
+arm's seeds, with the key it has in the whole arm) are filed as ``<variant>.seed<k>.csv/.json`` and merged into
+the arm's own table and record once every seed is in (``experiments.seed_parts``).
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ class Arm:
     demos: str | None = None  # path relative to the repository root
     demos_sha256: str | None = None
     train_args: tuple = ()  # the study's extra rdrl train flags: they change results, so they are identity
+    lane: int | None = None  # a part: only seed ``lane`` of the ``seeds`` (None: the whole arm)
 
     @property
     def uses_demos(self) -> bool:
@@ -64,13 +69,33 @@ class Arm:
 
     @property
     def label(self) -> str:
-        return f"{self.setting}/{self.variant}"
+        return f"{self.setting}/{self.name}"
+
+    @property
+    def name(self) -> str:
+        """The variant, or ``<variant>.seed<k>`` for a part: the ledger files' and run directory's name."""
+        return self.variant if self.lane is None else f"{self.variant}.seed{self.lane}"
+
+    @property
+    def run_seeds(self) -> int:
+        """Seeds in the arm's program: all of them, or the one of a part."""
+        return self.seeds if self.lane is None else 1
+
+    def part(self, k: int) -> Arm:
+        if not 0 <= k < self.seeds:
+            raise CliError(f"{self.label}: seed index {k} is not one of its {self.seeds} seeds (0 .. {self.seeds - 1})")
+        return dataclasses.replace(self, lane=k)
+
+    @property
+    def whole(self) -> Arm:
+        return dataclasses.replace(self, lane=None)
 
     def identity(self) -> dict:
-        """What must match for a ledger record to count as this arm."""
-        return {"study": self.study, "variant": self.variant, "task": self.task, "robot": self.robot,
-                "seeds": self.seeds, "seed": self.seed, "steps": self.steps,
-                "demos_sha256": self.demos_sha256 if self.uses_demos else None, "train_args": list(self.train_args)}
+        """What must match for a ledger record to count as this arm (or part)."""
+        ident = {"study": self.study, "variant": self.variant, "task": self.task, "robot": self.robot,
+                 "seeds": self.seeds, "seed": self.seed, "steps": self.steps,
+                 "demos_sha256": self.demos_sha256 if self.uses_demos else None, "train_args": list(self.train_args)}
+        return ident if self.lane is None else {**ident, "seed_index": self.lane}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,8 +194,13 @@ def check_demos(study: Study, arm: Arm | None = None) -> pathlib.Path | None:
 
 
 def arm_paths(arm: Arm, ledger: pathlib.Path = LEDGER) -> tuple[pathlib.Path, pathlib.Path]:
-    base = ledger / arm.study / arm.setting / arm.variant
-    return base.with_suffix(".csv"), base.with_suffix(".json")
+    base = ledger / arm.study / arm.setting
+    return base / f"{arm.name}.csv", base / f"{arm.name}.json"
+
+
+def run_dir(arm: Arm, runs: pathlib.Path) -> pathlib.Path:
+    """The arm's (or part's) ``rdrl train`` directory under ``runs``: its checkpoints, curves and stretch log."""
+    return runs / arm.study / arm.setting / arm.name
 
 
 def read_record(arm: Arm, ledger: pathlib.Path = LEDGER) -> dict | None:
@@ -259,12 +289,16 @@ def arms_table(study: Study, ledger: pathlib.Path = LEDGER):
     import numpy as np
     import pandas as pd
 
+    from experiments.seed_parts import filed_parts
+
     done, stale, _ = status(study, ledger)
     rows = []
     for arm in study.arms():
         rec = read_record(arm, ledger) or {}
         auc = np.asarray(rec.get("auc_success_per_seed") or [], float)
-        rows.append({"arm": arm.label, "state": "filed" if arm in done else "stale" if arm in stale else "missing",
+        parts = filed_parts(arm, ledger) if not rec else []
+        state = "filed" if arm in done else "stale" if arm in stale else "missing"
+        rows.append({"arm": arm.label, "state": f"{len(parts)}/{arm.seeds} seeds" if parts else state,
                      "seeds": len(auc) or None,
                      "auc_mean": round(float(auc.mean()), 1) if auc.size else None,
                      "auc_std": round(float(auc.std()), 1) if auc.size else None,

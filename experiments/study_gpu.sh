@@ -6,7 +6,8 @@
 #   STUDY=pickcube_panda_v1 DEADLINE=560 OUT_DIR=$OUT bash experiments/study_gpu.sh [WHEELS_DIR]
 #   BUDGET=24 ...           (device minutes this session has left, as the device tool's status says: an arm
 #                            whose `rdrl plan` estimate does not fit what is left is skipped for the next that
-#                            does; an arm started on this machine is continued first; default: no budget)
+#                            does, or run seed by seed where one seed fits (a part, experiments/seed_parts.py);
+#                            an arm started on this machine is continued first; default: no budget)
 #   ARM_FLAGS=--group ...   (on a host with several GPUs: the arms that share a program as one stacked job over
 #                            the GPUs, experiments/arm_group.py)
 #

@@ -82,6 +82,9 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     desc = "One variant (or --algo sac|td3) on one task; seeds vmapped and sharded over all devices; restartable."
     p = sub.add_parser("train", help=desc, description=desc) if sub else argparse.ArgumentParser("rdrl train")
     add_train_args(p)
+    p.add_argument("--seed-index", type=int, default=None, metavar="K",
+                   help="run only seed K of the --seeds seeds, with the key it has in the whole run (a long study "
+                        "arm runs seed by seed: rdrl arm); default: all of them")
     p.set_defaults(func=run)
     return p
 
@@ -150,6 +153,9 @@ def check_args(args) -> None:
                    "buffer_capacity", "num_critics", "pretrain_steps", "prior_steps")
     if args.hidden is not None and any(h < 1 for h in args.hidden):
         raise CliError(f"--hidden widths must be positive, got {args.hidden}")
+    index = getattr(args, "seed_index", None)
+    if index is not None and not 0 <= index < args.seeds:
+        raise CliError(f"--seed-index {index} is not one of the {args.seeds} seeds (0 .. {args.seeds - 1})")
     if args.checkpoint_every < 0:
         raise CliError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
     check_wandb(args)
@@ -162,7 +168,7 @@ def algo_job(args, out: pathlib.Path):
     agent_cls, agent_cfg, train_cfg, steps = make_configs(args)
     env = make_env(args.task, args.robot)
     return jobs.algo_job(out, args.task, args.robot, env, agent_cls, agent_cfg, train_cfg, steps, args.seed,
-                         args.seeds, args.algo)
+                         args.seeds, args.algo, seed_index=getattr(args, "seed_index", None))
 
 
 # --- variants ---------------------------------------------------------------------------------------
@@ -288,7 +294,7 @@ def variants_job(args, out: pathlib.Path, names: list, env=None, demos=None, cac
                            max_transitions=c0.offline_capacity)
     return jobs.variants_job(out, args.task, args.robot, env, entry_names, labels, configs, demos,
                              settings(args)["steps"], args.seed, args.seeds, cache, progress=pretrain_progress(),
-                             store=pretrain_store(args))
+                             store=pretrain_store(args), seed_index=getattr(args, "seed_index", None))
 
 
 def pretrain_store(args):

@@ -7,7 +7,8 @@ it). ``rdrl train``, ``rdrl sweep`` and ``rdrl expert`` resolve their flags into
 :func:`algo_job` or :func:`variants_job`; ``experiments.execute`` runs the job and writes its files.
 
 Stacked entries share the seeds (entry i's lane s has the key of seed s), so comparisons between variants are
-paired.
+paired. ``seed_index`` runs one seed of ``seeds`` alone, with the key it has in the whole run: a study arm
+too long for one stretch of device time is run seed by seed (``experiments.study``, arm parts).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class Job:
     abstract: Callable[[], Any] | None = None
     after: Callable[[Any, dict], None] | None = None  # extra outputs from the final state (the expert's buffer)
     hparams: list | None = None  # per entry of ``variants``: its traced-hyperparameter point as "k=v,..." or ""
+    seed_offset: int = 0  # the first lane's seed number (``seed_index``): tables and labels count from it
 
     @property
     def lanes(self) -> int:
@@ -63,9 +65,10 @@ class Job:
 
     @property
     def labels(self) -> list:
+        seeds = range(self.seed_offset, self.seed_offset + self.seeds)
         if len(self.variants) == 1:
-            return [f"seed_{s}" for s in range(self.seeds)]
-        return [f"{e}/seed_{s}" for e in self.entries for s in range(self.seeds)]
+            return [f"seed_{s}" for s in seeds]
+        return [f"{e}/seed_{s}" for e in self.entries for s in seeds]
 
 
 def entry_label(name: str, point: str) -> str:
@@ -78,10 +81,23 @@ def point_label(point: dict) -> str:
     return ",".join(f"{k}={v:g}" for k, v in point.items())
 
 
-def seed_keys(seed: int, seeds: int, repeat: int = 1):
-    """[repeat x seeds] keys: every stacked variant gets the same seeds (paired comparisons)."""
+def seed_keys(seed: int, seeds: int, repeat: int = 1, index: int | None = None):
+    """[repeat x seeds] keys: every stacked variant gets the same seeds (paired comparisons). ``index``: only
+    seed ``index`` of the ``seeds`` (its key as in the whole run), [repeat x 1]."""
     keys = jax.random.split(jax.random.key(seed), seeds)
+    if index is not None:
+        if not 0 <= index < seeds:
+            raise ValueError(f"seed index {index} is not one of the {seeds} seeds (0 .. {seeds - 1})")
+        keys = keys[index:index + 1]
     return jnp.concatenate([keys] * repeat) if repeat > 1 else keys
+
+
+def seed_part(fp: dict, seeds: int, seed_index: int | None) -> tuple[dict, int, int]:
+    """(fingerprint, seeds in the program, first seed's number) of a job that runs ``seed_index`` alone (or
+    all ``seeds`` for None); the fingerprint of a whole run is unchanged, so its checkpoints still resume."""
+    if seed_index is None:
+        return fp, seeds, 0
+    return {**fp, "seed_index": seed_index}, 1, seed_index
 
 
 def scheduled_steps(trainer: Trainer, steps: int) -> int:
@@ -102,19 +118,20 @@ def lanes_of(curves: Curves, i: int, seeds: int) -> Curves:
 
 
 def algo_job(out: pathlib.Path, task: str, robot: str, env, agent_cls, agent_cfg, train_cfg: TrainConfig,
-             steps: int, seed: int, seeds: int, algo: str) -> Job:
+             steps: int, seed: int, seeds: int, algo: str, seed_index: int | None = None) -> Job:
     """A plain online agent (``algo`` = "sac" | "td3") without the variant grid."""
     low, high = action_bounds(env)
     agent = agent_cls.build(agent_cfg, env.observation_size, env.action_size, low, high)
     trainer = Trainer(env, agent, train_cfg)
     variant = "none-none-none-none" if algo == "sac" else f"{algo}-baseline"
-    keys = seed_keys(seed, seeds)
+    keys = seed_keys(seed, seeds, index=seed_index)
     config = {"algo": algo, "agent": dataclasses.asdict(agent_cfg), "train": dataclasses.asdict(train_cfg)}
     fp = {"kind": "algo", "variants": [variant], "task": task, "robot": robot, "seeds": seeds, "seed": seed,
           "steps": scheduled_steps(trainer, steps), "warmup": train_cfg.warmup,
           "config": repr((agent_cfg, train_cfg))}
-    return Job(out, task, robot, [variant], seeds, seed, steps, trainer, keys, fp, config,
-               abstract=lambda: abstract_seeds(trainer, keys))
+    fp, n, first = seed_part(fp, seeds, seed_index)
+    return Job(out, task, robot, [variant], n, seed, steps, trainer, keys, fp, config,
+               abstract=lambda: abstract_seeds(trainer, keys), seed_offset=first)
 
 
 def demos_used(sets, info, configs) -> dict | None:
@@ -155,13 +172,13 @@ def check_one_program(names: list, configs: list) -> None:
 
 def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, points: list, configs: list,
                  demos, steps: int, seed: int, seeds: int, cache: dict | None = None, progress=None,
-                 store=None) -> Job:
+                 store=None, seed_index: int | None = None) -> Job:
     """Variant configs (harmonised, one program: ``variants.harmonise``) stacked on the seed axis.
 
     ``names`` / ``points``: each entry's table name and hyperparameter label ("" at the defaults); ``demos``:
     (``variants.DemoSets`` or None, what the file holds); ``cache``: pretraining results shared by the jobs of a
-    sweep; ``progress``: ``variants.prepare``'s pretraining callback; ``store``: its pretraining store (or None).
-    Raises ValueError if the configs do not share one program.
+    sweep; ``progress``: ``variants.prepare``'s pretraining callback; ``store``: its pretraining store (or None);
+    ``seed_index``: run that one of the ``seeds`` alone. Raises ValueError if the configs do not share one program.
     """
     check_one_program(names, configs)
     c0 = configs[0]
@@ -169,8 +186,8 @@ def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, poi
         names = [f"{c0.algo}:{n}" for n in names]
     dataset, demo_info = demos
     trainer = variants.build(c0, env)
-    keys = seed_keys(seed, seeds)
-    all_keys = seed_keys(seed, seeds, len(configs))
+    keys = seed_keys(seed, seeds, index=seed_index)
+    all_keys = seed_keys(seed, seeds, len(configs), index=seed_index)
     cache = {} if cache is None else cache
 
     def make_initial():
@@ -180,7 +197,7 @@ def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, poi
         return states[0] if len(states) == 1 else variants.concat_seeds(states)
 
     def abstract():
-        one = [abstract_seeds(trainer, keys, offline_abstract(c, trainer, env, dataset, seeds)) for c in configs]
+        one = [abstract_seeds(trainer, keys, offline_abstract(c, trainer, env, dataset, len(keys))) for c in configs]
         return one[0] if len(one) == 1 else jax.eval_shape(variants.concat_seeds, one)
 
     demo_fp = demos_used(dataset, demo_info, configs)
@@ -189,5 +206,6 @@ def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, poi
           "steps": scheduled_steps(trainer, steps), "warmup": c0.train.warmup, "config": repr(list(configs)),
           "demos": demo_fp}
     config = {"variants": {e: config_dict(c) for e, c in zip(entries, configs)}, "demos": demo_fp}
-    return Job(out, task, robot, names, seeds, seed, steps, trainer, all_keys, fp, config,
-               make_initial=make_initial, abstract=abstract, hparams=points)
+    fp, n, first = seed_part(fp, seeds, seed_index)
+    return Job(out, task, robot, names, n, seed, steps, trainer, all_keys, fp, config,
+               make_initial=make_initial, abstract=abstract, hparams=points, seed_offset=first)

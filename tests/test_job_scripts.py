@@ -46,5 +46,5 @@ def test_study_job_passes_the_budget_left_and_stops_when_no_arm_fits(tmp_path):
     passed = re.search(r"--budget-minutes (-?[0-9.]+)", log)
     assert passed, proc.stdout + proc.stderr
     assert -0.7 < float(passed.group(1)) <= -0.5  # 0.5 left, less the seconds run and the minute for transfers
-    assert f"no missing arm of toy_budget_v1 fits {passed.group(1)} minutes" in log
+    assert f"no missing arm or seed part of toy_budget_v1 fits {passed.group(1)} minutes" in log
     assert "arm exited" not in log and not (REPO / "results" / "toy_budget_v1").exists()

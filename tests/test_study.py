@@ -126,8 +126,12 @@ def test_next_with_a_budget_skips_arms_over_it_and_continues_a_started_one(tmp_p
     assert arm_cli.pick_next(queue, s, runs, ledger) == sac  # no budget: the queue's head
     fits = cost["demos-prefill-none-none"] * arm_cli.BUDGET_MARGIN
     assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits) == prefill
-    # a budget under the prefill arm's estimate (with the margin) skips it for the next arm that fits
-    assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits - 0.1) == auxbc
+    # a budget under the prefill arm's estimate (with the margin) takes one seed of it where that fits
+    # (tests/test_seed_parts.py), else skips it for the next arm that fits
+    assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits - 0.1) == prefill.part(0)
+    one = plan.estimate(prefill.part(0), s, RECORDS, plan.LOOP_FACTOR, {})["minutes"] * arm_cli.BUDGET_MARGIN
+    assert cost["demos-auxbc-none-none"] * arm_cli.BUDGET_MARGIN < one - 0.01
+    assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=one - 0.01) == auxbc
     assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits - 0.1, margin=1.0) == prefill
     with pytest.raises(arm_cli.NothingFits, match="cheapest: PickCube-panda/demos-auxbc-none-none"):
         arm_cli.pick_next(queue[1:], s, runs, ledger, budget=0.01)
@@ -141,7 +145,7 @@ def test_next_with_a_budget_skips_arms_over_it_and_continues_a_started_one(tmp_p
     started.joinpath("index.json").unlink()
     argv = ["--study", str(s.path), "--runs", str(runs), "--ledger", str(ledger)]
     assert arm_cli.main([*argv, "--next", "--budget-minutes", "0.01"]) == 0
-    assert "no missing arm of toy_v1 fits 0.01 minutes" in capsys.readouterr().out
+    assert "no missing arm or seed part of toy_v1 fits 0.01 minutes" in capsys.readouterr().out
     with pytest.raises(CliError, match="use it with --next"):
         arm_cli.main([*argv, "--variant", SAC, "--budget-minutes", "5"])
 
