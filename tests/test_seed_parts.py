@@ -9,12 +9,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import envs
 from experiments import arm as arm_cli
 from experiments import plan, seed_parts, study
 from experiments.common import CliError
-from rdrl_jax import jobs
+from rdrl_jax import data, jobs
+from tests.test_variants import expert_dataset
 
 SAC = "none-none-none-none"
+BC = "none-none-bc-none"
 H = {"horizon": 3, "hidden": [256, 256, 256]}
 RECORDS = [
     {"critics": 2, "batch_slices": 1024, **H, "seeds": 1, "seed_updates_per_s": 1000},
@@ -119,14 +122,18 @@ def _plan_rows(s, ledger, monkeypatch):
 
 
 def test_a_toy_arm_run_seed_by_seed_is_the_whole_arm(tmp_path):
-    s = write_study(tmp_path, steps=500)
+    """A BC-pretrained arm, so that the part's pretraining is its seed's too."""
+    demos = tmp_path / "demos.h5"
+    data.write_h5(demos, data.from_buffer(expert_dataset(envs.make("PointReach"), jax.random.key(3), episodes=6)))
+    s = write_study(tmp_path, steps=500, variants=[BC], demos=str(demos),
+                    train_args=TOY_ARGS + ["--pretrain-steps", "20"])
     (a,) = s.arms()
     argv = ["--study", str(s.path), "--runs", str(tmp_path / "runs")]
     ledger, whole_ledger = tmp_path / "parts", tmp_path / "whole"
-    assert arm_cli.main([*argv, "--ledger", str(ledger), "--variant", SAC, "--seed-index", "1"]) == 0
+    assert arm_cli.main([*argv, "--ledger", str(ledger), "--variant", BC, "--seed-index", "1"]) == 0
     assert seed_parts.filed_parts(a, ledger) == [1] and study.read_record(a, ledger) is None
     with pytest.raises(CliError, match="seeds 1 are filed as parts"):
-        arm_cli.main([*argv, "--ledger", str(ledger), "--variant", SAC])
+        arm_cli.main([*argv, "--ledger", str(ledger), "--variant", BC])
     assert arm_cli.main([*argv, "--ledger", str(ledger), "--next"]) == 0  # the missing part: seed 0
     record = study.read_record(a, ledger)
     assert record is not None and [p["arm"]["seed_index"] for p in record["seed_parts"]] == [0, 1]
