@@ -23,8 +23,8 @@ import os
 import pathlib
 import time
 
-from experiments.common import CKPT_DIR, CliError, RunStopped
 from experiments import seed_parts
+from experiments.common import CKPT_DIR, CliError, RunStopped
 from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, run_dir, status
 
 DEFAULT_RUNS = "runs/studies"

@@ -1,11 +1,12 @@
 """Arms run seed by seed: the ledger side of an arm's *parts* (``experiments.study.Arm.part``).
 
 Why: a study arm is the unit that is filed, and an arm cut off by the end of a machine's lease is lost with its
-checkpoint. A prefill arm (5 critics, UTD 5) is estimated at about 16 H100 minutes for its 3 seeds, more than
-one 10-minute call, while its shape is already saturated at one seed, so one seed alone costs about a third of
-it. A part is that one seed, run with the key it has in the whole arm (``rdrl train --seed-index``: the same
-seed, the same pairing with the other arms' seeds), filed on its own as ``<variant>.seed<k>.csv/.json``; when
-the last seed is in, ``merge_parts`` writes the arm's own table and record and removes the parts' files.
+checkpoint. A prefill arm (5 critics, UTD 5) is estimated at 16.3 H100 minutes for its 3 seeds, more than one
+10-minute call, while its shape nearly saturates the card at one seed (473 seed-updates/s against 582 at 8), so one
+seed alone is estimated at 7.1 minutes (``rdrl plan``'s ``1 seed`` column). A part is that one seed, run with the
+key it has in the whole arm (``rdrl train --seed-index``: the same seed, the same pairing with the other arms'
+seeds), filed on its own as ``<variant>.seed<k>.csv/.json``; when the last seed is in, ``merge_parts`` writes the
+arm's own table and record and removes the parts' files.
 
 The merged table holds exactly the parts' rows in seed order; the merged record keeps every part's record
 (``seed_parts``) and sums their wall-clock. Its rates are None: the parts ran one after another, so no

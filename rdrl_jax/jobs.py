@@ -8,7 +8,7 @@ it). ``rdrl train``, ``rdrl sweep`` and ``rdrl expert`` resolve their flags into
 
 Stacked entries share the seeds (entry i's lane s has the key of seed s), so comparisons between variants are
 paired. ``seed_index`` runs one seed of ``seeds`` alone, with the key it has in the whole run: a study arm
-too long for one stretch of device time is run seed by seed (``experiments.study``, arm parts).
+too long for one stretch of device time is run seed by seed (``experiments.seed_parts``).
 """
 
 from __future__ import annotations
