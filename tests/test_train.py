@@ -53,6 +53,27 @@ def test_learns_point_reach(algo):
     assert not bool(curves.diverged.any())
 
 
+@pytest.mark.slow  # about 3 minutes on 2 CPU cores (bfloat16 matmuls are emulated on the CPU: 2-3x float32)
+def test_bfloat16_hidden_layers_learn_point_reach_as_float32_does():
+    """Issue 18's condition for the mixed-precision mode: its curves within seed noise of float32's. Measured with 4
+    seeds (key 0): success AUC per seed 0.292 0.300 0.308 0.358 (float32) and 0.292 0.300 0.342 0.358 (bfloat16)."""
+    aucs = {}
+    for dtype in ("float32", "bfloat16"):
+        env = envs.make("PointReach", success_radius=0.1)
+        low, high = action_bounds(env)
+        conf = SACConfig(hidden=(64, 64), batch_size=64, horizon=3, actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3,
+                         compute_dtype=dtype)
+        trainer = Trainer(env, SAC.build(conf, env.observation_size, env.action_size, low, high), LEARN)
+        _, _, curves = train(trainer, jax.random.split(jax.random.key(1), 3), LEARN_STEPS)
+        succ = np.asarray(curves.success)
+        assert succ[:, -2:].max(axis=1).mean() >= LEARN_THRESHOLD, (dtype, succ.round(2))
+        aucs[dtype] = np.trapezoid(succ, axis=1) / (succ.shape[1] - 1)  # mean success over the run, per seed
+    a, b = aucs["float32"], aucs["bfloat16"]
+    noise = 2 * np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size)  # two standard errors of the difference
+    print(f"success AUC float32 {a.round(3)}, bfloat16 {b.round(3)}, 2 SE {noise:.3f}")
+    assert abs(a.mean() - b.mean()) <= max(noise, 0.05)
+
+
 # One trainer and one set of its programs for the tests below: on CI's CPU a chunk program takes 20-40 s to compile,
 # so they share it, calling it with 3 seeds or 1 seed and CHUNK iterations (pyproject's --dist loadscope keeps a
 # module's tests on one xdist worker, so the module fixture is built once).
