@@ -18,14 +18,14 @@ whole arm does not fit the budget but one seed does, and continues an arm that h
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
-import time
 
-from experiments import seed_parts
-from experiments.common import CKPT_DIR, CliError, RunStopped
+from experiments import arm_group, costs, seed_parts
+from experiments.arm_run import pretrain_store_of, record_extra, run_stretch, study_ref, train_argv
+from experiments.common import CKPT_DIR, CliError
 from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, run_dir, status
+from rdrl_jax.sharding import usable_devices
 
 DEFAULT_RUNS = "runs/studies"
 # The one arm filed so far took 1.75 times its plan estimate (SAC on an H200: 220 s against 126 s), mostly fixed
@@ -92,26 +92,6 @@ def use_compile_cache(where: pathlib.Path, min_compile_s: float = 2.0) -> None:
     compilation_cache.reset_cache()
 
 
-def train_argv(arm: Arm, study: Study, out: pathlib.Path, store: pathlib.Path | None = None) -> list[str]:
-    """The ``rdrl train`` arguments of an arm (also what ``rdrl plan`` parses to know the arm's shape); ``store``:
-    the pretraining store its pretrainings are shared through (``pretrain_store_of``)."""
-    argv = ["--variant", arm.variant, "--task", arm.task, "--robot", arm.robot, "--seeds", str(arm.seeds),
-            "--seed", str(arm.seed), "--steps", str(arm.steps), "--out", str(out)]
-    if arm.lane is not None:
-        argv += ["--seed-index", str(arm.lane)]
-    if arm.uses_demos:
-        argv += ["--demos", str(REPO / arm.demos)]
-        if store is not None:
-            argv += ["--pretrain-store", str(store)]
-    return argv + list(arm.train_args)
-
-
-def pretrain_store_of(runs: pathlib.Path) -> pathlib.Path:
-    """Where every arm under ``runs`` keeps its pretrainings: one store for all studies of the machine (an entry's
-    fingerprint holds everything its result depends on, so arms of any study share what they can)."""
-    return runs / "pretrained"
-
-
 def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
     done, stale, missing = status(study, ledger)
     if args.next:
@@ -128,40 +108,6 @@ def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
     if len(arms) > 1:
         raise CliError(f"{args.variant} runs in several settings of {study.name}: pass --setting")
     return arms[0] if args.seed_index is None else arms[0].part(args.seed_index)
-
-
-def run_stretch(command: str, argv: list[str], out: pathlib.Path, time_limit=None) -> float:
-    """One stretch of ``rdrl <command> argv`` whose run directory is ``out``: resumed from its checkpoint if it has
-    one, logged in ``stretches.jsonl``; re-raises ``RunStopped`` at the time limit. Returns the run's wall-clock
-    over all its stretches."""
-    from experiments.cli import build_parser as rdrl_parser
-
-    argv = list(argv)
-    if (out / CKPT_DIR / "index.json").is_file():
-        argv.append("--resume")
-    elif (out / "run.json").exists():
-        argv.append("--overwrite")  # a start that died before its first checkpoint
-    if time_limit is not None:
-        argv += ["--time-limit", str(time_limit)]
-    print(f"rdrl {command} " + " ".join(argv), flush=True)
-    args = rdrl_parser().parse_args([command, *argv])
-    start, t0, stopped = step_of(out), time.time(), None
-    try:
-        args.func(args)
-    except RunStopped as e:
-        stopped = e
-    log_stretch(out, start, time.time() - t0, "stopped" if stopped else "finished")
-    if stopped is not None:
-        raise stopped
-    return sum(s["wall_s"] for s in stretches_of(out))
-
-
-def study_ref(study: Study) -> str:
-    """How a filed record names its study: the file relative to the repository, else its name."""
-    where = study.path if study.path is not None else study.name
-    if isinstance(where, pathlib.Path) and REPO in where.resolve().parents:
-        where = where.resolve().relative_to(REPO)
-    return str(where)
 
 
 def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
@@ -182,42 +128,6 @@ def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, ti
 
 def _shown(path: pathlib.Path, ledger: pathlib.Path) -> pathlib.Path:
     return path.relative_to(ledger.parent) if ledger.parent in path.parents else path
-
-
-def record_extra(out: pathlib.Path, wall: float) -> dict:
-    import pandas as pd
-
-    from rdrl_jax import metrics
-
-    aucs = metrics.auc_table(pd.read_csv(out / "curves.csv"))
-    stretches = stretches_of(out)
-    return {"wall_s": round(wall, 1), "stretches": len(stretches),
-            "auc_success_per_seed": [round(float(a), 1) for a in aucs.sort_values("seed")["auc"]],
-            "auc_basis": "trapezoid of eval success over env steps (rdrl_jax.metrics.auc_table), per seed"}
-
-
-def step_of(out: pathlib.Path) -> int:
-    """The env step of the run's latest checkpoint (0 for a fresh start)."""
-    try:
-        index = json.loads((out / CKPT_DIR / "index.json").read_text())
-        return int(index["checkpoints"][index["latest"]]["step"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0
-
-
-def stretches_of(out: pathlib.Path) -> list[dict]:
-    path = out / "stretches.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
-
-
-def log_stretch(out: pathlib.Path, start_step: int, wall: float, how: str) -> None:
-    import jax
-
-    out.mkdir(parents=True, exist_ok=True)
-    entry = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_s": round(wall, 1),
-             "from_step": start_step, "status": how, "device": str(jax.devices()[0].device_kind)}
-    with open(out / "stretches.jsonl", "a") as f:
-        f.write(json.dumps(entry) + "\n")
 
 
 class NothingFits(CliError):
@@ -242,20 +152,18 @@ def pick_next(queue: list[Arm], study: Study, runs: pathlib.Path, ledger: pathli
                for a in queue]
     if budget is None:
         return options[0][0]
-    from experiments import plan
-
-    records = plan.load_records(device, study.matmul_precision)
-    factor, _, prepare = plan.calibration(study, device, records, ledger)
-    costs = []
+    records = costs.load_records(device, study.matmul_precision)
+    factor, _, prepare = costs.calibration(study, device, records, ledger)
+    priced = []
     for units in options:
         for unit in units:
-            minutes = plan.estimate(unit, study, records, factor, prepare)["minutes"]
-            costs.append((minutes, unit))
+            minutes = costs.estimate(unit, study, records, factor, prepare)["minutes"]
+            priced.append((minutes, unit))
             if minutes * margin <= budget:
                 print(f"{unit.label}: estimated {minutes:.1f} {device} minutes (x {margin:g}), within the budget "
                       f"of {budget:g}", flush=True)
                 return unit
-    cheapest = min(costs, key=lambda c: c[0])
+    cheapest = min(priced, key=lambda c: c[0])
     raise NothingFits(f"no missing arm or seed part of {study.name} fits {budget:g} minutes (cheapest: "
                       f"{cheapest[1].label}, estimated {cheapest[0]:.1f} on {device}, x {margin:g})")
 
@@ -264,8 +172,6 @@ def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
     """``--group``: the arm's group (with ``--next``: the first group no other worker has claimed), claimed while
     it runs."""
     import jax
-
-    from experiments import arm_group
 
     runs = pathlib.Path(args.runs)
     _, stale, missing = status(study, ledger)
@@ -276,7 +182,7 @@ def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
         root, _ = arm_group.group_dirs(group, runs)
         lanes = len(group) * arm.seeds
         print("rdrl sweep " + " ".join(arm_group.sweep_argv(
-            group, study, root, arm_group.usable_devices(lanes, len(jax.devices())), pretrain_store_of(runs))))
+            group, study, root, usable_devices(lanes, len(jax.devices())), pretrain_store_of(runs))))
         return 0
     if args.next:
         group = arm_group.next_unclaimed(study, [a for a in study.arms() if a in todo], todo, runs)

@@ -24,9 +24,11 @@ import csv
 import json
 import pathlib
 
+from experiments.arm_run import pretrain_store_of, record_extra, run_stretch, stretches_of, study_ref
 from experiments.common import CliError
 from experiments.study import REPO, Arm, Study, file_arm
 from rdrl_jax import claims
+from rdrl_jax.sharding import usable_devices
 
 
 def group_of(head: Arm, todo: list[Arm], study: Study) -> list[Arm]:
@@ -65,11 +67,6 @@ def next_unclaimed(study: Study, queue: list[Arm], todo: list[Arm], runs: pathli
     return None
 
 
-def usable_devices(lanes: int, visible: int) -> int:
-    """The most devices, at most ``visible``, that ``lanes`` divide over (1 always does)."""
-    return max(d for d in range(1, visible + 1) if lanes % d == 0)
-
-
 def group_dirs(arms: list[Arm], runs: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
     """(the sweep's --out root, the group's run directory under it, as ``rdrl sweep`` names it).
 
@@ -84,7 +81,7 @@ def group_dirs(arms: list[Arm], runs: pathlib.Path) -> tuple[pathlib.Path, pathl
 
 def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int,
                store: pathlib.Path | None = None) -> list[str]:
-    """The ``rdrl sweep`` arguments of a group; ``store``: the pretraining store (``arm.pretrain_store_of``)."""
+    """The ``rdrl sweep`` arguments of a group; ``store``: the pretraining store (``arm_run.pretrain_store_of``)."""
     a = arms[0]
     argv = ["--variants", *[x.variant for x in arms], "--settings", a.setting, "--seeds", str(a.seeds),
             "--seed", str(a.seed), "--steps", str(a.steps), "--out", str(root), "--devices", str(devices)]
@@ -97,8 +94,6 @@ def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int,
 
 def run_group(arms: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
     import jax
-
-    from experiments.arm import pretrain_store_of, run_stretch, study_ref
 
     lanes = len(arms) * arms[0].seeds
     devices = usable_devices(lanes, len(jax.devices()))
@@ -143,8 +138,7 @@ def split_arms(out: pathlib.Path, arms: list[Arm]) -> list[pathlib.Path]:
 
 
 def arm_extra(sub: pathlib.Path, wall: float, arms: list[Arm], lanes: int, devices: int) -> dict:
-    """The arm's record fields (``arm.record_extra``) with the group's stretches, lanes and devices."""
-    from experiments.arm import record_extra, stretches_of
+    """The arm's record fields (``arm_run.record_extra``) with the group's stretches, lanes and devices."""
 
     extra = record_extra(sub, wall)
     extra.update(stretches=len(stretches_of(sub.parent.parent)), group=[a.variant for a in arms],

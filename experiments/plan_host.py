@@ -5,7 +5,7 @@ On a host the arms do not run one by one: ``rdrl sweep`` stacks the variants tha
 projection first groups the missing arms that way, then prices each group two ways:
 
 * ``sharded``: the group's lanes spread over the D' <= D devices they divide over, as ``rdrl arm --group`` runs
-  it (``arm_group.usable_devices``: 3 lanes take 3 of 8 GPUs, the rest idle), groups one after another:
+  it (``rdrl_jax.sharding.usable_devices``: 3 lanes take 3 of 8 GPUs, the rest idle), groups one after another:
   minutes = compile + pretraining + updates x lanes/D' / (R(lanes/D') x efficiency(D') x loop_factor);
 * ``queued``: each GPU takes whole groups on its own (no sharding), longest first onto the least-loaded GPU:
   the host's time is the busiest GPU's (the makespan); a group costs compile + pretraining + updates x lanes /
@@ -17,7 +17,7 @@ of the host shares them through the machine's pretraining store (``rdrl_jax.pret
 pretrained``; a worker that needs one another worker is computing waits for it).
 
 R(n) is the bare update's seed-updates/s on one device at n lanes, from ``benchmarks/results/
-update_throughput.json`` (``plan.update_rate``); the loop factor is ``rdrl plan``'s. efficiency(D') is the
+update_throughput.json`` (``costs.update_rate``); the loop factor is ``rdrl plan``'s. efficiency(D') is the
 same-load efficiency measured by ``benchmarks.scaling`` on this device kind at D' devices, or at the next larger
 count measured (``benchmarks/results/scaling.json``; the nearest measured shape by critics x batch slices); where
 nothing is measured it is taken as 1.0 and the basis says so: the projection is then a lower bound on the sharded
@@ -30,9 +30,9 @@ import json
 import math
 import pathlib
 
-from experiments.arm_group import usable_devices
-from experiments.plan import COMPILE_S, CRITIC_PRETRAIN_COST, arm_config, arm_shape, update_rate
+from experiments.costs import COMPILE_S, CRITIC_PRETRAIN_COST, arm_config, arm_shape, update_rate
 from experiments.study import REPO, Arm, Study
+from rdrl_jax.sharding import usable_devices
 
 SCALING = REPO / "benchmarks" / "results" / "scaling.json"
 
@@ -82,7 +82,7 @@ def pretrain_seconds(group: list[Arm], study: Study, records, configs=None, seen
                      ) -> tuple[float, int]:
     """(seconds, count) of the group's distinct pretrainings: ``variants.prepare`` runs each (method, critics,
     steps) once per job and shares it between the entries (its cache), at the SAC shape's rate like
-    ``plan.estimate`` (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by
+    ``costs.estimate`` (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by
     arm). ``configs``: the arms' variant configs if already built; ``seen``: pretrainings earlier groups of the host
     ran (the pretraining store shares them): those are free here, and this group's are added."""
     from rdrl_jax import mixers, variants

@@ -20,12 +20,9 @@ import json
 import os
 import pathlib
 
-from experiments.study import LEDGER, Arm, arm_paths, read_record
+from experiments.study import LEDGER, Arm, arm_paths, filed_parts, read_record
 
-
-def filed_parts(arm: Arm, ledger: pathlib.Path = LEDGER) -> list[int]:
-    """The seeds of ``arm`` whose part is in the ledger (with a record matching the part's identity)."""
-    return [k for k in range(arm.seeds) if read_record(arm.part(k), ledger) is not None]
+__all__ = ["filed_parts", "merge_parts", "next_part"]  # filed_parts lives in study (its arms table shows parts)
 
 
 def next_part(arm: Arm, ledger: pathlib.Path = LEDGER) -> Arm | None:

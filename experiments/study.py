@@ -215,6 +215,11 @@ def read_record(arm: Arm, ledger: pathlib.Path = LEDGER) -> dict | None:
     return record if record.get("arm") == arm.identity() else None
 
 
+def filed_parts(arm: Arm, ledger: pathlib.Path = LEDGER) -> list[int]:
+    """The seeds of ``arm`` whose part (``experiments.seed_parts``) is in the ledger with a matching record."""
+    return [k for k in range(arm.seeds) if read_record(arm.part(k), ledger) is not None]
+
+
 def status(study: Study, ledger: pathlib.Path = LEDGER) -> tuple[list[Arm], list[Arm], list[Arm]]:
     """(done, stale, missing): stale arms have a record made under another definition (steps, seeds, demos)."""
     done, stale, missing = [], [], []
@@ -288,8 +293,6 @@ def arms_table(study: Study, ledger: pathlib.Path = LEDGER):
     """One row per arm of ``study``: its ledger state and, for filed arms, AUC over seeds, wall-clock, device."""
     import numpy as np
     import pandas as pd
-
-    from experiments.seed_parts import filed_parts
 
     done, stale, _ = status(study, ledger)
     rows = []

@@ -132,3 +132,9 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
         return jax.jit(smap(lambda k, o: init(k, o), (seed, seed), seed), compiler_options=init_opts)(keys, offline)
 
     return ShardedPrograms(mesh, init_fn, chunk_n, evaluate_i, chunk_program)
+
+
+def usable_devices(lanes: int, visible: int) -> int:
+    """The most devices, at most ``visible``, that ``lanes`` divide over (1 always does): how many a stacked
+    group of ``lanes`` seeds x variants is sharded over."""
+    return max(d for d in range(1, visible + 1) if lanes % d == 0)

@@ -12,6 +12,7 @@ from experiments import arm as arm_cli
 from experiments import arm_group, study
 from experiments.common import CliError, RunStopped, device_mesh
 from rdrl_jax import data
+from rdrl_jax.sharding import usable_devices
 from tests.test_study import SAC, write_study
 from tests.test_variants import expert_dataset
 
@@ -19,11 +20,11 @@ BC = "none-none-bc-none"
 
 
 def test_usable_devices_is_the_largest_divisor_that_fits():
-    assert arm_group.usable_devices(6, 8) == 6
-    assert arm_group.usable_devices(24, 8) == 8
-    assert arm_group.usable_devices(9, 8) == 3
-    assert arm_group.usable_devices(7, 4) == 1
-    assert arm_group.usable_devices(4, 1) == 1
+    assert usable_devices(6, 8) == 6
+    assert usable_devices(24, 8) == 8
+    assert usable_devices(9, 8) == 3
+    assert usable_devices(7, 4) == 1
+    assert usable_devices(4, 1) == 1
 
 
 def test_device_mesh_takes_the_first_n_devices_or_says_why_not():

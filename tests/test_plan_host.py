@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from experiments import plan, plan_host, study
+from experiments import costs, plan, plan_host, study
 from tests.test_study import RECORDS, SAC, write_study
 
 VARIANTS = [SAC, "none-none-bc-none", "demos-prefill-none-none", "demos-prefill-auxbc-none-none",
@@ -37,7 +37,7 @@ def test_a_group_pays_each_distinct_pretraining_once(tmp_path):
     two, n2 = plan_host.pretrain_seconds(group[:2], s, RECORDS)
     three, n3 = plan_host.pretrain_seconds(group, s, RECORDS)
     assert (n1, n2, n3) == (1, 1, 2) and two == one  # aux-BC or not: the same Gaussian-BC pretraining
-    assert three == pytest.approx(one * (1 + plan.CRITIC_PRETRAIN_COST))  # CQL-H: one more, at twice the cost
+    assert three == pytest.approx(one * (1 + costs.CRITIC_PRETRAIN_COST))  # CQL-H: one more, at twice the cost
 
 
 def test_the_host_pays_each_pretraining_once_across_groups_and_settings_apart(tmp_path):
@@ -91,7 +91,7 @@ def test_projection_prices_sharding_and_queueing(tmp_path):
     half = plan_host.project(s, arms, 3, RECORDS, [scaling_record(3, 0.5), scaling_record(3, 0.5, 2, 1024)], 0.7)
     assert not ideal["efficiency_measured"] and half["efficiency_measured"]
     for a, b in zip(ideal["groups"], half["groups"]):
-        fixed = plan.COMPILE_S / 60 + a["pretrain_min"]
+        fixed = costs.COMPILE_S / 60 + a["pretrain_min"]
         assert b["sharded_min"] - fixed == pytest.approx(2 * (a["sharded_min"] - fixed))  # loop time / efficiency
         assert b["one_device_min"] == a["one_device_min"]
         assert a["lanes"] == 3 * len(a["variants"]) and a["devices_used"] == 3  # 3 seeds x entries: all 3 GPUs

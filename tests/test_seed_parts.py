@@ -11,7 +11,7 @@ import pytest
 
 import envs
 from experiments import arm as arm_cli
-from experiments import plan, seed_parts, study
+from experiments import costs, plan, seed_parts, study
 from experiments.common import CliError
 from rdrl_jax import data, jobs
 from tests.test_variants import expert_dataset
@@ -92,10 +92,10 @@ def test_merge_waits_for_every_part_then_writes_the_arm_and_removes_the_parts(tm
 def test_next_takes_a_part_when_only_one_seed_fits_and_goes_on_part_by_part(tmp_path, monkeypatch):
     s = write_study(tmp_path, settings=["PickCube-panda"], steps=24960, train_args=[], demos="demos/x.h5",
                     variants=["demos-prefill-none-none", "demos-auxbc-none-none"], seeds=3)
-    monkeypatch.setattr(plan, "load_records", lambda device, precision: RECORDS)
+    monkeypatch.setattr(costs, "load_records", lambda device, precision: RECORDS)
     runs, ledger = tmp_path / "runs", tmp_path / "results"
     prefill, auxbc = queue = s.arms()
-    whole, one = (plan.estimate(x, s, RECORDS, plan.LOOP_FACTOR, {})["minutes"] for x in (prefill, prefill.part(0)))
+    whole, one = (costs.estimate(x, s, RECORDS, costs.LOOP_FACTOR, {})["minutes"] for x in (prefill, prefill.part(0)))
     assert one < whole / 2  # one seed of a saturated shape costs about a third of three
     m = arm_cli.BUDGET_MARGIN
     assert arm_cli.pick_next(queue, s, runs, ledger, budget=whole * m) == prefill

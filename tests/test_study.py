@@ -7,7 +7,7 @@ import pathlib
 import pytest
 
 from experiments import arm as arm_cli
-from experiments import plan, study
+from experiments import costs, study
 from experiments.common import CliError, RunStopped
 
 SAC = "none-none-none-none"
@@ -90,12 +90,12 @@ RECORDS = [
 
 def test_update_rate_interpolates_in_log_seeds_and_scales_unmeasured_shapes():
     sac = {"critics": 2, "batch_slices": 1024, "horizon": 3, "hidden": [256, 256, 256]}
-    assert plan.update_rate(RECORDS, sac, 1)[0] == 1000
-    assert plan.update_rate(RECORDS, sac, 8)[0] == 2000
-    mid, basis = plan.update_rate(RECORDS, sac, 2)
+    assert costs.update_rate(RECORDS, sac, 1)[0] == 1000
+    assert costs.update_rate(RECORDS, sac, 8)[0] == 2000
+    mid, basis = costs.update_rate(RECORDS, sac, 2)
     assert mid == pytest.approx(1000 + 1000 / 3) and basis == "measured shape"
-    assert plan.update_rate(RECORDS, sac, 64)[0] == 2000  # no extrapolation past the measured counts
-    odd, basis = plan.update_rate(RECORDS, {**sac, "critics": 4}, 1)
+    assert costs.update_rate(RECORDS, sac, 64)[0] == 2000  # no extrapolation past the measured counts
+    odd, basis = costs.update_rate(RECORDS, {**sac, "critics": 4}, 1)
     assert odd == pytest.approx(1000 * 2 / 4) and "scaled" in basis
 
 
@@ -103,14 +103,14 @@ def test_estimates_grow_with_steps_and_prefill_costs_most(tmp_path):
     s = study.load_study(write_study(tmp_path, settings=["PickCube-panda"], steps=24960, train_args=[],
                                      variants=[SAC, "demos-prefill-none-none"], demos="demos/x.h5"))
     sac_arm, prefill_arm = s.arms()
-    e_sac = plan.estimate(sac_arm, s, RECORDS, 0.7, {})
-    e_pre = plan.estimate(prefill_arm, s, RECORDS, 0.7, {})
+    e_sac = costs.estimate(sac_arm, s, RECORDS, 0.7, {})
+    e_pre = costs.estimate(prefill_arm, s, RECORDS, 0.7, {})
     assert (e_pre["critics"], e_pre["utd"], e_pre["batch_slices"]) == (5, 5.0, 2048)
     assert e_sac["updates_per_seed"] == 24960 - 5000 and e_pre["updates_per_seed"] == 5 * (24960 - 5000)
     assert e_pre["minutes"] > 3 * e_sac["minutes"]
     longer = dataclasses.replace(s, steps=2 * 24960)
-    assert plan.estimate(longer.arms()[0], longer, RECORDS, 0.7, {})["minutes"] > e_sac["minutes"]
-    steps, costliest = plan.fit_steps(s, e_pre["minutes"], RECORDS, 0.7, {})
+    assert costs.estimate(longer.arms()[0], longer, RECORDS, 0.7, {})["minutes"] > e_sac["minutes"]
+    steps, costliest = costs.fit_steps(s, e_pre["minutes"], RECORDS, 0.7, {})
     assert steps % 4992 == 0 and steps >= 24960 and costliest.variant == "demos-prefill-none-none"
 
 
@@ -118,10 +118,10 @@ def test_next_with_a_budget_skips_arms_over_it_and_continues_a_started_one(tmp_p
     s = study.load_study(write_study(tmp_path, settings=["PickCube-panda"], steps=24960, train_args=[],
                                      variants=[SAC, "demos-prefill-none-none", "demos-auxbc-none-none"],
                                      demos="demos/x.h5"))
-    monkeypatch.setattr(plan, "load_records", lambda device, precision: RECORDS)
+    monkeypatch.setattr(costs, "load_records", lambda device, precision: RECORDS)
     runs, ledger = tmp_path / "runs", tmp_path / "results"
     sac, prefill, auxbc = queue = s.arms()
-    cost = {a.variant: plan.estimate(a, s, RECORDS, plan.LOOP_FACTOR, {})["minutes"] for a in queue}
+    cost = {a.variant: costs.estimate(a, s, RECORDS, costs.LOOP_FACTOR, {})["minutes"] for a in queue}
     assert cost[SAC] < cost["demos-prefill-none-none"]
     assert arm_cli.pick_next(queue, s, runs, ledger) == sac  # no budget: the queue's head
     fits = cost["demos-prefill-none-none"] * arm_cli.BUDGET_MARGIN
@@ -129,7 +129,7 @@ def test_next_with_a_budget_skips_arms_over_it_and_continues_a_started_one(tmp_p
     # a budget under the prefill arm's estimate (with the margin) takes one seed of it where that fits
     # (tests/test_seed_parts.py), else skips it for the next arm that fits
     assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits - 0.1) == prefill.part(0)
-    one = plan.estimate(prefill.part(0), s, RECORDS, plan.LOOP_FACTOR, {})["minutes"] * arm_cli.BUDGET_MARGIN
+    one = costs.estimate(prefill.part(0), s, RECORDS, costs.LOOP_FACTOR, {})["minutes"] * arm_cli.BUDGET_MARGIN
     assert cost["demos-auxbc-none-none"] * arm_cli.BUDGET_MARGIN < one - 0.01
     assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=one - 0.01) == auxbc
     assert arm_cli.pick_next(queue[1:], s, runs, ledger, budget=fits - 0.1, margin=1.0) == prefill
