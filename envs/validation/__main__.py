@@ -5,7 +5,8 @@ joint's regression is not hidden by the others) and writes ``envs/validation/par
 committed fixtures (no ManiSkill needed): ``fixtures/`` (the set the ports were developed against) and, where it
 exists for the robot, ``holdout/`` (issue 20: new seeds, gripper sweeps and steps, >= 24 demos per task) and
 ``holdout2/`` (the same kinds with seeds +10,000, recorded after the tuning of sessions 14-19, then used for the
-what-ifs of sessions 21-25) and ``holdout3/`` (seeds +20,000, recorded in session 25), reported side by side
+what-ifs of sessions 21-25), ``holdout3/`` (seeds +20,000, recorded in session 25) and ``holdout4/`` (seeds
++30,000, xArm6 demos only, session 28), reported side by side
 (``--sets`` picks).  ``--physics`` checks other MJX settings
 (speed tuning is allowed only where these gates still pass); write those reports elsewhere with ``--out``.
 """

@@ -22,6 +22,7 @@ What it records (CPU PhysX, ``pd_joint_vel``, ``obs_mode="state"``, every episod
     ... generate_holdout.py all --set holdout2 --seed-offset 10000     # the third set (session 21)
     ... generate_holdout.py demos --set holdout2 --seed-offset 10000 --robot panda   # the Panda's first held-out set
     ... generate_holdout.py all --set holdout3 --seed-offset 20000     # the fourth set (session 25)
+    ... generate_holdout.py demos --set holdout4 --seed-offset 30000   # the fifth: demos only (session 28)
 
 ``holdout2`` is a third set of the same kinds with seeds 10,000 higher, recorded after the models were tuned on
 ``fixtures/`` and ``holdout/`` (sessions 14-19 used the held-out PushCube demos for what-ifs), so that one set stays

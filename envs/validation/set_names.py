@@ -7,4 +7,5 @@ HELD_OUT = (
     "holdout",  # new seeds (3000-5999), every xArm6 kind; sessions 14-19 tuned on its PushCube demos
     "holdout2",  # seeds +10,000 (session 21); its stiffer cube-table pair and sessions 22-25's what-ifs judged on it
     "holdout3",  # seeds +20,000 (session 25), recorded after all of that: not tuned on
+    "holdout4",  # seeds +30,000 (session 28): the xArm6 demos of every task only, recorded after the last model change
 )
