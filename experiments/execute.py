@@ -65,7 +65,7 @@ def execute(job, args, mesh=None) -> dict:
     rates = logger.rates[1:] or logger.rates  # the first chunk of a process includes the compile
     summary = {
         "variants": job.variants, "task": job.task, "robot": job.robot, "seeds": job.seeds, "lanes": job.lanes,
-        **({"seed_index": job.seed_offset} if "seed_index" in job.fingerprint else {}),
+        **({"seed_index": job.seed_index} if job.seed_index is not None else {}),
         "env_steps": int(curves.env_step[-1]), "resumed_from_step": start if args.resume else None,
         "wall_s": round(wall, 2), "prepare_s": round(prep_s, 2),
         "env_steps_per_s_all_seeds": round(sum(r[0] for r in rates) / len(rates), 1) if rates else None,

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
-import re
 import sys
 import warnings
 
@@ -39,6 +38,7 @@ import pandas as pd
 from envs import ROBOTS, TASKS
 from experiments.report_figures import COMBOS, curves_plot, impact_box, impact_difficulty, sei_bars
 from experiments.report_render import Figure, Section, md_table, render_html, render_md
+from experiments.study import is_part_table
 from rdrl_jax import metrics as M
 from rdrl_jax.variant_names import SAC, all_variants
 
@@ -53,7 +53,7 @@ def load(paths: list[pathlib.Path]) -> tuple[pd.DataFrame, list[pathlib.Path]]:
         if p.is_dir():
             found = sorted(p.rglob("*.csv"))
             # a study arm run seed by seed (experiments.seed_parts) counts once its parts are merged into its table
-            parts = [f for f in found if re.search(r"\.seed\d+\.csv$", f.name)]
+            parts = [f for f in found if is_part_table(f)]
             if parts:
                 names = ", ".join(f.name for f in parts)
                 print(f"note: {len(parts)} seed part(s) of unfinished arms left out ({names})")

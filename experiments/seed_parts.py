@@ -17,10 +17,9 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
 import pathlib
 
-from experiments.study import LEDGER, Arm, arm_paths, filed_parts, read_record
+from experiments.study import LEDGER, Arm, arm_paths, filed_parts, read_record, write_atomic
 
 __all__ = ["filed_parts", "merge_parts", "next_part"]  # filed_parts lives in study (its arms table shows parts)
 
@@ -49,9 +48,7 @@ def merge_parts(arm: Arm, ledger: pathlib.Path = LEDGER) -> tuple[pathlib.Path, 
         rows = arm_paths(p, ledger)[0].read_text().splitlines()
         lines += rows if k == 0 else rows[1:]  # one header
     table, meta = arm_paths(arm, ledger)
-    tmp = table.with_suffix(".csv.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, table)
+    write_atomic(table, "\n".join(lines) + "\n")
     record = {
         "arm": arm.identity(),
         "command": [r.get("command") for r in records],
@@ -71,9 +68,7 @@ def merge_parts(arm: Arm, ledger: pathlib.Path = LEDGER) -> tuple[pathlib.Path, 
         "filed": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "seed_parts": records,
     }
-    tmp = meta.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=2, default=str))
-    os.replace(tmp, meta)
+    write_atomic(meta, json.dumps(record, indent=2, default=str))
     for p in parts:
         for path in arm_paths(p, ledger):
             path.unlink()

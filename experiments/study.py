@@ -27,6 +27,7 @@ import hashlib
 import json
 import os
 import pathlib
+import re
 import subprocess
 import tomllib
 
@@ -38,6 +39,7 @@ LEDGER = REPO / "results"
 STUDY_KEYS = {"name", "description", "variants", "settings", "seeds", "seed", "steps", "demos", "demos_sha256",
               "train_args", "matmul_precision"}
 PRECISIONS = ("float32", "tensorfloat32", "bfloat16", "default")
+PART_TAG = ".seed"  # a part's files and run directory: <variant>.seed<k>
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +76,7 @@ class Arm:
     @property
     def name(self) -> str:
         """The variant, or ``<variant>.seed<k>`` for a part: the ledger files' and run directory's name."""
-        return self.variant if self.lane is None else f"{self.variant}.seed{self.lane}"
+        return self.variant if self.lane is None else f"{self.variant}{PART_TAG}{self.lane}"
 
     @property
     def run_seeds(self) -> int:
@@ -198,6 +200,19 @@ def arm_paths(arm: Arm, ledger: pathlib.Path = LEDGER) -> tuple[pathlib.Path, pa
     return base / f"{arm.name}.csv", base / f"{arm.name}.json"
 
 
+def is_part_table(path: pathlib.Path) -> bool:
+    """Whether a ledger table is one seed part's (``Arm.part``), not yet merged into its arm's."""
+    return re.search(re.escape(PART_TAG) + r"\d+\.csv$", path.name) is not None
+
+
+def write_atomic(path: pathlib.Path, data: str | bytes) -> None:
+    """Writes ``path`` whole or not at all (a temporary file beside it, renamed): the ledger never holds half a
+    table or record."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data) if isinstance(data, bytes) else tmp.write_text(data)
+    os.replace(tmp, path)
+
+
 def run_dir(arm: Arm, runs: pathlib.Path) -> pathlib.Path:
     """The arm's (or part's) ``rdrl train`` directory under ``runs``: its checkpoints, curves and stretch log."""
     return runs / arm.study / arm.setting / arm.name
@@ -259,9 +274,7 @@ def file_arm(arm: Arm, run_dir: pathlib.Path, command: list[str], ledger: pathli
                        "finish it (--resume) before filing it")
     table, meta = arm_paths(arm, ledger)
     table.parent.mkdir(parents=True, exist_ok=True)
-    tmp = table.with_suffix(".csv.tmp")
-    tmp.write_bytes((run_dir / "curves.csv").read_bytes())
-    os.replace(tmp, table)
+    write_atomic(table, (run_dir / "curves.csv").read_bytes())
     dev = jax.devices()[0]
     record = {
         "arm": arm.identity(),
@@ -283,9 +296,7 @@ def file_arm(arm: Arm, run_dir: pathlib.Path, command: list[str], ledger: pathli
         "filed": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         **(extra or {}),
     }
-    tmp = meta.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=2, default=str))
-    os.replace(tmp, meta)
+    write_atomic(meta, json.dumps(record, indent=2, default=str))
     return table, meta
 
 

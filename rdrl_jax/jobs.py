@@ -48,7 +48,7 @@ class Job:
     abstract: Callable[[], Any] | None = None
     after: Callable[[Any, dict], None] | None = None  # extra outputs from the final state (the expert's buffer)
     hparams: list | None = None  # per entry of ``variants``: its traced-hyperparameter point as "k=v,..." or ""
-    seed_offset: int = 0  # the first lane's seed number (``seed_index``): tables and labels count from it
+    seed_index: int | None = None  # a job of one seed of ``seed_keys``' seeds: its number (tables and labels)
 
     @property
     def lanes(self) -> int:
@@ -62,6 +62,11 @@ class Job:
     def entries(self) -> list:
         """One label per stacked entry: the variant name, with its hyperparameter point in brackets if any."""
         return [entry_label(v, h) for v, h in zip(self.variants, self.points)]
+
+    @property
+    def seed_offset(self) -> int:
+        """The first lane's seed number: 0, or the seed of a one-seed job."""
+        return self.seed_index or 0
 
     @property
     def labels(self) -> list:
@@ -92,12 +97,12 @@ def seed_keys(seed: int, seeds: int, repeat: int = 1, index: int | None = None):
     return jnp.concatenate([keys] * repeat) if repeat > 1 else keys
 
 
-def seed_part(fp: dict, seeds: int, seed_index: int | None) -> tuple[dict, int, int]:
-    """(fingerprint, seeds in the program, first seed's number) of a job that runs ``seed_index`` alone (or
-    all ``seeds`` for None); the fingerprint of a whole run is unchanged, so its checkpoints still resume."""
+def seed_part(fp: dict, seeds: int, seed_index: int | None) -> tuple[dict, int]:
+    """(fingerprint, seeds in the program) of a job that runs ``seed_index`` alone (or all ``seeds`` for None);
+    the fingerprint of a whole run is unchanged, so its checkpoints still resume."""
     if seed_index is None:
-        return fp, seeds, 0
-    return {**fp, "seed_index": seed_index}, 1, seed_index
+        return fp, seeds
+    return {**fp, "seed_index": seed_index}, 1
 
 
 def scheduled_steps(trainer: Trainer, steps: int) -> int:
@@ -129,9 +134,9 @@ def algo_job(out: pathlib.Path, task: str, robot: str, env, agent_cls, agent_cfg
     fp = {"kind": "algo", "variants": [variant], "task": task, "robot": robot, "seeds": seeds, "seed": seed,
           "steps": scheduled_steps(trainer, steps), "warmup": train_cfg.warmup,
           "config": repr((agent_cfg, train_cfg))}
-    fp, n, first = seed_part(fp, seeds, seed_index)
+    fp, n = seed_part(fp, seeds, seed_index)
     return Job(out, task, robot, [variant], n, seed, steps, trainer, keys, fp, config,
-               abstract=lambda: abstract_seeds(trainer, keys), seed_offset=first)
+               abstract=lambda: abstract_seeds(trainer, keys), seed_index=seed_index)
 
 
 def demos_used(sets, info, configs) -> dict | None:
@@ -206,6 +211,6 @@ def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, poi
           "steps": scheduled_steps(trainer, steps), "warmup": c0.train.warmup, "config": repr(list(configs)),
           "demos": demo_fp}
     config = {"variants": {e: config_dict(c) for e, c in zip(entries, configs)}, "demos": demo_fp}
-    fp, n, first = seed_part(fp, seeds, seed_index)
+    fp, n = seed_part(fp, seeds, seed_index)
     return Job(out, task, robot, names, n, seed, steps, trainer, all_keys, fp, config,
-               make_initial=make_initial, abstract=abstract, hparams=points, seed_offset=first)
+               make_initial=make_initial, abstract=abstract, hparams=points, seed_index=seed_index)

@@ -14,27 +14,15 @@ from experiments import arm as arm_cli
 from experiments import costs, plan, seed_parts, study
 from experiments.common import CliError
 from rdrl_jax import data, jobs
+from tests.test_study import RECORDS, SAC, TOY_ARGS
+from tests.test_study import write_study as study_file
 from tests.test_variants import expert_dataset
 
-SAC = "none-none-none-none"
 BC = "none-none-bc-none"
-H = {"horizon": 3, "hidden": [256, 256, 256]}
-RECORDS = [
-    {"critics": 2, "batch_slices": 1024, **H, "seeds": 1, "seed_updates_per_s": 1000},
-    {"critics": 2, "batch_slices": 1024, **H, "seeds": 8, "seed_updates_per_s": 2000},
-    {"critics": 5, "batch_slices": 2048, **H, "seeds": 1, "seed_updates_per_s": 500},
-    {"critics": 5, "batch_slices": 2048, **H, "seeds": 8, "seed_updates_per_s": 600},
-]
-TOY_ARGS = ["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250", "--eval-envs", "2",
-            "--eval-steps", "10", "--hidden", "16", "16", "--batch-size", "16"]
 
 
 def write_study(tmp_path, **over):
-    fields = dict(name="toy_v1", settings=["PointReach"], variants=[SAC], seeds=2, steps=1000, train_args=TOY_ARGS)
-    fields.update(over)
-    path = tmp_path / "study.toml"
-    path.write_text("".join(f"{k} = {json.dumps(v)}\n" for k, v in fields.items()))
-    return study.load_study(path)
+    return study.load_study(study_file(tmp_path, **over))
 
 
 def test_seed_keys_of_one_index_are_that_seeds_keys_in_the_whole_run():

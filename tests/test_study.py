@@ -13,10 +13,12 @@ from experiments.common import CliError, RunStopped
 SAC = "none-none-none-none"
 
 
+TOY_ARGS = ["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250", "--eval-envs", "2",
+            "--eval-steps", "10", "--hidden", "16", "16", "--batch-size", "16"]
+
+
 def write_study(tmp_path, **over):
-    fields = dict(name="toy_v1", settings=["PointReach"], variants=[SAC], seeds=2, steps=1000,
-                  train_args=["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250",
-                              "--eval-envs", "2", "--eval-steps", "10", "--hidden", "16", "16", "--batch-size", "16"])
+    fields = dict(name="toy_v1", settings=["PointReach"], variants=[SAC], seeds=2, steps=1000, train_args=TOY_ARGS)
     fields.update(over)
     lines = []
     for k, v in fields.items():
