@@ -169,9 +169,10 @@ def main(argv=None):
     start = time.perf_counter()
     print("device", jax.devices()[0].device_kind, "jax", jax.__version__, flush=True)
     checks = [] if args.no_check else check("sac", args.configs[:1])
-    if checks:
+    if checks:  # check_s: compiles included (on an H100 the first check took most of a 100 s deadline)
         append([{"benchmark": "fused_mlp_check", "device": jax.devices()[0].device_kind, "jax": jax.__version__,
-                 "shape": "sac", "seeds": 2, "results": checks}], args.out)
+                 "shape": "sac", "seeds": 2, "check_s": round(time.perf_counter() - start, 1), "results": checks}],
+               args.out)
     # flax and the first config on every shape first, then the other configs on the first shape (a sweep that a
     # deadline may cut short)
     bodies = [("xla", None), ("pallas", args.configs[0])]
