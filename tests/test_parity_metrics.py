@@ -334,3 +334,19 @@ def test_trace_lists_the_contacts_on_a_named_geom():
     assert all("table-left_inner_finger_pad" in line and "table-right_inner_finger_pad" in line for line in lines)
     with pytest.raises(ValueError, match="no such geom"):
         list(trace("PushCube", 2, 54, 55, root=parity.HOLDOUT2, geom="tabel"))
+
+
+def test_host_info_names_the_cpu_and_its_widest_vector_set(tmp_path, monkeypatch):
+    from envs.validation.host import host_info, widest_isa
+
+    assert widest_isa(["fpu", "sse4_2", "avx", "avx2", "avx512f"]) == "avx512f"
+    assert widest_isa(["fpu", "sse4_2", "avx", "avx2"]) == "avx2"
+    assert widest_isa(["fpu"]) == "unknown"
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: Test CPU 9000\nflags\t\t: fpu sse4_2 avx avx2\n\n"
+                    "processor\t: 1\nmodel name\t: Other\nflags\t\t: fpu avx512f\n")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=SSE4_2")
+    assert host_info(info) == {"cpu": "Test CPU 9000", "isa": "avx2", "xla_flags": "--xla_cpu_max_isa=SSE4_2"}
+    monkeypatch.delenv("XLA_FLAGS")
+    missing = host_info(tmp_path / "absent")
+    assert missing["isa"] == "unknown" and missing["xla_flags"] == "" and missing["cpu"]

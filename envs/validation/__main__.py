@@ -23,6 +23,7 @@ import jax
 
 from envs.tasks import scene
 from envs.validation import fk_check, parity
+from envs.validation.host import host_info
 
 
 def main(argv=None):
@@ -43,7 +44,8 @@ def main(argv=None):
         p.error(str(e))
     t0 = time.time()
     report = {"robot": a.robot, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "jax": jax.__version__, "device": str(jax.devices()[0]), "fk": fk_check.fk_errors(a.robot), "tasks": {}}
+              "jax": jax.__version__, "device": str(jax.devices()[0]), "host": host_info(),
+              "fk": fk_check.fk_errors(a.robot), "tasks": {}}
     fk = report["fk"]
     print(f"FK ({fk['configs']} configs): max pos err {fk['max_pos_err_m']:.2e} m, "
           f"max rot err {fk['max_rot_err_rad']:.2e} rad, "

@@ -27,6 +27,7 @@ import numpy as np
 
 from envs.tasks import scene
 from envs.validation import parity
+from envs.validation.host import host_info
 
 
 def maniskill_arm_actions(fx, robot, control_dt: float, steady_tol: float = 1e-3) -> np.ndarray:
@@ -127,7 +128,7 @@ def main(argv=None):
     outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights, a.demo_set, a.first_seed)
     if a.out is not None:
         meta = {"task": a.task, "set": a.demo_set, "physics": a.physics, "scale": a.scale,
-                "perturbed": bool(a.perturb), "first_seed": a.first_seed}
+                "perturbed": bool(a.perturb), "first_seed": a.first_seed, "host": host_info()}
         a.out.write_text(json.dumps({**meta, "replays": outs}, indent=1))
     nan = float("nan")
     for i, out in enumerate(outs):
