@@ -18,6 +18,7 @@ import pathlib
 from experiments import costs
 from experiments.study import REPO, Study, filed_parts, load_study, status
 
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rdrl plan", description="Missing arms of a study, their cost, a budget's pick.")
     p.add_argument("--study", required=True, help="a study file or a name in experiments/studies/")

@@ -31,11 +31,8 @@ sys.path.insert(0, str(HERE))
 import generate_reference as G  # noqa: E402  (sets MS_ASSET_DIR, imports ManiSkill)
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from linkage_offsets import loop_offsets  # noqa: E402  (numpy only: importable here)
 from set_names import HELD_OUT  # noqa: E402  (no dependencies: importable here)
-
-# the Robotiq's four-bar sides: (outer knuckle, inner finger); on the loop's manifold their angles sum to 0
-LOOP_SIDES = (("left_outer_knuckle_joint", "left_inner_finger_joint"),
-              ("right_outer_knuckle_joint", "right_inner_finger_joint"))
 
 
 def set_pad_friction(robot, mu: float) -> int:
@@ -85,14 +82,12 @@ def replay(task, d, e, noise, pad_friction=None, position_iterations=None):
         robot.set_qvel(torch.zeros_like(q))
     ever = False
     info = {}
-    names = [j.name for j in robot.get_active_joints()]
-    sides = [(names.index(o), names.index(i)) for o, i in LOOP_SIDES] if LOOP_SIDES[0][0] in names else []
-    loop_open = 0.0  # the largest |inner finger + outer knuckle| over the steps (linkage_offsets' measure)
+    qpos = []  # after each step, for the four-bar's largest opening (linkage_offsets' measure)
     for t in range(int(d["T"][e])):
         _, _, _, _, info = env.step(torch.as_tensor(d["actions"][e, t])[None])
         ever = ever or bool(G.np1(info["success"]))
-        q = G.np1(robot.get_qpos())
-        loop_open = max([loop_open] + [abs(float(q[o] + q[i])) for o, i in sides])
+        qpos.append(G.np1(robot.get_qpos()))
+    loop_open = loop_offsets(np.array(qpos)[None], [j.name for j in robot.get_active_joints()], [len(qpos) - 1])[0]
     cube = "cubeA" if task == "StackCube" else "cube"
     pos = G.np1(u.scene.actors[cube].pose.p).astype(float)
     goal = G.goal_pos(f"{task}-v1", u)  # None for StackCube, whose goal is the other cube
