@@ -3,7 +3,7 @@
 A *study* is a small TOML file (``experiments/studies/*.toml``): variants x settings x seeds x one step budget
 x one demo file. An *arm* is one variant in one setting with the study's seeds, steps and demos: the unit that
 runs as one ``rdrl train`` job and is filed in the ledger as soon as it finishes, so work continues across
-sessions and machines instead of restarting.
+time-limited jobs and machines instead of restarting.
 
 Ledger layout, per arm (``arm_paths``)::
 
@@ -184,8 +184,8 @@ def check_demos(study: Study, arm: Arm | None = None) -> pathlib.Path | None:
         return None
     path = REPO / study.demos
     if not path.is_file():
-        raise CliError(f"study {study.name}: demo file {study.demos} is missing (its README entry says how to "
-                       "make it)")
+        raise CliError(f"study {study.name}: demo file {study.demos} is missing (the study file's comments and "
+                       "docs/usage.md say how to make it)")
     if study.demos_sha256 and sha256(path) != study.demos_sha256:
         raise CliError(f"study {study.name}: {study.demos} does not have the pinned sha256 {study.demos_sha256[:12]}"
                        "...; regenerate it with the recorded command or start a new study")
@@ -316,11 +316,40 @@ def arms_table(study: Study, ledger: pathlib.Path = LEDGER):
                      "seeds": len(auc) or None,
                      "auc_mean": round(float(auc.mean()), 1) if auc.size else None,
                      "auc_std": round(float(auc.std()), 1) if auc.size else None,
+                     # the AUC as a fraction of the span's (success 1 from step 0): comparable across budgets
+                     "auc_frac": round(float(auc.mean()) / arm.steps, 3) if auc.size else None,
                      "final_success": None if not rec.get("final_success") else
                      round(float(np.mean(rec["final_success"])), 3),
                      "wall_min": None if rec.get("wall_s") is None else round(rec["wall_s"] / 60.0, 1),
+                     "env_steps_per_s": rec.get("env_steps_per_s"), "updates_per_s": rec.get("updates_per_s"),
                      "device": rec.get("device")})
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    table["seeds"] = table["seeds"].astype("Int64")
+    return table
+
+
+SAC = "none-none-none-none"
+PREFILL_BC = "demos-prefill-bc-none"
+
+
+def ranking_text(table) -> str:
+    """The filed arms ranked by mean AUC, beside the paper's claim (prefill + BC among the best, SAC last)."""
+    filed = table[table.state == "filed"].sort_values("auc_mean", ascending=False)
+    if filed.empty:
+        return "No arm is filed yet."
+    names = [a.split("/", 1)[1] for a in filed.arm]
+    text = "Ranking by mean AUC: " + " > ".join(f"`{n}` ({f:.3f})" for n, f in zip(names, filed.auc_frac)) + "."
+    claims = []
+    if SAC in names and len(names) > 1:
+        rank = names.index(SAC) + 1
+        claims.append(f"SAC is last of {len(names)}, as the paper has it" if rank == len(names)
+                      else f"SAC ranks {rank} of {len(names)}: the paper has it last")
+    if PREFILL_BC in names and len(names) > 2:
+        rank = names.index(PREFILL_BC) + 1
+        claims.append(f"`{PREFILL_BC}` ranks {rank} of {len(names)} (the paper: among the best)")
+    elif PREFILL_BC not in names:
+        claims.append(f"`{PREFILL_BC}` (the paper: among the best) is not filed yet")
+    return text + (" " + "; ".join(claims) + "." if claims else "")
 
 
 def report_section(study_name: str, ledger: pathlib.Path | None):
@@ -335,10 +364,12 @@ def report_section(study_name: str, ledger: pathlib.Path | None):
         text = (f"Study `{s.name}`: {s.seeds} seeds x {s.steps:,} env steps per arm"
                 + (f", demos `{s.demos}`" if s.demos else "") + f". {len(table) - len(missing)} of {len(table)} "
                 "arms filed; AUC is the trapezoid of evaluation success over env steps, per seed, then mean and "
-                "std over seeds.")
+                "std over seeds; auc_frac is the mean AUC over the span's, the area success 1 from step 0 would "
+                "give.")
         todo = (f"Missing: {', '.join(missing)} (`rdrl plan --study {s.name}` estimates them)." if missing
                 else "Every arm is filed.")
         shown = table.astype(object).where(table.notna(), "-")
-        return Section(f"Study {s.name}", [text + "\n", shown, "\n" + todo + "\n"])
+        return Section(f"Study {s.name}", [text + "\n", shown, "\n" + ranking_text(table) + "\n",
+                                           "\n" + todo + "\n"])
 
     return section

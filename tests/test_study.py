@@ -1,4 +1,4 @@
-"""Studies, the results ledger, rdrl plan's cost model and rdrl arm's run-file-resume cycle (issue 17)."""
+"""Studies, the results ledger, rdrl plan's cost model and rdrl arm's run-file-resume cycle."""
 
 import dataclasses
 import json
@@ -248,3 +248,22 @@ def test_the_compile_cache_serves_a_second_process(tmp_path):
     second = run()
     assert first[0] == second[0]
     assert int(first[1]) == 0 and int(second[1]) >= 1
+
+
+def test_ranking_text_orders_filed_arms_and_states_the_paper_claim():
+    import pandas as pd
+
+    from experiments.study import ranking_text
+
+    def table(rows):
+        return pd.DataFrame([{"arm": f"PushCube-panda/{v}", "state": s, "auc_mean": a, "auc_frac": None if a is None else a / 100}
+                             for v, s, a in rows])
+
+    t = ranking_text(table([("none-none-none-none", "filed", 30.0), ("none-none-bc-none", "filed", 55.0),
+                            ("none-none-none-ibrl", "missing", None)]))
+    assert t.index("`none-none-bc-none` (0.550)") < t.index("`none-none-none-none` (0.300)")
+    assert "ibrl" not in t and "SAC is last of 2" in t and "demos-prefill-bc-none` (the paper" in t
+    t = ranking_text(table([("none-none-none-none", "filed", 60.0), ("none-none-bc-none", "filed", 55.0),
+                            ("demos-prefill-bc-none", "filed", 20.0)]))
+    assert "SAC ranks 1 of 3: the paper has it last" in t and "`demos-prefill-bc-none` ranks 3 of 3" in t
+    assert ranking_text(table([("none-none-none-none", "missing", None)])) == "No arm is filed yet."
