@@ -256,8 +256,8 @@ def test_ranking_text_orders_filed_arms_and_states_the_paper_claim():
     from experiments.study import ranking_text
 
     def table(rows):
-        return pd.DataFrame([{"arm": f"PushCube-panda/{v}", "state": s, "auc_mean": a, "auc_frac": None if a is None else a / 100}
-                             for v, s, a in rows])
+        return pd.DataFrame([{"arm": f"PushCube-panda/{v}", "state": s, "auc_mean": a,
+                              "auc_frac": None if a is None else a / 100} for v, s, a in rows])
 
     t = ranking_text(table([("none-none-none-none", "filed", 30.0), ("none-none-bc-none", "filed", 55.0),
                             ("none-none-none-ibrl", "missing", None)]))
