@@ -35,7 +35,7 @@ envb() {  # TASK ROBOT NUM_ENVS [NEED_S [more env_throughput args]]: MJX physics
     --num-envs "$3" --out "$OUT/env_throughput.json" "${@:5}"  # a later --out wins
 }
 envd() { envb "$1" "$2" "$3" 150 --drive validated exact resolve; }  # what the PhysX drive emulation costs
-P22=iterations=2,ls_iterations=2  # solver settings that pass every validation gate on CPU (README, Status)
+P22=iterations=2,ls_iterations=2  # solver settings that pass every validation gate on CPU (docs/validation.md)
 
 # All but the drive probes (envd) were measured on one H100 on 2026-12-15 (benchmarks/results, NOTES.md).
 # Targets first, then the profiles (command buffers off, so that kernels show one by one), then the rest.
@@ -46,7 +46,7 @@ JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --seeds 1 8 32 --shapes
 JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 XLA_FLAGS=$NOCB run_for 50 $U --seeds 32 --shapes sac --profile \
   --out "$OUT/update_profile.json"
 XLA_FLAGS=$NOCB envb PickCube panda 4096 80 --profile --out "$OUT/env_profile.json"
-# Issue 2: what the paper's layer pieces cost, the issue's naive reference shape, each half of the update.
+# What the paper's layer pieces cost, the naive flax reference shape, each half of the update.
 JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 60 $U --seeds 32 --shapes sac --bodies mish-bf16 relu-noln mish-fused
 JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 40 $U --seeds 32 --shapes naive --bodies relu-noln
 JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 run_for 50 $U --seeds 32 --shapes sac --parts critic actor

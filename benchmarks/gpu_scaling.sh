@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 22 on a host with several GPUs, deadline-guarded for a machine held minutes at a time: the scaling
+# The seeds over several GPUs of one host, deadline-guarded for a machine held minutes at a time: the scaling
 # benchmark (the same 24-lane group on 1, 2, 4, ... GPUs, with one-GPU runs at each per-device load), then the
 # host projection of the paper's grid from what was measured. Records go to OUT (default benchmarks/results).
 #

@@ -11,7 +11,7 @@ task, fills its ring past ``learning_starts``, then times, each as one jitted pr
   * ``sample``:    the replay draws alone (``Trainer.sample_batch``, as many as the burst makes);
   * ``bare``:      the same burst on one fixed batch (what ``update_throughput`` measures);
   * ``evaluate``:  one evaluation (``Trainer.evaluate``), amortised over the iterations between two.
-Rates are seed-updates/s (updates x seeds / s); ``loop_fraction_of_bare`` is what issue 18 asks to be >= 0.85.
+Rates are seed-updates/s (updates x seeds / s); ``loop_fraction_of_bare`` is the loop's share (target >= 0.85).
 Parts overlap nothing and the loop is not their sum exactly (XLA schedules the whole iteration together).
 
 Usage (the variant's shape comes from its name, as in ``rdrl train``):

@@ -1,4 +1,4 @@
-"""Seeds over several GPUs of one host: one sweep group on 1, 2, 4, 8 devices, its scaling measured (issue 22).
+"""Seeds over several GPUs of one host: one sweep group on 1, 2, 4, 8 devices, its scaling measured.
 
 A sweep group is one program over ``lanes`` = stacked variants x seeds (``rdrl sweep``): 8 variants of one
 program x 3 seeds = 24 lanes. Their differences are data, so the group's cost is that of ``lanes`` lanes of any
@@ -9,7 +9,7 @@ whole training chunks (env steps, replay, updates: ``ShardedPrograms.chunk``, th
 
 What is recorded, per D (one JSON record each, appended as measured, so a job cut off keeps what it timed):
   * seed-updates/s and env-steps/s of the whole group and per device;
-  * ``efficiency``: rate(D) / (D x rate(1)) for the same group, the number issue 22 holds to >= 0.9;
+  * ``efficiency``: rate(D) / (D x rate(1)) for the same group, the number to hold at >= 0.9;
   * ``efficiency_same_load``: rate(D) / (D x rate of ONE device running lanes/D lanes), measured in the same
     run (``--load-baseline``). Seeds are independent, so a D-device group can only lose to D one-device runs
     of its blocks through the host (launches, transfers) or the interconnect; the first number also carries

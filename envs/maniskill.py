@@ -14,9 +14,9 @@ from typing import Any, Dict, Optional
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import State
 
-from envs.tasks.base import CubeTaskEnv, quat_to_mat
+# brax's State through envs.tasks, whose import drops the two lines mujoco.mjx prints without its warp backend.
+from envs.tasks.base import CubeTaskEnv, State, quat_to_mat
 
 GOAL_ACTOR = {"PickCube": "goal_site", "PushCube": "goal_region"}
 

@@ -70,15 +70,28 @@ def check() -> None:
         raise IncompatiblePhysicsStack(message)
 
 
+@contextlib.contextmanager
+def warp_notices_dropped():
+    """Drops mjx's two warp-backend lines from what the block prints on stdout; every other line is printed.
+
+    mujoco.mjx prints them when it is first imported, also when brax imports it (``brax.envs.base`` does).
+    Warnings and stderr are untouched.
+    """
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            yield
+    finally:
+        for line in captured.getvalue().splitlines():
+            if not line.startswith(_WARP_LINES):
+                print(line)
+
+
 def import_mjx():
     """Checks the pair, then imports and returns ``mujoco.mjx`` without its warp-backend notices."""
     check()
     if "mujoco.mjx" in sys.modules:
         return sys.modules["mujoco.mjx"]
-    captured = io.StringIO()
-    with contextlib.redirect_stdout(captured):
+    with warp_notices_dropped():
         import mujoco.mjx as mjx
-    for line in captured.getvalue().splitlines():
-        if not line.startswith(_WARP_LINES):
-            print(line)
     return mjx

@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
+
+from envs.physics_stack import warp_notices_dropped
+
+with warp_notices_dropped():  # brax.envs.base imports mujoco.mjx, which prints two lines without MJX's warp backend
+    from brax.envs.base import Env, State
 
 
 class PointReach(Env):

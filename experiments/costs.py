@@ -29,7 +29,7 @@ from experiments.study import REPO, Arm, Study, read_record
 
 RECORDS = REPO / "benchmarks" / "results" / "update_throughput.json"
 # rdrl train ran 1,450 seed-updates/s in its loop against 2,075 for the bare SAC update (8 seeds, H100, TF32,
-# measured for issue 17): the loop's share until finished arms calibrate it.
+# measured for the first PickCube study): the loop's share until finished arms calibrate it.
 LOOP_FACTOR = 0.70
 COMPILE_S = 90.0  # env step + update + evaluation programs, first call (H100 records: 25-41 s env, ~5 s update)
 CRITIC_PRETRAIN_COST = 2.0  # CQL / CalQL / MCQ step relative to one SAC update (sampled actions, two losses)
@@ -135,7 +135,8 @@ def calibration(study: Study, device: str, records: list[dict], ledger: pathlib.
             prepare[shape["pretrain_kind"]] = float(rec["prepare_s"])
     if ratios:
         return sum(ratios) / len(ratios), f"measured on {len(ratios)} filed arm(s)", prepare
-    return LOOP_FACTOR, "issue 17's measured 0.70 (no filed arm here with a bare-update record of its shape)", prepare
+    return LOOP_FACTOR, ("the measured 0.70 of an 8-seed SAC loop (no filed arm here with a bare-update record "
+                         "of its shape)"), prepare
 
 
 def estimate(arm: Arm, study: Study, records, loop_factor: float, prepare: dict) -> dict:

@@ -10,8 +10,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DIR=${1:-.whl}
-PACKAGES="mujoco mujoco-core mujoco-mjx brax trimesh jaxopt ml_collections tensorboardX tyro docstring_parser
-typeguard h5py pillow"
+PACKAGES="mujoco mujoco-core mujoco-mjx brax trimesh jaxopt ml_collections tensorboardX h5py pillow"
 pins=()
 for name in $PACKAGES; do
   pin=$(grep -i "^${name}==" constraints.txt || true)

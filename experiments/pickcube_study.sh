@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The end-to-end study of issue 7 on one task: a SAC expert, its top-15 % episodes as demos, then SAC against
+# The end-to-end study on one task: a SAC expert, its top-15 % episodes as demos, then SAC against
 # demos-prefill-bc-none with 4 seeds each. Restartable: run it again and every step resumes or is skipped.
 #
 #   bash experiments/pickcube_study.sh            # PickCube-panda, expert 1M steps, study 100k steps

@@ -1,4 +1,4 @@
-"""``rdrl plan --devices D``: the missing arms of a study projected onto one host of D GPUs (issue 22).
+"""``rdrl plan --devices D``: the missing arms of a study projected onto one host of D GPUs.
 
 On a host the arms do not run one by one: ``rdrl sweep`` stacks the variants that share a program
 (``rdrl_jax.variants.stack_groups``) into one vmapped program of entries x seeds lanes, per setting. So the

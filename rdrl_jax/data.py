@@ -82,7 +82,7 @@ def filter_by_return(traj: Trajectories, fraction: float | None) -> Trajectories
     return traj.select(np.nonzero(rets >= threshold)[0])
 
 
-# --- which data each method learns from (issue 19, item 2) ----------------------------------------
+# --- which data each method learns from (docs/reference-differences.md, item 2) ---------------------
 
 OFFLINE_BUFFER_SIZE = 10_000  # reference ``offline_buffer_size``: transitions of every offline dataset
 # The reference's dataset per pretraining method (``utils/defaults.py``: BC_DET reads ``rlexpert-det``, the

@@ -273,7 +273,7 @@ def residual(policy: Policy, eval_policy: Policy, prior: PriorFn, low=-1.0, high
     return Mixer(_stateless_init, act, evaluate)
 
 
-# --- the learning side of each mixer (issue 21, item 3) --------------------------------------------------
+# --- the learning side of each mixer ---------------------------------------------------------------------
 #
 # What the hybrid agents (strategies.HybridSAC, hybrid_td3.HybridTD3) and strategies.HybridTrainer ask of a mixer,
 # as one optax-style bundle per mixer, so that a new mixer is one factory above plus one entry in LEARNING below.

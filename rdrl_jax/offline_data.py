@@ -1,5 +1,5 @@
 """Offline data for strategy A and the mixers: the demos ring, rollouts of the pretrained policy, seed stacking,
-and a deterministic BC prior (moved out of ``rdrl_jax.strategies``, issue 21 item 2).
+and a deterministic BC prior (``rdrl_jax.strategies`` re-exports them).
 
 * ``demo_buffer``: the dataset's episodes in an offline ring of ``offline_capacity`` = 10,000 transitions (the
   reference's ``offline_buffer_size``); the newest episodes stay when it overflows;
@@ -10,7 +10,7 @@ and a deterministic BC prior (moved out of ``rdrl_jax.strategies``, issue 21 ite
 * ``train_bc_prior``: a deterministic BC actor fitted by MSE (the reference's ``BCDeterministicAgent``); the
   variants take their prior from ``rdrl_jax.pretrain``'s ``bc`` method instead;
 * ``DemoSets`` / ``demo_sets`` / ``dataset_for``: one filtered, capped dataset per use of the demos (the online
-  ring and each pretraining method, issue 19 item 2).
+  ring and each pretraining method; docs/reference-differences.md, item 2).
 """
 
 from __future__ import annotations
@@ -114,8 +114,8 @@ def train_bc_prior(agent, key, offline: replay.EpisodeBuffer, steps: int, batch_
 
 @dataclasses.dataclass(frozen=True)
 class DemoSets:
-    """The demonstration datasets of one run, one per use (issue 19, item 2): the reference pretrains each method
-    on its own file and reads at most ``offline_buffer_size`` = 10,000 transitions of it.
+    """The demonstration datasets of one run, one per use (docs/reference-differences.md, item 2): the reference
+    pretrains each method on its own file and reads at most ``offline_buffer_size`` = 10,000 transitions of it.
 
     Uses: ``"online"`` (the ``demos`` source's offline ring) and the ``rdrl_jax.pretrain`` methods (``"bc"`` is
     the deterministic BC prior of the mixers, ``"bc_gauss"`` the ``bc`` pretraining token). ``buffers`` holds

@@ -3,7 +3,7 @@
 Why: strategy B pretrains offline before the online phase, and most arms of the paper's grid repeat a pretraining
 another arm already ran (every ``*-bc-*`` variant of a setting pretrains the same Gaussian BC actor on the same
 demos with the same seeds). Within one job ``variants.prepare`` shares them through an in-memory dict; this store
-shares them across jobs, processes and sessions of one machine: ``rdrl train`` / ``rdrl sweep --pretrain-store
+shares them across jobs, processes and restarts on one machine: ``rdrl train`` / ``rdrl sweep --pretrain-store
 DIR`` and every study arm (``rdrl arm`` uses ``<runs>/pretrained``).
 
 An entry is keyed by a *fingerprint* of everything its result depends on: the method and its arguments, the

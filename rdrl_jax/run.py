@@ -1,6 +1,6 @@
 """The training driver: restartable and device-sharded, around ``rdrl_jax.train``'s programs.
 
-The one driver (issue 21, item 1): :func:`run` is what the CLI calls; :func:`train` is the same loop for library
+The one driver: :func:`run` is what the CLI calls; :func:`train` is the same loop for library
 callers and tests (no checkpoints, the final seeds returned). A run of a million env steps must survive being
 killed, and its result must not depend on whether it was. So the whole run state lives in one pytree,
 :class:`RunState` (the seed-stacked ``SeedState`` with its replay buffers, optimiser states and PRNG keys, the

@@ -39,7 +39,7 @@ import optax
 from flax import struct
 
 from rdrl_jax import mixers, replay
-# The offline-data helpers live in rdrl_jax.offline_data (issue 21, item 2); the names stay importable from here.
+# The offline-data helpers live in rdrl_jax.offline_data; the names stay importable from here.
 from rdrl_jax.offline_data import (OFFLINE_CAPACITY, ROLLOUT_STEPS, collect_rollouts, demo_buffer,  # noqa: F401
                                    stack_seeds, train_bc_prior)
 from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
@@ -52,7 +52,7 @@ from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import HybridBatch, Slices
 
 PREFILL_BATCH = 1024
-# aux-BC's pure functions live in rdrl_jax.losses.auxbc (issue 21, item 2); the names stay importable from here.
+# aux-BC's pure functions live in rdrl_jax.losses.auxbc; the names stay importable from here.
 BC_ALPHA, BC_LAMBDA_FORMS = auxbc_losses.BC_ALPHA, auxbc_losses.BC_LAMBDA_FORMS
 bc_lambda, aux_bc_actor_loss = auxbc_losses.bc_lambda, auxbc_losses.aux_bc_actor_loss
 

@@ -1,5 +1,5 @@
 """``rdrl arm --group``: a study's missing arms that share a program run as one stacked job, stop and resume like an
-arm, and are filed one by one with the seeds they would get alone (issue 22)."""
+arm, and are filed one by one with the seeds they would get alone."""
 
 import json
 

@@ -131,8 +131,9 @@ def test_variant_killed_and_resumed(pipeline, tmp_path, monkeypatch, capsys):
     assert len(list((parts / "tb").glob("events.out.tfevents.*"))) == 2  # one writer per process
     summary = json.loads((parts / "summary.json").read_text())
     assert summary["resumed_from_step"] == 384 and summary["variants"] == ["demos-prefill-bc-none"]
-    # Issue 19, items 1 and 2: run.json says who acted before learning starts and which data each use read (the
-    # demos ring unfiltered, Gaussian BC pretraining on the top 10 % of the file's 10 episodes).
+    # Reference differences 1 and 2 (docs/reference-differences.md): run.json says who acted before learning starts and
+    # which data each use read (the demos ring unfiltered, Gaussian BC pretraining on the top 10 % of the file's 10
+    # episodes).
     run = json.loads((parts / common.RUN_FILE).read_text())
     assert run["warmup"] == "policy"
     demos_file = data.read_h5(pipeline / "expert" / "demos_top100.h5")

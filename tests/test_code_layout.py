@@ -1,5 +1,6 @@
 """A module fits one sitting: no file in rdrl_jax/, envs/ or experiments/ over 400 lines (the layout rule of the
-library's reshaping, issue 21; the ManiSkill fixture generator, once excepted, is split into maniskill_*.py)."""
+library's one-module-per-idea reshaping; the ManiSkill fixture generator, once excepted, is split into
+maniskill_*.py)."""
 
 import pathlib
 

@@ -1,4 +1,4 @@
-"""envs.validation.collision_fit: the primitive/hull geometry behind the xArm6 collision-shape fits (issue 20)."""
+"""envs.validation.collision_fit: the primitive/hull geometry behind the xArm6 collision-shape fits."""
 
 import numpy as np
 import pytest

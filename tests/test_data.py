@@ -106,7 +106,7 @@ def test_load_dataset_end_to_end(tmp_path):
 
 
 def test_newest_episodes_keep_the_last_whole_episodes_within_the_cap():
-    """Issue 19, item 2: a dataset reads at most ``offline_buffer_size`` transitions, the file's newest episodes
+    """Reference difference 2: a dataset reads at most ``offline_buffer_size`` transitions, the file's newest episodes
     (what the reference's ring keeps when the file streams into it)."""
     traj = make_traj(lengths=(4, 7, 3, 5))
     assert data.newest_episodes(traj, 8).lengths.tolist() == [3, 5]  # 5 + 3 = 8; + 7 would be 15

@@ -1,4 +1,4 @@
-"""``envs.tasks.physics``: the emulation of PhysX's TGS solve of a closed-linkage gripper drive (issue 20).
+"""``envs.tasks.physics``: the emulation of PhysX's TGS solve of a closed-linkage gripper drive.
 
 Pure-function checks (no MJX step is compiled): the per-side emulation against closed forms, and the transmitted
 joint force against MuJoCo's own recursive Newton-Euler (``mj_rnePostConstraint``).

@@ -1,4 +1,4 @@
-"""xArm6 + Robotiq 2F-85 ports of PickCube / PushCube / StackCube against ManiSkill 3.0.1 (issue 4).
+"""xArm6 + Robotiq 2F-85 ports of PickCube / PushCube / StackCube against ManiSkill 3.0.1.
 
 Gates (each a number that can fail):
   * forward kinematics vs ManiSkill (fixture ``fk_xarm6.npz``, 200 configurations): every link, the TCP and
@@ -8,7 +8,7 @@ Gates (each a number that can fail):
   * free-space tracking (sinusoidal joint-velocity sweeps): arm joint trajectories within 2 % of the motion;
   * open-loop replay of ManiSkill's motion-planned xArm6 demos (converted to pd_joint_vel; fixtures):
     >= 80 % succeed in MJX (PickCube, 12/12; StackCube, ``slow``: 12/12; PushCube, ``slow``: 11/12 at some step
-    with the elliptic cones of session 18);
+    with the elliptic cones);
   * the finger collision prisms are the fitted profiles and stay behind the pads;
   * the gripper opens and closes over [0, 0.81] under the controller in MJX with the loops closed.
 
@@ -183,7 +183,7 @@ def test_four_bar_loops_close(standalone):
 def test_finger_prisms_are_the_profiles_and_stay_behind_the_pads(standalone):
     """The inner / outer finger collision meshes, back in their link frames (MuJoCo recentres a mesh on its
     centroid), are the profile polygons swept over +-half width; and the inner finger stays behind its pad's
-    face and above its lower edge, so a cube between the pads meets the pads first (session 17: a box fitted
+    face and above its lower edge, so a cube between the pads meets the pads first (NOTES_xarm6_gripper.md: a box fitted
     by IoU alone reached 5 mm past the pad face and StackCube's held-out replay fell from 23/24 to 12/24)."""
     m, d = standalone
     mujoco.mj_kinematics(m, d)
@@ -321,14 +321,14 @@ def test_demo_replay_slow(runners, task, record_property):
     the cube and into the table, and in ManiSkill itself changing the knuckle joint friction by +-10 % moves the
     cube up to 24 cm and the final success to 9/12 and 7/12 (any-step success 11/12 and 12/12).  PushCube's count
     moves by up to 2 of 12 between replays from starts moved by 1e-6 rad (``what_if --set fixtures --perturb 4``,
-    session 17 of NOTES_xarm6_gripper.md), so one replay is not a measurement of the port; with the elliptic cones
-    (session 18) it is 11/12 at some step (8/12 with the pyramid, which this test expected to fail)."""
+    NOTES_xarm6_gripper.md), so one replay is not a measurement of the port; with the elliptic cones
+    it is 11/12 at some step (8/12 with the pyramid, which this test expected to fail)."""
     r = runners(task).demo_replay()
     record_property("demo_replay", r)
     assert r["success_any"] >= 0.8, r
 
 
-# ---- sticking grasp (envs.tasks.grasp; issue 20) ----------------------------------------------------------------
+# ---- sticking grasp (envs.tasks.grasp) -------------------------------------------------------------------------
 def _held_states(pick, after=5, lifted=None):
     """Every PickCube demo's MJX state ``after`` steps into ManiSkill's grasp (or, with ``lifted``, at its first
     grasped step with the cube that high above its rest height, m), and those steps' indices."""

@@ -98,7 +98,7 @@ def test_temperature_gradient_raises_alpha_when_entropy_too_low():
 
 @pytest.mark.parametrize("units", ["absolute", "half_width"])
 def test_td3_target_action_clipped_noise(units):
-    """Issue 19, item 6: the reference adds sigma and the clip in absolute action units (``"absolute"``, the
+    """Reference difference 6: the reference adds sigma and the clip in absolute action units (``"absolute"``, the
     default): on the xArm6 gripper's [0, 0.81] the target action moves by up to 0.5, not 0.5 x 0.405."""
     ag = TD3.build(TD3Config(hidden=(8,)), D, A, jnp.array([-1.0, 0.0]), jnp.array([1.0, 0.81]))
     st = ag.init(jax.random.key(0))
@@ -120,7 +120,7 @@ def test_td3_target_action_clipped_noise(units):
 
 
 def test_td3_actor_loss_reads_the_min_over_critics():
-    """Issue 19, item 6: the reference's TD3 actor maximises min_j Q_j (``self.Q(obs, pi)[1]``); ``actor_q="q1"``
+    """Reference difference 6: the reference's TD3 actor maximises min_j Q_j (``self.Q(obs, pi)[1]``); ``actor_q="q1"``
     is the TD3 paper's first critic."""
     ag = TD3.build(TD3Config(hidden=(8,), num_critics=3), D, A, -jnp.ones(A), jnp.ones(A))
     st = ag.init(jax.random.key(0))
@@ -159,7 +159,7 @@ def test_update_jit_vmap_matches_per_seed(algo):
 
 
 def test_td3_policy_delay_and_polyak_every_step():
-    """Issue 19, item 6: as the reference (``target_network_frequency = 1``, the update counter incremented before
+    """Reference difference 6: as the reference (``target_network_frequency = 1``, the update counter incremented before
     ``% policy_frequency``), the actor moves on updates 2, 4, ... and both targets after every update."""
     ag = TD3.build(TD3Config(hidden=(8,), batch_size=B, horizon=H, tau=0.5), D, A, -jnp.ones(A), jnp.ones(A))
     st = ag.init(jax.random.key(0))

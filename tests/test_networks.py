@@ -59,7 +59,7 @@ def _mish(x):
 
 @pytest.mark.parametrize("jit", [False, True])
 def test_gaussian_actor_has_the_reference_shape(jit):
-    """Issue 19, item 5: the reference's GaussianActor is 2 x (Linear-LN-Mish), a plain Linear(w, w), then the
+    """Reference difference 5: the reference's GaussianActor is 2 x (Linear-LN-Mish), a plain Linear(w, w), then the
     mean and log-std heads (for hidden = 3 x w); written out by hand in numpy here."""
     actor = nw.TanhGaussianActor(3, (16, 16, 16))
     params = actor.init(jax.random.key(0), jnp.zeros((1, 5)))
@@ -85,7 +85,7 @@ def test_gaussian_actor_has_the_reference_shape(jit):
 
 
 def test_zero_init_output_zeroes_only_the_mean_head():
-    """Issue 19, item 10: residual RL's actor starts with a zero mean (a zero correction); its log-std head keeps
+    """Reference difference 10: residual RL's actor starts with a zero mean (a zero correction); its log-std head keeps
     the usual initialisation (reference ``SACBaseResidualRLAgent`` zeroes ``fc_mean`` only), so log std depends
     on the input from the start instead of being the constant -1.5 of a zeroed head."""
     actor = nw.TanhGaussianActor(2, (16, 16), zero_init_output=True)

@@ -123,7 +123,8 @@ def test_command_drift_integrates_only_the_held_steps_and_only_arm_joints():
 
 def test_command_drift_on_the_held_out_recordings_separates_two_kinds_of_episode():
     # ManiSkill's arm either follows its command while holding the cube (<= 2 mrad over a whole episode) or, in
-    # some StackCube episodes, leaves it by tens of mrad (NOTES_xarm6_gripper.md, session 12); nothing in between
+    # some StackCube episodes, leaves it by tens of mrad (NOTES_xarm6_gripper.md, *ManiSkill's own arm leaves its
+    # command*); nothing in between
     from envs.robots import get_robot
     from envs.validation import parity
 
@@ -270,7 +271,8 @@ def test_touch_kind_tells_pads_on_top_from_pushes_behind_and_finger_sides():
 
 @pytest.mark.slow
 def test_first_touch_finds_the_pads_on_top_of_demo_22_and_behind_the_cube_in_demo_3():
-    # session 18 of NOTES_xarm6_gripper.md: demo 22's pads come down onto the cube's top, demo 3's push it from behind
+    # NOTES_xarm6_gripper.md, *PhysX loses its own PushCube demos*: demo 22's pads come down onto the cube's top, demo
+    # 3's push it from behind
     from envs.validation.trace_contacts import first_touch
 
     lines = list(first_touch("PushCube"))
@@ -313,7 +315,8 @@ def test_loop_offsets_measure_how_far_each_four_bar_leaves_its_manifold():
 
 
 def test_maniskills_own_push_demos_open_the_robotiq_loop_and_its_grasps_do_not():
-    # session 23 of NOTES_xarm6_gripper.md: PhysX's D6 loop closure opens once the closed pads press on the table
+    # NOTES_xarm6_gripper.md, *Pads jammed on the table*: PhysX's D6 loop closure opens once the closed pads press on
+    # the table
     from envs.validation import parity
     from envs.validation.linkage_offsets import loop_offsets
 
@@ -325,7 +328,8 @@ def test_maniskills_own_push_demos_open_the_robotiq_loop_and_its_grasps_do_not()
 
 @pytest.mark.slow
 def test_trace_lists_the_contacts_on_a_named_geom():
-    # holdout2 PushCube demo 2, step 54: the closed pads are pressed into the table (session 23 of the notes)
+    # holdout2 PushCube demo 2, step 54: the closed pads are pressed into the table (*Pads jammed on the table* in the
+    # notes)
     from envs.validation import parity
     from envs.validation.trace_contacts import trace
 

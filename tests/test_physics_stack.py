@@ -1,4 +1,4 @@
-"""The installed mujoco / mujoco-mjx pair is checked before MJX loads a model (issue 16)."""
+"""The installed mujoco / mujoco-mjx pair is checked before MJX loads a model."""
 
 import subprocess
 import sys
@@ -86,3 +86,32 @@ print("ok")
 def test_import_mjx_keeps_warp_notices_off_stdout():
     proc = _run("from envs import physics_stack; physics_stack.import_mjx(); print('done')")
     assert proc.stdout.strip() == "done", proc.stdout
+
+
+def test_cli_imports_print_no_warp_notice_but_a_real_warning():
+    # What `rdrl train --task PointReach` imports before it trains: PointReach reaches mujoco.mjx through brax, not
+    # import_mjx, and must print neither warp line either; a real warning still comes through on stderr.
+    proc = _run("""
+import warnings
+import envs
+import experiments.cli, experiments.train
+envs.make("PointReach")
+warnings.warn("a real warning")
+print("done")
+""")
+    assert proc.returncode == 0, proc.stderr
+    assert "Failed to import" not in proc.stdout + proc.stderr
+    assert "UserWarning: a real warning" in proc.stderr
+    assert proc.stdout.strip() == "done", proc.stdout
+
+
+def test_warp_notices_dropped_passes_other_lines_and_warnings(capsys):
+    import warnings
+
+    with pytest.warns(UserWarning, match="still shown"):
+        with physics_stack.warp_notices_dropped():
+            print("Failed to import warp: No module named 'warp'")
+            print("Failed to import mujoco_warp: No module named 'warp'")
+            print("something else mjx says")
+            warnings.warn("still shown", stacklevel=1)
+    assert capsys.readouterr().out == "something else mjx says\n"

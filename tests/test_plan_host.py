@@ -1,5 +1,5 @@
-"""``rdrl plan --devices D``: a study's missing arms grouped as rdrl sweep stacks them and priced on a D-GPU host
-(issue 22)."""
+"""``rdrl plan --devices D``: a study's missing arms grouped as rdrl sweep stacks them and priced on a D-GPU
+host."""
 
 import json
 

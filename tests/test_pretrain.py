@@ -80,7 +80,7 @@ def test_cli_bc_pretrains_selects_best_and_finetunes(demo_file, tmp_path, capsys
     np.testing.assert_allclose(meta["selected_return"], rets.max(1), rtol=1e-6)
     # BC on expert demos learns the task: far better than the untrained policy
     assert np.all(rets.max(1) > rets[:, 0] + 20.0), rets
-    # bc reads the reference's BC_DET dataset by default: the file's top 15 % by return (issue 19, item 2)
+    # bc reads the reference's BC_DET dataset by default: the file's top 15 % by return (reference difference 2)
     rets = data.read_h5(demo_file).returns()
     assert meta["filter"] == "top15" and meta["dataset_counts"]["file_episodes"] == 8
     assert meta["dataset_counts"]["episodes"] == int((rets >= 0.85 * rets.max()).sum())

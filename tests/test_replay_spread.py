@@ -1,4 +1,4 @@
-"""envs.validation.replay_spread: MJX's perturbed demo replays against ManiSkill's, demo by demo (issue 20)."""
+"""envs.validation.replay_spread: MJX's perturbed demo replays against ManiSkill's, demo by demo."""
 
 import json
 

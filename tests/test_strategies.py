@@ -98,7 +98,7 @@ def test_residual_actor_starts_as_the_prior(env):
 
 @pytest.mark.parametrize("warmup", ["policy", "uniform"])
 def test_mixers_act_with_their_policy_before_learning_starts(env, warmup):
-    """Issue 19, item 1: by default a residual agent executes a_il + its (zero-mean) residual and CHEQ updates
+    """Reference difference 1: by default a residual agent executes a_il + its (zero-mean) residual and CHEQ updates
     its lambda from env step 0, as the reference's ``sample_action`` does; ``warmup="uniform"`` draws the
     residual uniformly in [-1, 1] and keeps lambda at its start value."""
     import dataclasses
@@ -133,7 +133,7 @@ def test_mixers_act_with_their_policy_before_learning_starts(env, warmup):
 
 @pytest.mark.parametrize("kind", ["sac", "none", "resrl"])
 def test_temperature_step_reads_log_pi_of_the_updated_actor(env, dataset, kind):
-    """Issue 19, item 9: the temperature loss -alpha (E log pi + target) uses log pi re-sampled after the actor
+    """Reference difference 9: the temperature loss -alpha (E log pi + target) uses log pi re-sampled after the actor
     step (reference ``SACAgent.update_actor``). A large actor step moves E log pi far; the loss reports the new
     value (within Monte-Carlo error), not the pre-step one."""
     from rdrl_jax.agents import SAC, SACConfig

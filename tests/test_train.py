@@ -55,7 +55,7 @@ def test_learns_point_reach(algo):
 
 @pytest.mark.slow  # about 3 minutes on 2 CPU cores (bfloat16 matmuls are emulated on the CPU: 2-3x float32)
 def test_bfloat16_hidden_layers_learn_point_reach_as_float32_does():
-    """Issue 18's condition for the mixed-precision mode: its curves within seed noise of float32's. Measured with 4
+    """The condition for the mixed-precision mode: its curves within seed noise of float32's. Measured with 4
     seeds (key 0): success AUC per seed 0.292 0.300 0.308 0.358 (float32) and 0.292 0.300 0.342 0.358 (bfloat16)."""
     aucs = {}
     for dtype in ("float32", "bfloat16"):
@@ -178,7 +178,7 @@ def test_bad_config():
         TrainConfig(num_envs=12, steps_per_iteration=64)
 
 
-# --- warm-up (issue 19, item 1) -------------------------------------------------------------------
+# --- warm-up (reference difference 1) --------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,7 +227,7 @@ def test_policy_acts_rule_under_jit_and_vmap(jit):
         TrainConfig(warmup="random")
 
 
-# --- train metrics only once updates happen (issue 19, item 11) -------------------------------------
+# --- train metrics only once updates happen (reference difference 11) -------------------------------
 
 
 def test_no_train_metrics_before_the_first_update(tmp_path):
@@ -271,7 +271,7 @@ def test_no_train_metrics_before_the_first_update(tmp_path):
     assert all(np.isfinite(v) for tag, v, _ in board.scalars if not tag.startswith("eval"))
 
 
-# --- both success rates (issue 19, item 7) -------------------------------------------------------------
+# --- both success rates (reference difference 7) -----------------------------------------------------
 
 
 @struct.dataclass

@@ -110,7 +110,7 @@ def test_config_mapping():
 
 
 def test_each_use_reads_its_dataset_and_prefill_pretrains_its_critic_count(env, dataset, monkeypatch):
-    """Issue 19, items 2 and 3: each pretraining method reads its reference dataset (BC prior top 15 %, CQL all),
+    """Reference differences 2 and 3: each pretraining method reads its reference dataset (BC prior top 15 %, CQL all),
     capped at the newest ``max_transitions``; a 5-critic prefill variant pretrains 5 critics, so every online
     critic starts pretrained (before, 2 pretrained + 3 fresh ones whose min drove the target)."""
     from rdrl_jax import data
@@ -158,7 +158,7 @@ def test_each_use_reads_its_dataset_and_prefill_pretrains_its_critic_count(env, 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_mcq_finetunes_the_bc_policy_with_the_mcq_critics(env, dataset, monkeypatch, algo):
-    """Issue 19, item 4: the reference loads the policy and the value from two checkpoints
+    """Reference difference 4: the reference loads the policy and the value from two checkpoints
     (``ActorCriticAgent.load_pretrained(policy_path, value_path)``) and lists MCQ as a value type only
     (``Args.pretrained_offline_value_type``), and the paper pairs the MCQ critic with a BC policy; so an mcq
     variant's actor starts from BC (Gaussian BC for SAC, BC_DET for TD3) and its critics from MCQ.

@@ -40,7 +40,7 @@ class LinkageDrive:
       servo_slack: how far (rad/s) the MuJoCo solve may miss the servo's target velocity before the side counts as
         blocked and gets the drive's limit as a plain force.  The servo is so stiff (``servo_damping``) that a
         solver miss of flim / servo_damping = 5e-5 rad/s already exceeds the force limit; such misses are noise
-        of the loop's soft constraints, not a contact (NOTES_xarm6_gripper.md, session 19).
+        of the loop's soft constraints, not a contact (NOTES_xarm6_gripper.md, *The gripper's one-step response*).
     """
 
     sides: Tuple[Tuple[Tuple[int, float], ...], ...]
@@ -159,7 +159,8 @@ class RobotSpec:
     grasp_drift: Optional[Tuple[float, ...]] = None
     # physics_defaults: ``PhysicsOptions`` fields this robot's scenes start from, as (name, value) pairs; a caller's
     # ``physics`` dict goes on top, an explicit ``PhysicsOptions`` replaces them.  The xArm6 takes elliptic friction
-    # cones (PhysX's friction is isotropic; NOTES_xarm6_gripper.md, session 18); () -> PhysicsOptions' defaults
+    # cones (PhysX's friction is isotropic; NOTES_xarm6_gripper.md, *PhysX loses its own PushCube demos*); () -> the
+    # PhysicsOptions defaults
     physics_defaults: Tuple[Tuple[str, object], ...] = ()
 
     @property

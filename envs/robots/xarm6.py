@@ -67,9 +67,9 @@ GRIPPER_LOW, GRIPPER_HIGH = 0.0, 0.81  # raw radians, normalize_action=False: 0 
 GRIPPER_STIFFNESS = 1e5
 GRIPPER_DAMPING = 2000.0
 GRIPPER_FORCE_LIMIT = 0.1
-GRIPPER_FRICTION = 1.0  # PhysX joint friction on the outer knuckles: modelled by LINKAGE_DRIVE (issue 20)
+GRIPPER_FRICTION = 1.0  # PhysX joint friction on the outer knuckles: modelled by LINKAGE_DRIVE
 PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
-# PhysX's squeeze-driven arm drift (issue 20; envs/validation/NOTES_xarm6_gripper.md, sessions 12-14).  While the
+# PhysX's squeeze-driven arm drift (envs/validation/NOTES_xarm6_gripper.md, *The drift follows the squeeze*).  While the
 # pads squeeze a cube, CPU PhysX's arm leaves its pd_joint_vel command as if a load acted on it: read through the
 # 1000 N m s/rad drives (tau = kd (v - v_cmd)) over the held, steady steps of the 24 fixture demos (PickCube and
 # StackCube, 271 steps), joint 5 carries -5.64 N m (sd 0.91; the held-out set's 1068 steps: -5.53, sd 1.02)
@@ -78,11 +78,12 @@ PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
 # gripper's force limit, ten times the drift.  So: -5.64 N m / 1.94 N (ManiSkill's squeeze per pad) per newton.
 GRASP_DRIFT = (0.0, 0.0, 0.0, 0.0, -5.64 / 1.94, 0.0) + (0.0,) * 6
 # Elliptic friction cones: PhysX's friction is isotropic, MuJoCo's default pyramid is not; with them perturbed PushCube
-# replays come within noise of PhysX's own (16.9 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md, session 18).
+# replays come within noise of PhysX's own (16.9 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md).
 # A stiffer cube-table contact (d 0.99 -> 0.999 past 1 mm: ~160 N/mm on the 64 g cube against the pads' ~16, PhysX's
 # ratio): when the closed pads come down on the cube's top, PhysX's table holds and its pads sink into the cube;
 # with one impedance for both MuJoCo shared the overlap and drove the cube into the table.  Fresh-seed PushCube
-# (holdout2, 18 of 24 demos pads-on-top): perturbed mean 9.9 -> 16.7 of 24, PhysX 20.9 (session 21).
+# (holdout2, 18 of 24 demos pads-on-top): perturbed mean 9.9 -> 16.7 of 24, PhysX 20.9 (NOTES_xarm6_gripper.md,
+# *holdout2*).
 TABLE_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
 PHYSICS_DEFAULTS = (("cone", "elliptic"), ("table_solimp", TABLE_SOLIMP))
 

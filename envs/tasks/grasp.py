@@ -1,9 +1,9 @@
-"""Sticking friction for a cube held between both pads (the xArm6's Robotiq; issue 20).
+"""Sticking friction for a cube held between both pads (the xArm6's Robotiq).
 
-Why (``envs/validation/NOTES_xarm6_gripper.md``, sessions 11-14).  PhysX's patch friction keeps anchor points and
-corrects their drift at position level, so a cube held between two pads does not move in the gripper's frame:
-<= 1.9 mm over holds of up to 185 control steps in ManiSkill's own StackCube recordings.  MuJoCo's friction is
-soft: under a steady load the cube creeps through the pads at a velocity set by the friction force and the
+Why (``envs/validation/NOTES_xarm6_gripper.md``, up to *Sticking grasp and arm drift modelled*).  PhysX's patch friction
+keeps anchor points and corrects their drift at position level, so a cube held between two pads does not move in the
+gripper's frame: <= 1.9 mm over holds of up to 185 control steps in ManiSkill's own StackCube recordings.  MuJoCo's
+friction is soft: under a steady load the cube creeps through the pads at a velocity set by the friction force and the
 constraint regulariser, 0.15-0.2 mm per control step at our contact settings, 18-37 mm over a long hold, and the
 long-hold StackCube demos fail because the cube arrives off target.  Stiffer soft friction runs out first
 (``impratio`` above 10 or a larger ``solreffriction`` damping diverges at a 0.01 s physics step).

@@ -43,12 +43,12 @@ class PhysicsOptions:
       iterations / ls_iterations: Newton solver iterations and line-search iterations.
       solver: "Newton" or "CG".
       cone: "pyramidal" (cheaper in MJX) or "elliptic" (isotropic friction, as PhysX's; the xArm6 scenes start from
-        it through ``RobotSpec.physics_defaults``: NOTES_xarm6_gripper.md, session 18).
+        it through ``RobotSpec.physics_defaults``: NOTES_xarm6_gripper.md).
       impratio: MuJoCo's ratio of frictional to normal constraint impedance. With elliptic cones, above 1 it
         makes friction stiffer than the soft normal contact, i.e. less creep of a held cube through the pads
-        (PhysX friction does not creep; see envs/validation/NOTES_xarm6_gripper.md, session 11).  With
+        (PhysX friction does not creep; see envs/validation/NOTES_xarm6_gripper.md).  With
         pyramidal cones MJX divides every pyramid edge's regulariser by it (``_efc_contact_pyramidal``), so the
-        normal direction stiffens with the friction (measured: session 13 of those notes).
+        normal direction stiffens with the friction (measured: *The drift follows the squeeze* in those notes).
       finger_condim: 3 (sliding friction) or 4 (adds torsional friction, cf. PhysX patch friction on the
         Panda fingers: ``patch_radius=0.1``).
       torsional: torsional friction length for condim 4.
@@ -65,19 +65,19 @@ class PhysicsOptions:
       grasp_drift: apply the robot's squeeze-driven arm load where it has one (``RobotSpec.grasp_drift``: the
         xArm6); False: none.
       finger_solimp / table_solimp: the solimp of the finger-cube and the cube-table pairs alone (empty: ``solimp``).
-        What-if knobs for the pads-on-top PushCube contacts (NOTES_xarm6_gripper.md, session 21): PhysX's pads
+        What-if knobs for the pads-on-top PushCube contacts (NOTES_xarm6_gripper.md, *holdout2*): PhysX's pads
         yield into the cube while its table holds, which asks for softer finger-cube than cube-table contacts.
       finger_solref / table_solref: the same pairs' solref (time constant, damping ratio; empty: ``solref``), the
-        damping side of the same what-if (session 23).
+        damping side of the same what-if (*Pads jammed on the table*).
       loop_solimp / loop_solref: the softness of the robot's closed-linkage equalities (the Robotiq's four-bar
         ``connect``s; empty: the robot's own, near-rigid).  loop_yield_above: radians; a linkage side further than
         this off its manifold is left to the equality alone, where every substep projects the others back onto it
         (``LinkageServo.project``).  0 (the default): every side is projected; with a soft loop, a threshold lets a
-        loaded four-bar yield as PhysX's does (session 24); 1e-9 projects none.
+        loaded four-bar yield as PhysX's does (*A yielding loop*); 1e-9 projects none.
       gripper_table_solreffriction: the solref of the friction rows of the gripper-table pairs (MuJoCo's pair
         ``solreffriction``; empty: their solref). Negative numbers set stiffness / damping directly, e.g.
         ``0:-1000``: a sliding friction ten times more damped than the default (b ~ 101 / s), towards PhysX's
-        rigid friction (session 24: MJX's pads slide on the table with ~0.2 N per newton of load, PhysX's 1.15).
+        rigid friction (*A yielding loop*: MJX's pads slide on the table with ~0.2 N per newton of load, PhysX's 1.15).
     """
 
     iterations: int = 2

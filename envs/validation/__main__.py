@@ -3,10 +3,10 @@
 Prints a per-task table, a per-joint tracking table (every arm and gripper joint on its own row, so that one
 joint's regression is not hidden by the others) and writes ``envs/validation/parity_{robot}.json``.  Uses only the
 committed fixtures (no ManiSkill needed): ``fixtures/`` (the set the ports were developed against) and, where it
-exists for the robot, ``holdout/`` (issue 20: new seeds, gripper sweeps and steps, >= 24 demos per task) and
-``holdout2/`` (the same kinds with seeds +10,000, recorded after the tuning of sessions 14-19, then used for the
-what-ifs of sessions 21-25), ``holdout3/`` (seeds +20,000, recorded in session 25) and ``holdout4/`` (seeds
-+30,000, xArm6 demos only, session 28), reported side by side
+exists for the robot, ``holdout/`` (new seeds, gripper sweeps and steps, >= 24 demos per task; the gripper models were
+tuned on its PushCube demos) and ``holdout2/`` (the same kinds with seeds +10,000, recorded after that tuning, then used
+for the later what-ifs), ``holdout3/`` (seeds +20,000, recorded after those) and ``holdout4/`` (seeds +30,000, xArm6
+demos only, recorded after the last model change), reported side by side
 (``--sets`` picks).  ``--physics`` checks other MJX settings
 (speed tuning is allowed only where these gates still pass); write those reports elsewhere with ``--out``.
 """
@@ -101,12 +101,14 @@ def main(argv=None):
                     keep = dm["demos"] - len(cd["episodes_drifting"])
                     print(f"  ManiSkill's arm leaves its command by > {1000 * cd['tol_rad']:.0f} mrad while holding "
                           f"the cube in episodes {cd['episodes_drifting']}; success at the end in the other {keep}: "
-                          f"{cd['success_final_where_maniskill_follows']:.2f} (NOTES_xarm6_gripper.md, session 12)")
+                          f"{cd['success_final_where_maniskill_follows']:.2f} "
+                          "(NOTES_xarm6_gripper.md, *ManiSkill's own arm leaves its command*)")
                 hs = dm.get("held_cube_slip")
                 if hs is not None and "replay_worst_m" in hs:  # the held cube's motion in the gripper's frame
                     print(f"  held cube moves in the gripper's frame: ManiSkill <= {1000 * hs['maniskill_worst_m']:.1f}"
                           f" mm, replay median {1000 * hs['replay_median_m']:.1f} mm, worst "
-                          f"{1000 * hs['replay_worst_m']:.1f} mm (NOTES_xarm6_gripper.md, session 13)")
+                          f"{1000 * hs['replay_worst_m']:.1f} mm "
+                          "(NOTES_xarm6_gripper.md, *The drift follows the squeeze*)")
     out = a.out or pathlib.Path(__file__).parent / f"parity_{a.robot}.json"
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"wrote {out}")

@@ -1,5 +1,5 @@
-"""How well the xArm6 port's collision primitives cover the hulls PhysX collides with (issue 20, session 17 of
-NOTES_xarm6_gripper.md), and the box that covers each hull best.
+"""How well the xArm6 port's collision primitives cover the hulls PhysX collides with (NOTES_xarm6_gripper.md,
+*Finger shapes fitted to PhysX's hulls*), and the box that covers each hull best.
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/maniskill_hulls.py
     python -m envs.validation.collision_fit runs/xarm6_hulls.npz

@@ -1,4 +1,4 @@
-"""A second, held-out xArm6 validation set recorded from real ManiSkill 3.0.1 (issue 20), with seeds that no model
+"""A second, held-out xArm6 validation set recorded from real ManiSkill 3.0.1, with seeds that no model
 setting was ever tuned on.  Kept apart from ``fixtures/`` (the set the MJX port was developed against): files go
 to ``envs/validation/holdout/`` and ``python -m envs.validation --robot xarm6`` reports the two sets side by side.
 
@@ -19,15 +19,15 @@ What it records (CPU PhysX, ``pd_joint_vel``, ``obs_mode="state"``, every episod
              stored actions (``add_tracks``; ``demos`` and ``all`` run it too)
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/generate_holdout.py all
-    ... generate_holdout.py all --set holdout2 --seed-offset 10000     # the third set (session 21)
+    ... generate_holdout.py all --set holdout2 --seed-offset 10000     # the third set
     ... generate_holdout.py demos --set holdout2 --seed-offset 10000 --robot panda   # the Panda's first held-out set
-    ... generate_holdout.py all --set holdout3 --seed-offset 20000     # the fourth set (session 25)
-    ... generate_holdout.py demos --set holdout4 --seed-offset 30000   # the fifth: demos only (session 28)
+    ... generate_holdout.py all --set holdout3 --seed-offset 20000     # the fourth set
+    ... generate_holdout.py demos --set holdout4 --seed-offset 30000   # the fifth: demos only
 
 ``holdout2`` is a third set of the same kinds with seeds 10,000 higher, recorded after the models were tuned on
-``fixtures/`` and ``holdout/`` (sessions 14-19 used the held-out PushCube demos for what-ifs), so that one set stays
-untouched by tuning: ``python -m envs.validation --robot xarm6 --sets holdout2`` reports it.  Sessions 21-25 then
-judged their what-ifs on ``holdout2``'s PushCube demos, so ``holdout3`` (seeds +20,000, session 25) is fresh again.
+``fixtures/`` and ``holdout/`` (the gripper models' what-ifs used the held-out PushCube demos), so that one set stays
+untouched by tuning: ``python -m envs.validation --robot xarm6 --sets holdout2`` reports it.  The later what-ifs
+were judged on ``holdout2``'s PushCube demos, so ``holdout3`` (seeds +20,000, recorded after them) is fresh again.
 
 Keys follow ``fixtures/README.md``; the reward intermediates (``inter__*``) and the per-step info copies
 (``info__*``) are dropped to keep the files small, and the demo files keep the per-state actor/articulation
@@ -259,7 +259,7 @@ def main(argv=None):
     ap.add_argument("--max-tries", type=int, default=120)
     ap.add_argument("--set", default="holdout", metavar="NAME",
                     help="the set's directory under envs/validation/ (default %(default)s; holdout2: seeds "
-                         "+10,000, session 21; holdout3: seeds +20,000, session 25)")
+                         "+10,000; holdout3: seeds +20,000; holdout4: seeds +30,000)")
     ap.add_argument("--seed-offset", type=int, default=0,
                     help="added to every base seed (default 0: the holdout set's seeds 3000-5999)")
     ap.add_argument("--robot", default="xarm6", choices=["xarm6", "panda"],

@@ -6,7 +6,7 @@ On the constraint manifold each side's inner finger joint is minus its outer knu
 "Four-bar loops"), so ``|inner_finger + outer_knuckle|`` is the angle by which the loop is open. ManiSkill closes
 each loop with a PhysX D6 joint solved iteratively, which opens under load: in every xArm6 PushCube demo of all
 three validation sets it opens by 0.2-0.65 rad once the closed pads are pressed onto the table, where MJX projects
-both sides back onto the manifold every substep (NOTES_xarm6_gripper.md, session 23). Reset noise alone
+both sides back onto the manifold every substep (NOTES_xarm6_gripper.md, *Pads jammed on the table*). Reset noise alone
 (N(0, 0.02) on each joint) opens it by < 0.1 rad.
 """
 

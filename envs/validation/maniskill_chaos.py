@@ -1,7 +1,7 @@
 """How chaotic is an open-loop replay in ManiSkill itself?  The held-out xArm6 demos replayed in ManiSkill 3.0.1
 (CPU PhysX) from their reset seeds with every initial robot joint angle moved by N(0, scale) rad, the same
 perturbation ``what_if --perturb`` applies to the MJX replays (the same draws: seed k's generator, one row of
-ManiSkill-ordered joints per demo in turn) (issue 20; NOTES_xarm6_gripper.md, session 18).
+ManiSkill-ordered joints per demo in turn) (NOTES_xarm6_gripper.md, *PhysX loses its own PushCube demos*).
 If PhysX keeps its own demos' outcomes under such changes, the MJX replay's spread is a fidelity gap; if PhysX
 loses them too, the gate on open-loop replay measures chaos as much as fidelity.  Runs under the ManiSkill
 interpreter, like ``generate_holdout.py``:
@@ -12,9 +12,10 @@ interpreter, like ``generate_holdout.py``:
 Prints, per replay, the successes at the end and at any step, and the cube's final distance from where the
 recorded episode left it; ``--out FILE.json`` keeps the per-demo outcomes.  ``--pad-friction MU`` replays with
 the Robotiq pads' friction coefficient set to MU after the reset (ManiSkill's is 2.0; PhysX averages it with the
-table's 0.3): the PhysX side of the pad-table friction what-if of session 24.  ``--position-iterations N`` replays
-with the robot's and the cubes' TGS position iterations set to N after the reset (ManiSkill's 15; PhysX solves
-an island with the largest count among its bodies): how much of PhysX's behaviour is its unconverged solve.
+table's 0.3): the PhysX side of the pad-table friction what-if (NOTES_xarm6_gripper.md, *A yielding loop*).
+``--position-iterations N`` replays with the robot's and the cubes' TGS position iterations set to N after the reset
+(ManiSkill's 15; PhysX solves an island with the largest count among its bodies): how much of PhysX's behaviour is its
+unconverged solve.
 """
 
 from __future__ import annotations

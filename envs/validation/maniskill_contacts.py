@@ -1,6 +1,6 @@
-"""PhysX's contacts on the cube in a held-out xArm6 demo, replayed in ManiSkill 3.0.1 itself (issue 20, session 16
-of NOTES_xarm6_gripper.md): the counterpart of ``trace_contacts`` on the reference side.  Runs under the ManiSkill
-interpreter, like ``generate_holdout.py``:
+"""PhysX's contacts on the cube in a held-out xArm6 demo, replayed in ManiSkill 3.0.1 itself (NOTES_xarm6_gripper.md,
+*What presses PushCube's cube into the table*): the counterpart of ``trace_contacts`` on the reference side.  Runs under
+the ManiSkill interpreter, like ``generate_holdout.py``:
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/maniskill_contacts.py \
         --task PushCube --demo 22 --steps 22:31
@@ -9,8 +9,8 @@ The demo's actions are replayed from its reset seed (bit-for-bit the recorded ep
 same replay against the stored joint positions).  After each control step in the window: the cube's height and x,
 and per PhysX contact pair on the cube (last physics substep) its point count, smallest separation (negative:
 penetration) and force (the points' impulses over the 0.01 s substep).  ``--body table-workspace`` lists the
-pairs on that body instead, with the Robotiq's four-bar opening and outer knuckles (session 23); ``--set holdout2``
-replays the third set's demos.
+pairs on that body instead, with the Robotiq's four-bar opening and outer knuckles (*Pads jammed on the table*); ``--set
+holdout2`` replays the third set's demos.
 """
 
 from __future__ import annotations

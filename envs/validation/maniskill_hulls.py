@@ -1,6 +1,7 @@
-"""The collision shapes PhysX uses for the xArm6 + Robotiq in ManiSkill 3.0.1 (issue 20, session 17 of
-NOTES_xarm6_gripper.md): every link's convex hull (or box) in its link frame, written for ``collision_fit`` to
-compare with the MJX primitives.  Runs under the ManiSkill interpreter, like ``maniskill_contacts.py``:
+"""The collision shapes PhysX uses for the xArm6 + Robotiq in ManiSkill 3.0.1 (NOTES_xarm6_gripper.md,
+*Finger shapes fitted to PhysX's hulls*): every link's convex hull (or box) in its link frame, written for
+``collision_fit`` to compare with the MJX primitives.  Runs under the ManiSkill interpreter, like
+``maniskill_contacts.py``:
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/maniskill_hulls.py \
         --out runs/xarm6_hulls.npz

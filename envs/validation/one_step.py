@@ -1,5 +1,5 @@
-"""One MJX control step from every recorded ManiSkill state, against ManiSkill's own one step (issue 20;
-NOTES_xarm6_gripper.md, session 19).  The ManiSkill side comes from ``one_step_maniskill.py`` (``orig``: the
+"""One MJX control step from every recorded ManiSkill state, against ManiSkill's own one step (NOTES_xarm6_gripper.md,
+*The gripper's one-step response*).  The ManiSkill side comes from ``one_step_maniskill.py`` (``orig``: the
 recorded action, ``hold``: the arm held at its velocity, ``zero``: the arm stopped); without that file only
 ``orig`` is compared, against the recording itself (its next state is ManiSkill's one step).
 

@@ -1,4 +1,5 @@
-"""One control step from every recorded state, in ManiSkill itself (issue 20; NOTES_xarm6_gripper.md, session 19).
+"""One control step from every recorded state, in ManiSkill itself (NOTES_xarm6_gripper.md, *The gripper's one-step
+response*).
 
 Replays each episode of an xArm6 fixture in ManiSkill 3.0.1 (CPU PhysX) from its seed and, at every step, saves the
 state, steps once with the arm's command as recorded (``orig``), with the arm held at its current joint velocity

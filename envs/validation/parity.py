@@ -19,7 +19,7 @@ from envs.maniskill import GOAL_ACTOR, state_from_maniskill
 from envs.validation.set_names import HELD_OUT
 
 FIXTURES = pathlib.Path(__file__).parent / "fixtures"
-# the held-out sets (issue 20; generate_holdout.py), by name: what each is and what was tuned on it in set_names
+# the held-out sets (generate_holdout.py), by name: what each is and what was tuned on it in set_names
 HELD_OUT_SETS = {name: pathlib.Path(__file__).parent / name for name in HELD_OUT}
 HOLDOUT, HOLDOUT2 = HELD_OUT_SETS["holdout"], HELD_OUT_SETS["holdout2"]
 # every set of recorded demos by name: the fixtures the port was tuned on and the held-out sets
@@ -101,7 +101,7 @@ class Runner:
         """Batched step on XLA:CPU as one single-env call per env. With XLA's default fusion the batched MJX
         step is ~100x slower per env (``envs.tasks.base.CubeTaskEnv.xla_cpu_options`` gives the cause and the
         fix the training programs use); the parity tables were measured with these single-env calls and keep
-        them, so the fixtures' numbers stay comparable across sessions."""
+        them, so the fixtures' numbers stay comparable across runs."""
         s, a = jax.tree.map(np.asarray, s), np.asarray(a)
         outs = [self._step_one(jax.tree.map(lambda x: x[i], s), a[i]) for i in range(a.shape[0])]
         return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *outs)
@@ -261,11 +261,11 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
     ``pd_joint_vel`` drives the arm with a 1000 N m s/rad damper, so in free space PhysX's arm joints move at the
     commanded velocity (to ~1e-3 rad/s).  While the gripper holds a cube, CPU PhysX 5.3.1 departs from it by up
     to ~0.008 rad/s, in proportion to the gripper drive's force limit, i.e. the squeeze (ten times the limit, ten
-    times the drift), whatever the cube's mass or inertia (envs/validation/NOTES_xarm6_gripper.md, sessions 12
-    and 13: PhysX's unconverged 15-iteration solve; ``probe_grasp_drift.py`` reproduces it).  No physical load
-    of a 0.064 kg cube explains that.  Per episode: the arm's position drift integrated over the *steady* steps
-    (command within ``steady_tol`` rad/s of the step before) where ManiSkill's ``is_grasped`` holds (the worst
-    joint, rad), and whether it exceeds ``tol``.
+    times the drift), whatever the cube's mass or inertia (envs/validation/NOTES_xarm6_gripper.md, *ManiSkill's own arm
+    leaves its command* and *The drift follows the squeeze*: PhysX's unconverged 15-iteration solve;
+    ``probe_grasp_drift.py`` reproduces it).  No physical load of a 0.064 kg cube explains that.  Per episode: the arm's
+    position drift integrated over the *steady* steps (command within ``steady_tol`` rad/s of the step before) where
+    ManiSkill's ``is_grasped`` holds (the worst joint, rad), and whether it exceeds ``tol``.
 
     ``v_cmd``: the arm's velocity targets per step, [E, T, >= arm_dofs] (``velocity_targets``)."""
     rows = []
@@ -283,7 +283,8 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
 
 def held_cube_slip(fx, robot_q, cube_xyz, tcp_frame, cube: str, index: int = 0, settle: int = 5):
     """How far the held cube moves in the gripper's frame while ManiSkill's ``is_grasped`` holds, in ManiSkill
-    and in the replay (PhysX's friction sticks, MuJoCo's soft friction creeps: NOTES_xarm6_gripper.md, session 13).
+    and in the replay (PhysX's friction sticks, MuJoCo's soft friction creeps: NOTES_xarm6_gripper.md, *The drift
+    follows the squeeze*).
 
     Per episode with a grasp: the cube's displacement in the TCP frame from ``settle`` steps after ManiSkill's
     first held step to its last one, ManiSkill's (``qpos`` + ``track__<cube>``) and the replay's (``robot_q``

@@ -1,6 +1,6 @@
-"""Probe of ManiSkill's held-cube arm drift (issue 20, NOTES_xarm6_gripper.md, session 13): replays one held-out
-xArm6 demo in CPU PhysX from its seed, changes one property of the scene at a chosen step, and reports how far the
-arm's joint velocities then leave their ``pd_joint_vel`` command while the gripper holds the cube.
+"""Probe of ManiSkill's held-cube arm drift (NOTES_xarm6_gripper.md, *The drift follows the squeeze*): replays one
+held-out xArm6 demo in CPU PhysX from its seed, changes one property of the scene at a chosen step, and reports how far
+the arm's joint velocities then leave their ``pd_joint_vel`` command while the gripper holds the cube.
 
 It answers "what in PhysX's scene does the drift depend on?" without touching the MJX port: the cube's mass,
 inertia, gravity and damping, the joints' friction, and the gripper drive's force limit (the squeeze).

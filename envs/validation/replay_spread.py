@@ -1,7 +1,7 @@
-"""Open-loop replay counts under tiny perturbations, MJX against ManiSkill (issue 20, session 18 of
-NOTES_xarm6_gripper.md).  A motion-planned demo replayed open loop in its own simulator succeeds by construction,
-but moved by 1e-6 rad at the start PhysX itself loses some of them (``maniskill_chaos.py``), so one MJX count
-against the recording mixes fidelity with chaos.  This compares the two simulators' perturbed replays demo by
+"""Open-loop replay counts under tiny perturbations, MJX against ManiSkill (NOTES_xarm6_gripper.md,
+*PhysX loses its own PushCube demos*).  A motion-planned demo replayed open loop in its own simulator succeeds by
+construction, but moved by 1e-6 rad at the start PhysX itself loses some of them (``maniskill_chaos.py``), so one MJX
+count against the recording mixes fidelity with chaos.  This compares the two simulators' perturbed replays demo by
 demo: each demo's success probability on each side, the demos one side keeps and the other loses, and the gap in
 the mean rate with a bootstrap interval over demos (paired: the same demo on both sides).
 

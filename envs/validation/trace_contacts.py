@@ -1,5 +1,5 @@
-"""Per-substep contact trace of one held-out xArm6 demo (issue 20, NOTES_xarm6_gripper.md, session 16): where a
-replay leaves ManiSkill's path, which contacts act on the cube, how deep, and with what normal force.
+"""Per-substep contact trace of one held-out xArm6 demo (NOTES_xarm6_gripper.md, *What presses PushCube's cube into the
+table*): where a replay leaves ManiSkill's path, which contacts act on the cube, how deep, and with what normal force.
 
     python -m envs.validation.trace_contacts --task PushCube --demo 22 --steps 22:29 --physics iterations=30
     python -m envs.validation.trace_contacts --task PushCube --demo 22 --steps 22:29 --at-maniskill-states
@@ -15,7 +15,7 @@ step (robot joints from ``qpos``, the cube from ``track__<cube>``) and prints Mu
 robot geom within 5 mm of the cube, with the direction of separation: how far PhysX itself lets our collision
 shapes overlap the cube, and which way.  ``--first-touch`` does that once per held-out demo, at the step ManiSkill's
 cube first moves, and names how the robot meets it (``touch_kind``: pads on its top, pads behind it, a finger's
-side; session 18 of the notes).
+side; *PhysX loses its own PushCube demos* in the notes).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""What-if replays of the held-out xArm6 demos (issue 20, NOTES_xarm6_gripper.md, session 13): which changes to the
-MJX port would close the replay gap, measured before anyone models them.
+"""What-if replays of the held-out xArm6 demos (NOTES_xarm6_gripper.md, *The drift follows the squeeze*): which changes
+to the MJX port would close the replay gap, measured before anyone models them.
 
     python -m envs.validation.what_if --task StackCube --maniskill-arm --physics grasp_drift=0
 
@@ -8,10 +8,10 @@ two sets' spreads).  ``--maniskill-arm``: on every held, steady step (the steps 
 integrates) the arm's velocity target is ManiSkill's realised arm velocity instead of the recorded command
 (PhysX's squeeze-driven arm drift, replayed rather than modelled).  Prints success at the end, ``cube_track`` and
 ``held_cube_slip``; ``--heights LO:HI`` also each demo's lowest and highest cube-centre height over those control
-steps (PushCube's descent, steps 15:50: where the pads press the cube into the table, session 16).
+steps (PushCube's descent, steps 15:50: where the pads press the cube into the table).
 
-Session 13's other what-if, a cube kept rigid with the gripper base while both pads touch it (no friction cone), is
-now a model of the port (``envs.tasks.grasp.StickyGrasp``, session 14), as is the arm drift (``xarm6.GRASP_DRIFT``);
+The notes' other early what-if, a cube kept rigid with the gripper base while both pads touch it (no friction cone), is
+now a model of the port (``envs.tasks.grasp.StickyGrasp``), as is the arm drift (``xarm6.GRASP_DRIFT``);
 ``--physics sticky_grasp=0,grasp_drift=0`` gives the port these what-ifs were first measured against.
 """
 
@@ -59,7 +59,7 @@ def perturbed(fx, robot_name: str, nq: int, scale: float, seed: int):
 def cube_heights(cube_xyz, lo: int, hi: int) -> dict:
     """Per demo, the first cube's lowest and highest centre height (m) over control steps ``lo .. hi-1`` of a
     replay (``cube_xyz`` [E, T+1, n_cubes, 3], NaN-padded): a cube resting on the table sits at 0.02, one the pads
-    press into it lower (session 16 of the notes)."""
+    press into it lower (*What presses PushCube's cube into the table* in the notes)."""
     z = np.asarray(cube_xyz)[:, lo + 1:hi + 1, 0, 2]
     return {"steps": [lo, hi], "min_m": np.nanmin(z, 1).tolist(), "max_m": np.nanmax(z, 1).tolist()}
 

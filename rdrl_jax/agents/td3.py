@@ -1,7 +1,7 @@
 """The TD3 agent (Fujimoto et al. 2018): deterministic actor, target actor, policy delay 2.
 
-Defaults follow the reference code (``agents/td3.py``, ``actor_critic.py``; issue 19, item 6), each with the
-earlier behaviour as a named option:
+Defaults follow the reference code (``agents/td3.py``, ``actor_critic.py``; docs/reference-differences.md, item 6), each
+with the earlier behaviour as a named option:
 
 * actor loss on the min over all critics (``actor_q="min"``; ``"q1"``: the first critic, as the TD3 paper);
 * both targets (critics and actor) Polyak-updated after every gradient step (``target_update="every_step"``,

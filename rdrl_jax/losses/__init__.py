@@ -13,7 +13,7 @@ __all__ = [
     "td3_actor_loss", "td3_bootstrap", "td3_critic_loss", "td3_target_action",
 ]
 
-# Offline losses (issue 5): behaviour cloning, CQL-H / CQL-rho, Cal-QL, MCQ.
+# Offline losses: behaviour cloning, CQL-H / CQL-rho, Cal-QL, MCQ.
 from rdrl_jax.losses.bc import (BC_LOSSES, bc_gaussian_nll_loss, bc_mse_loss, bc_tanh_mean_loss,
                                 tanh_gaussian_log_prob)
 from rdrl_jax.losses.calql import calibrate, calql_critic_loss, calql_penalty
