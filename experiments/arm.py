@@ -10,6 +10,10 @@ study's step budget its ``curves.csv`` goes to ``results/<study>/<task>-<robot>/
 record beside it (``experiments.study.file_arm``). Every stretch is logged in the run directory's
 ``stretches.jsonl``; the record's wall-clock is their sum.
 
+``--from-checkpoint DIR`` continues an arm or part from an export of its checkpoint made on another machine
+(``rdrl checkpoint export``, ``experiments.checkpoint``; the GPU job ``experiments/study_gpu.sh`` packs one for
+an unfinished arm): it is checked against the arm's run, written into its run directory and resumed.
+
 ``--seed-index K`` runs one seed of the arm alone (a part, ``experiments.seed_parts``), filed as
 ``<variant>.seed<K>``; the last part merges them into the arm. ``--next --budget-minutes`` takes a part when the
 whole arm does not fit the budget but one seed does, and continues an arm that has parts filed part by part.
@@ -63,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"an arm fits when margin x its estimate is within the budget (default {BUDGET_MARGIN:g})")
     p.add_argument("--budget-device", default="H100",
                    help="whose benchmark records price the arms for --budget-minutes (default H100)")
+    p.add_argument("--from-checkpoint", default=None, metavar="DIR",
+                   help="continue the arm or part from an export of its checkpoint brought from another machine "
+                        "(rdrl checkpoint export; experiments.checkpoint): refused when it is another run's; with "
+                        "--next, the arm or part it was exported from")
     p.add_argument("--dry-run", action="store_true", help="print the rdrl train (or sweep) command and exit")
     return p
 
@@ -94,6 +102,8 @@ def use_compile_cache(where: pathlib.Path, min_compile_s: float = 2.0) -> None:
 
 def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
     done, stale, missing = status(study, ledger)
+    if args.next and args.from_checkpoint is not None:
+        return exported_unit(study, stale + missing, args.from_checkpoint)
     if args.next:
         todo = stale + missing
         queue = [a for a in study.arms() if a in todo]
@@ -110,9 +120,11 @@ def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
     return arms[0] if args.seed_index is None else arms[0].part(args.seed_index)
 
 
-def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None) -> int:
+def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None,
+            from_checkpoint=None) -> int:
     out = run_dir(arm, runs)
-    wall = run_stretch("train", train_argv(arm, study, out, pretrain_store_of(runs)), out, time_limit)
+    wall = run_stretch("train", train_argv(arm, study, out, pretrain_store_of(runs)), out, time_limit,
+                       from_checkpoint)
     command = ["rdrl", "arm", "--study", study_ref(study), "--variant", arm.variant, "--setting", arm.setting]
     if arm.lane is not None:
         command += ["--seed-index", str(arm.lane)]
@@ -124,6 +136,20 @@ def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, ti
         print(f"filed {arm.whole.label} from its {arm.seeds} seed parts: {_shown(merged[0], ledger)}" if merged
               else f"{arm.whole.label}: {left} of its {arm.seeds} seed parts still to run")
     return 0
+
+
+def exported_unit(study: Study, todo: list[Arm], source) -> Arm:
+    """``--next --from-checkpoint``: the arm or part of ``todo`` whose run directory the export came from (its
+    last three components: study, setting, arm or part name)."""
+    from experiments.checkpoint import exported_from
+
+    tail = pathlib.Path(exported_from(source)).parts[-3:]
+    for arm in todo:
+        for unit in [arm] + [arm.part(k) for k in range(arm.seeds)]:
+            if run_dir(unit, pathlib.Path()).parts[-3:] == tail:
+                return unit
+    raise CliError(f"--from-checkpoint: {source} was exported from {'/'.join(tail)}, not a missing arm or part "
+                   f"of {study.name}")
 
 
 def _shown(path: pathlib.Path, ledger: pathlib.Path) -> pathlib.Path:
@@ -210,6 +236,9 @@ def main(argv=None) -> int:
         raise CliError("--budget-minutes picks among the queue: use it with --next and without --group")
     if args.seed_index is not None and (args.next or args.group):
         raise CliError("--seed-index names one seed of one arm: use it with --variant and without --group")
+    if args.from_checkpoint is not None and args.group:
+        raise CliError("--from-checkpoint continues one arm or part; for a group: rdrl checkpoint import DIR, "
+                       "then rdrl arm --next --group")
     try:
         arm = choose(study, args, ledger)
     except NothingFits as e:
@@ -237,6 +266,7 @@ def main(argv=None) -> int:
         return _run_group(args, study, arm, ledger)
     if args.dry_run:
         runs = pathlib.Path(args.runs)
-        print("rdrl train " + " ".join(train_argv(arm, study, run_dir(arm, runs), pretrain_store_of(runs))))
+        extra = [] if args.from_checkpoint is None else ["--from-checkpoint", args.from_checkpoint]
+        print("rdrl train " + " ".join(train_argv(arm, study, run_dir(arm, runs), pretrain_store_of(runs)) + extra))
         return 0
-    return run_arm(arm, study, pathlib.Path(args.runs), ledger, args.time_limit)
+    return run_arm(arm, study, pathlib.Path(args.runs), ledger, args.time_limit, args.from_checkpoint)

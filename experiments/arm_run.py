@@ -35,22 +35,30 @@ def pretrain_store_of(runs: pathlib.Path) -> pathlib.Path:
     return runs / "pretrained"
 
 
-def run_stretch(command: str, argv: list[str], out: pathlib.Path, time_limit=None) -> float:
+def run_stretch(command: str, argv: list[str], out: pathlib.Path, time_limit=None, from_checkpoint=None) -> float:
     """One stretch of ``rdrl <command> argv`` whose run directory is ``out``: resumed from its checkpoint if it has
-    one, logged in ``stretches.jsonl``; re-raises ``RunStopped`` at the time limit. Returns the run's wall-clock
-    over all its stretches."""
+    one (or from the export ``from_checkpoint``, imported first unless ``out`` holds the run at that step or a
+    later one), logged in ``stretches.jsonl``; re-raises ``RunStopped`` at the time limit. Returns the run's
+    wall-clock over all its stretches."""
     from experiments.cli import build_parser as rdrl_parser
 
     argv = list(argv)
-    if (out / CKPT_DIR / "index.json").is_file():
+    has_checkpoint = (out / CKPT_DIR / "index.json").is_file()
+    if from_checkpoint is not None:
+        argv += ["--from-checkpoint", str(from_checkpoint)]  # rdrl train checks it, imports it and resumes
+    elif has_checkpoint:
         argv.append("--resume")
-    elif (out / "run.json").exists():
+    if not has_checkpoint and (out / "run.json").exists():
         argv.append("--overwrite")  # a start that died before its first checkpoint
     if time_limit is not None:
         argv += ["--time-limit", str(time_limit)]
     print(f"rdrl {command} " + " ".join(argv), flush=True)
     args = rdrl_parser().parse_args([command, *argv])
     start, t0, stopped = step_of(out), time.time(), None
+    if from_checkpoint is not None:  # the stretch starts where the export (imported when newer) left off
+        from experiments.checkpoint import export_step
+
+        start = max(start, export_step(from_checkpoint))
     try:
         args.func(args)
     except RunStopped as e:

@@ -21,6 +21,8 @@ DELEGATED = {
     "pretrain": ("experiments.pretrain", "offline BC / CQL / CalQL / MCQ pretraining, seeds vmapped"),
     "plan": ("experiments.plan", "a study's arms not yet in the results ledger, their estimated device minutes"),
     "arm": ("experiments.arm", "run one arm of a study (resuming it) and file its table in the ledger"),
+    "checkpoint": ("experiments.checkpoint", "a run's latest checkpoint as a small portable export, and back"),
+    "export-actor": ("experiments.export_actor", "one seed's actor of a run as a small .npz + .json policy file"),
 }
 
 
@@ -35,7 +37,7 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     from experiments import train
 
-    epilog = "\n".join(f"  {name:<10} {help_}" for name, (_, help_) in DELEGATED.items())
+    epilog = "\n".join(f"  {name:<12} {help_}" for name, (_, help_) in DELEGATED.items())
     parser = OneLineParser(prog="rdrl", description="Rainbow-DemoRL in JAX on MJX cube tasks.",
                            epilog="more subcommands (each takes --help):\n" + epilog,
                            formatter_class=argparse.RawDescriptionHelpFormatter)

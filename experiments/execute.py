@@ -21,11 +21,18 @@ def execute(job, args, mesh=None) -> dict:
 
     t_start = time.time()  # --time-limit counts from here: restoring and pretraining take wall-clock too
     mesh = mesh or device_mesh(job.lanes, getattr(args, "devices", None))
-    if args.resume and getattr(args, "overwrite", False):
+    resume, overwrite = args.resume, getattr(args, "overwrite", False)
+    if resume and overwrite:
         raise CliError("--resume and --overwrite contradict each other; pass one")
-    check_run_dir(job.out, job.fingerprint, args.resume, getattr(args, "overwrite", False))
+    source = getattr(args, "from_checkpoint", None)
+    if source is not None:  # an export brought from another machine: checked against this run, then resumed
+        from experiments.checkpoint import import_run
+
+        import_run(source, job.out, fingerprint=job.fingerprint, replace=overwrite, flag="--from-checkpoint")
+        resume, overwrite = True, False
+    check_run_dir(job.out, job.fingerprint, resume, overwrite)
     resume_state = None
-    if args.resume:
+    if resume:
         try:
             resume_state, name = driver.restore(job.out / CKPT_DIR, job.trainer, job.abstract(), job.steps,
                                                 key_impl=jax.random.key_impl(job.seed_keys))
@@ -37,10 +44,10 @@ def execute(job, args, mesh=None) -> dict:
     t_prep = time.time()
     initial = None if resume_state is not None else job.make_initial()
     prep_s = time.time() - t_prep
-    if getattr(args, "overwrite", False):
+    if overwrite:
         clear_run(job.out)
     job.out.mkdir(parents=True, exist_ok=True)
-    if not args.resume:
+    if not resume:
         (job.out / RUN_FILE).write_text(json.dumps(job.fingerprint, indent=2, default=str))
 
     total = scheduled_steps(job.trainer, job.steps)
@@ -66,7 +73,7 @@ def execute(job, args, mesh=None) -> dict:
     summary = {
         "variants": job.variants, "task": job.task, "robot": job.robot, "seeds": job.seeds, "lanes": job.lanes,
         **({"seed_index": job.seed_index} if job.seed_index is not None else {}),
-        "env_steps": int(curves.env_step[-1]), "resumed_from_step": start if args.resume else None,
+        "env_steps": int(curves.env_step[-1]), "resumed_from_step": start if resume else None,
         "wall_s": round(wall, 2), "prepare_s": round(prep_s, 2),
         "env_steps_per_s_all_seeds": round(sum(r[0] for r in rates) / len(rates), 1) if rates else None,
         "updates_per_s_all_seeds": round(sum(r[1] for r in rates) / len(rates), 1) if rates else None,

@@ -2,6 +2,10 @@
 # One stretch of a study on a GPU machine that is lent for minutes at a time: run the study's queue
 # (`rdrl arm --next`) until DEADLINE seconds, each arm resuming from its checkpoint, and pack the ledger's new
 # records and the logs into OUT_DIR. Call it again on the same machine and the interrupted arm resumes.
+# The newest unfinished arm or part also goes into OUT_DIR/checkpoint (`rdrl checkpoint export`: its state in
+# a few compressed files under 16 MiB, EXPORT_MIB in all), so that it can continue on another machine:
+# FROM_CHECKPOINT=DIR (that folder brought back, e.g. carried in an ignored folder) imports it into the run
+# directory it came from before the queue runs, and `--next` then continues it first.
 #
 #   STUDY=pickcube_panda_v1 DEADLINE=560 OUT_DIR=$OUT bash experiments/study_gpu.sh [WHEELS_DIR]
 #   BUDGET=24 ...           (device minutes this session has left, as the device tool's status says: an arm
@@ -10,6 +14,11 @@
 #                            an arm started on this machine is continued first; default: no budget)
 #   ARM_FLAGS=--group ...   (on a host with several GPUs: the arms that share a program as one stacked job over
 #                            the GPUs, experiments/arm_group.py)
+#   FROM_CHECKPOINT=runs/carry/checkpoint ...   (an earlier call's OUT_DIR/checkpoint: continue that arm here)
+#   EXPORT_MIB=60 ...       (the export's limit: 64 MiB come back in all, less the log and ledger.tgz; at most 4
+#                            parts of 15 MiB + manifest.json, so OUT_DIR stays within 8 files; over it: not packed,
+#                            the log says so. Measured at 40k PushCube steps: a seed part 10-18 MiB, a whole
+#                            3-seed prefill + BC arm about 50 MiB)
 #
 # WHEELS_DIR: cp312 wheels of the physics stack (mujoco, mujoco-mjx, brax, ...) for a machine that has jax but
 # not them; installed once per machine into /tmp/site. The XLA compilation cache in /tmp/jax_cache makes a
@@ -20,6 +29,8 @@ ARM_FLAGS=${ARM_FLAGS:-}
 DEADLINE=${DEADLINE:-560}
 BUDGET=${BUDGET:-}
 OUT_DIR=${OUT_DIR:-runs/study_gpu_out}
+FROM_CHECKPOINT=${FROM_CHECKPOINT:-}
+EXPORT_MIB=${EXPORT_MIB:-60}
 START=$(date +%s)
 mkdir -p "$OUT_DIR"
 # shellcheck source=experiments/gpu_env.sh
@@ -27,6 +38,10 @@ source experiments/gpu_env.sh "${1:-}"
 LOG="$OUT_DIR/study_log.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$LOG"
 python3 -m experiments.cli plan --study "$STUDY" 2>&1 | tee -a "$LOG"
+if [ -n "$FROM_CHECKPOINT" ]; then  # into the run directory it was exported from (runs/studies/...)
+  echo "== $(date +%T) rdrl checkpoint import $FROM_CHECKPOINT" | tee -a "$LOG"
+  python3 -m experiments.cli checkpoint import "$FROM_CHECKPOINT" 2>&1 | tee -a "$LOG"
+fi
 while :; do
   left=$(( DEADLINE - ($(date +%s) - START) ))
   if [ "$left" -lt 100 ]; then echo "== $left s left: stopping here" | tee -a "$LOG"; break; fi
@@ -45,6 +60,10 @@ while :; do
   [ "$rc" -eq 0 ] || { echo "== arm exited $rc" | tee -a "$LOG"; break; }
 done
 rm -f "$OUT_DIR/arm.txt"
+rm -rf "$OUT_DIR/checkpoint"
+echo "== $(date +%T) rdrl checkpoint export --study $STUDY $OUT_DIR/checkpoint --max-mib $EXPORT_MIB" | tee -a "$LOG"
+python3 -m experiments.cli checkpoint export --study "$STUDY" "$OUT_DIR/checkpoint" --max-mib "$EXPORT_MIB" 2>&1 \
+  | tee -a "$LOG"
 tar -czf "$OUT_DIR/ledger.tgz" results/"$STUDY" runs/studies/"$STUDY"/*/*/stretches.jsonl \
   runs/studies/"$STUDY"/*/*/summary.json runs/studies/"$STUDY"/*/*/curves.csv \
   runs/studies/"$STUDY"/groups/*/*/*/stretches.jsonl runs/studies/"$STUDY"/groups/*/*/*/summary.json \

@@ -25,7 +25,7 @@ PRESETS = {
     # lr 1e-3 (not the paper's 3e-4) so that the toy task visibly learns within the CPU main job. Batch 64 and
     # 9,920 steps (5 evaluation intervals of 1,984) reach the same final success as the earlier batch 128 and
     # 12,000 steps (13,888 scheduled): 1.00 on all 4 seeds of the quick start, with about a third of the compute
-    # (issue 23).
+    # (a newcomer's first run should finish in minutes).
     "PointReach": dict(hidden=(64, 64), batch_size=64, learning_starts=1_000, eval_every=2_000, steps=9_920,
                        buffer_capacity=100_000, lr=1e-3, pretrain_steps=2_000, pretrain_eval_every=1_000),
     "default": dict(hidden=(256, 256, 256), batch_size=1024, learning_starts=5_000, eval_every=5_000,
@@ -85,6 +85,10 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     p.add_argument("--seed-index", type=int, default=None, metavar="K",
                    help="run only seed K of the --seeds seeds, with the key it has in the whole run (a long study "
                         "arm runs seed by seed: rdrl arm); default: all of them")
+    p.add_argument("--from-checkpoint", default=None, metavar="DIR",
+                   help="continue the run from an export of its checkpoint (rdrl checkpoint export), e.g. one "
+                        "brought from another machine: written into --out, then resumed; refused when it is "
+                        "another run's (default: none)")
     p.set_defaults(func=run)
     return p
 

@@ -1,4 +1,4 @@
-"""Arms run seed by seed (issue 17): a part is one seed of an arm with the key it has in the whole arm, filed on
+"""Arms run seed by seed: a part is one seed of an arm with the key it has in the whole arm, filed on
 its own and merged into the arm's table when the last seed is in; ``--next --budget-minutes`` takes a part when
 only one seed fits."""
 
