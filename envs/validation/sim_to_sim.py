@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=50, help="episode length (default 50, the one training uses)")
     p.add_argument("--out", required=True, help="the report (.json)")
     p.add_argument("--batch", type=int, default=25, help="MJX episodes stepped together (default 25)")
+    p.add_argument("--physics", default="", help="MJX PhysicsOptions overrides for a what-if, e.g. iterations=20 "
+                   "(default: none, the robot's own settings; the report records them)")
     p.add_argument("--maniskill-python", default=None,
                    help="ManiSkill's interpreter (default $RDRL_MANISKILL_PYTHON, else .venv-ms/bin/python)")
     return p
@@ -192,7 +194,7 @@ def run_mjx(env, policy, raw: dict, steps: int, batch: int) -> dict:
     return res
 
 
-def report(a, argv, meta, raw, mj, walls) -> dict:
+def report(a, argv, meta, raw, mj, walls, env) -> dict:
     import jax
 
     from envs.validation.host import host_info
@@ -214,6 +216,7 @@ def report(a, argv, meta, raw, mj, walls) -> dict:
         "host": {**host_info(), "cpus": os.cpu_count(), "jax": jax.__version__, "jax_device": str(jax.devices()[0]),
                  "maniskill_side": ms_meta["versions"]},
         "maniskill_env": {"env_id": ms_meta["env_id"], **ms_meta["env_kwargs"]},
+        "mjx_physics": {"overrides": a.physics, "options": env.physics.as_dict()},
         "maniskill": S.summary(raw["success"], raw["reward"], ms_dist),
         "mjx": S.summary(mj["success"], mj["reward"], mj_dist),
         "success_at_end_difference": diff,  # ManiSkill - MJX, points
@@ -253,7 +256,13 @@ def main(argv=None) -> int:
     try:
         import envs
 
-        env = envs.make(a.task, a.robot, episode_length=a.steps)
+        from envs.tasks.scene import parse_physics
+
+        try:
+            physics = parse_physics(a.physics)
+        except ValueError as e:
+            raise Error(f"--physics: {e}") from None
+        env = envs.make(a.task, a.robot, episode_length=a.steps, physics=physics)
         meta = check_inputs(a, env)
         policy, _ = load_jax_policy(a.actor)
         py = maniskill_python(a.maniskill_python)
@@ -264,7 +273,7 @@ def main(argv=None) -> int:
         t1 = time.time()
         mj = run_mjx(env, policy, raw, a.steps, a.batch)
         walls = {"maniskill": round(t1 - t0, 1), "mjx": round(time.time() - t1, 1)}
-        r = report(a, argv, meta, raw, mj, walls)
+        r = report(a, argv, meta, raw, mj, walls, env)
     except Error as e:
         print(f"sim_to_sim: error: {e}", file=sys.stderr)
         return 2
