@@ -113,7 +113,7 @@ def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: 
         "mjx_options": {**base.physics.as_dict(), "substeps": base.substeps, "timestep": float(base.sys.opt.timestep),
                         "ncon": int(base._data0._impl.ncon), "nefc": int(base._data0._impl.nefc)},
         "mean_reward": float(r),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         **({"profile": breakdown} if breakdown is not None else {}),
     }
 

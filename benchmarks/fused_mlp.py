@@ -28,12 +28,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.records import append
+from rdrl_jax import defaults
 from rdrl_jax import networks as nw
 from rdrl_jax.kernels import KernelConfig, fused_mlp
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "fused_mlp.json"
-SHAPES = {"sac": dict(critics=2, slices=1024, horizon=3), "prefill": dict(critics=5, slices=2048, horizon=3)}
-HIDDEN, OBS, ACT = (256, 256, 256), 42, 8
+SHAPES = {"sac": dict(critics=defaults.NUM_CRITICS, slices=defaults.BATCH_SIZE, horizon=defaults.HORIZON),
+          "prefill": dict(critics=defaults.PREFILL_CRITICS, slices=defaults.BATCH_SIZE + defaults.PREFILL_BATCH,
+                          horizon=defaults.HORIZON)}
+HIDDEN, OBS, ACT = defaults.HIDDEN, 42, 8  # a Panda cube task's observation and action sizes
 
 
 def parse_config(spec: str) -> KernelConfig:
@@ -146,7 +149,7 @@ def time_body(shape: str, seeds: int, body: str, config, steps: int, repeats: in
             "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
                                                str(jax.config.jax_default_matmul_precision)),
             "jax": jax.__version__,
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
 
 
 

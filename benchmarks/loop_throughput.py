@@ -174,7 +174,7 @@ def measure(task: str, robot: str, variant: str, n_seeds: int, iterations: int, 
     rec.update(device=f"{device.platform}:{device.device_kind}", jax=jax.__version__,
                matmul_precision=os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
                                                str(jax.config.jax_default_matmul_precision)),
-               date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+               date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))
     return rec
 
 

@@ -7,13 +7,19 @@ import json
 import os
 import pathlib
 
+from rdrl_jax import defaults
+
 
 def add_trainer_args(p) -> None:
     """The trainer-shape flags of the benchmarks that build a real trainer (loop_throughput, scaling)."""
-    p.add_argument("--batch-size", type=int, default=1024, help="online slices per update (the paper's 1024)")
-    p.add_argument("--learning-starts", type=int, default=5_000, help="transitions collected before timing")
-    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256], help="hidden widths (the paper's 256x3)")
-    p.add_argument("--buffer-capacity", type=int, default=500_000, help="online ring size in transitions")
+    p.add_argument("--batch-size", type=int, default=defaults.BATCH_SIZE,
+                   help="online slices per update (default %(default)s, the paper's)")
+    p.add_argument("--learning-starts", type=int, default=defaults.LEARNING_STARTS,
+                   help="transitions collected before timing (default %(default)s)")
+    p.add_argument("--hidden", type=int, nargs="+", default=list(defaults.HIDDEN),
+                   help="hidden widths (default %(default)s, the paper's)")
+    p.add_argument("--buffer-capacity", type=int, default=defaults.BUFFER_CAPACITY,
+                   help="online ring size in transitions (default %(default)s)")
 
 
 def trainer_overrides(args) -> dict:

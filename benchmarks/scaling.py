@@ -18,7 +18,7 @@ What is recorded, per D (one JSON record each, appended as measured, so a job cu
   * ``collectives``: the communication ops in the compiled chunk program (all-reduce, all-gather, ...): seeds
     are independent, so the count should be 0 on every D; anything else would be NCCL traffic.
 
-Usage (on a GPU host; NVLink multicast off, as ``benchmarks/gpu_scaling.sh`` sets it):
+Usage (on a GPU host; NVLink multicast off, as ``lab/gpu/gpu_scaling.sh`` sets it):
   JAX_DEFAULT_MATMUL_PRECISION=tensorfloat32 python -m benchmarks.scaling --task PickCube --robot panda \\
       --variant demos-prefill-none-none --lanes 24 --devices 1 2 4 8
 Appends records to ``benchmarks/results/scaling.json``; ``rdrl plan --devices D`` reads the efficiencies.
@@ -141,11 +141,11 @@ def run(task: str, robot: str, variant: str, lanes: int, device_counts: list[int
               "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
                                                  str(jax.config.jax_default_matmul_precision or "default")),
               "nccl_nvls_enable": os.environ.get("NCCL_NVLS_ENABLE"),
-              "run_id": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+              "run_id": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
     records, one_device = [], {}  # one_device: lanes -> seed-updates/s of ONE device running that many lanes
 
     def keep(rec):
-        rec = {**common, **rec, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+        rec = {**common, **rec, "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
         if out is not None:
             append([rec], out)
         records.append(rec)

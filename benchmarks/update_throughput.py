@@ -47,6 +47,7 @@ import jax.numpy as jnp
 
 from benchmarks import kernel_profile
 from benchmarks.records import append
+from rdrl_jax import defaults
 from rdrl_jax.agents import SAC, SACConfig
 from rdrl_jax.networks import ACTIVATIONS, Body
 from rdrl_jax.types import Slices
@@ -54,8 +55,11 @@ from rdrl_jax.types import Slices
 RESULTS = pathlib.Path(__file__).parent / "results" / "update_throughput.json"
 # What one timed "update" is: the whole SAC step, or only its critic or actor (+ temperature) half.
 PARTS = {"update": "update", "critic": "critic_step", "actor": "actor_step"}
-SHAPES = {"sac": dict(batch=1024, critics=2, horizon=3), "prefill": dict(batch=2048, critics=5, horizon=3),
-          # the scale reference ("a naive flax SAC update": one-step transitions, 5 critics, batch
+SHAPES = {"sac": dict(batch=defaults.BATCH_SIZE, critics=defaults.NUM_CRITICS, horizon=defaults.HORIZON),
+          # prefill: an offline batch beside every online one, the prefill rule's ensemble
+          "prefill": dict(batch=defaults.BATCH_SIZE + defaults.PREFILL_BATCH, critics=defaults.PREFILL_CRITICS,
+                          horizon=defaults.HORIZON),
+          # the scale reference given for a naive flax SAC update (one-step transitions, 5 critics, batch
           # 1024, 6,359 seed-updates/s at 32 seeds on the H100); run it with --bodies relu-noln to compare
           "naive": dict(batch=1024, critics=5, horizon=1)}
 FLOPS_BASIS = "matmul FLOPs of one seed's update from its jaxpr (benchmarks.update_throughput.matmul_flops)"
@@ -237,7 +241,7 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
         "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
                                            str(jax.config.jax_default_matmul_precision)),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "jax": jax.__version__, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "jax": jax.__version__, "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "final_loss_finite": bool(jnp.all(jnp.isfinite(loss))),
         **({"profile": breakdown} if breakdown is not None else {}),
     }

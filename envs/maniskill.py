@@ -10,7 +10,7 @@ Both functions are pure jnp code (jit/vmap friendly: pass arrays with a leading 
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -45,10 +45,10 @@ def _physics_from_state_dict(env: CubeTaskEnv, state_dict, goal_pos):
 
 def state_from_maniskill(
     env: CubeTaskEnv,
-    state_dict: Dict[str, Any],
-    goal_pos: Optional[jax.Array] = None,
-    grasp: Optional[Dict[str, jax.Array]] = None,
-    rng: Optional[jax.Array] = None,
+    state_dict: dict[str, Any],
+    goal_pos: jax.Array | None = None,
+    grasp: dict[str, jax.Array] | None = None,
+    rng: jax.Array | None = None,
 ) -> State:
     """Builds a ``State`` from a ManiSkill state dict (+ the task's goal position; taken from the
     ``goal_site`` / ``goal_region`` actor when the dict has it).
@@ -67,7 +67,7 @@ def state_from_maniskill(
     return State(d, obs, reward, zero, env._metrics(info), info)
 
 
-def state_to_maniskill(env: CubeTaskEnv, state: State) -> Dict[str, Any]:
+def state_to_maniskill(env: CubeTaskEnv, state: State) -> dict[str, Any]:
     """Inverse of ``state_from_maniskill``: ``({"actors": ..., "articulations": ...})`` plus the goal
     (as the goal actor, like ManiSkill's own dict).  Robot root velocity is zero (fixed base)."""
     d = state.pipeline_state

@@ -11,7 +11,7 @@ record beside it (``experiments.study.file_arm``). Every stretch is logged in th
 ``stretches.jsonl``; the record's wall-clock is their sum.
 
 ``--from-checkpoint DIR`` continues an arm or part from an export of its checkpoint made on another machine
-(``rdrl checkpoint export``, ``experiments.checkpoint``; the GPU job ``experiments/study_gpu.sh`` packs one for
+(``rdrl checkpoint export``, ``experiments.checkpoint``; the GPU job ``lab/gpu/study_gpu.sh`` packs one for
 an unfinished arm): it is checked against the arm's run, written into its run directory and resumed.
 
 ``--seed-index K`` runs one seed of the arm alone (a part, ``experiments.seed_parts``), filed as
@@ -26,7 +26,15 @@ import os
 import pathlib
 
 from experiments import arm_group, costs, seed_parts
-from experiments.arm_run import pretrain_store_of, record_extra, run_stretch, study_ref, train_argv
+from experiments.arm_run import (
+    arm_config,
+    arm_options,
+    pretrain_store_of,
+    record_extra,
+    run_stretch,
+    study_ref,
+    train_argv,
+)
 from experiments.common import CKPT_DIR, CliError
 from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, run_dir, status
 from rdrl_jax.sharding import usable_devices
@@ -122,13 +130,14 @@ def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
 
 def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None,
             from_checkpoint=None) -> int:
-    out = run_dir(arm, runs)
-    wall = run_stretch("train", train_argv(arm, study, out, pretrain_store_of(runs)), out, time_limit,
-                       from_checkpoint)
+    out, store = run_dir(arm, runs), pretrain_store_of(runs)
+    config = arm_config(arm, study)
+    wall = run_stretch("train", train_argv(arm, study, out, store), config, arm_options(config, study, out, store),
+                       out, time_limit, from_checkpoint)
     command = ["rdrl", "arm", "--study", study_ref(study), "--variant", arm.variant, "--setting", arm.setting]
     if arm.lane is not None:
         command += ["--seed-index", str(arm.lane)]
-    table, meta = file_arm(arm, out, command, ledger, extra=record_extra(out, wall))
+    table, meta = file_arm(arm, out, command, ledger, extra=record_extra(out, wall), config=config)
     print(f"filed {arm.label}: {_shown(table, ledger)}")
     if arm.lane is not None:
         merged = seed_parts.merge_parts(arm, ledger)

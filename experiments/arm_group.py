@@ -13,7 +13,7 @@ per-arm ``summary.json``, and from there into the ledger (``experiments.study.fi
 and its devices in the record.
 
 Several workers, one per GPU (``CUDA_VISIBLE_DEVICES=k rdrl arm --study S --next --group``, what
-``experiments/host_queue.sh`` starts): a worker *claims* a group before running it (``claim.json`` in the group's
+``lab/gpu/host_queue.sh`` starts): a worker *claims* a group before running it (``claim.json`` in the group's
 directory, created exclusively) and releases it when it stops, so no two workers run the same group; a claim whose
 process is gone (same host, dead pid) is taken over. This is the "queued" strategy ``rdrl plan --devices`` prices.
 """
@@ -24,7 +24,15 @@ import csv
 import json
 import pathlib
 
-from experiments.arm_run import pretrain_store_of, record_extra, run_stretch, stretches_of, study_ref
+from experiments.arm_run import (
+    arm_config,
+    arm_options,
+    pretrain_store_of,
+    record_extra,
+    run_stretch,
+    stretches_of,
+    study_ref,
+)
 from experiments.common import CliError
 from experiments.study import REPO, Arm, Study, file_arm
 from rdrl_jax import claims
@@ -33,7 +41,7 @@ from rdrl_jax.sharding import usable_devices
 
 def group_of(head: Arm, todo: list[Arm], study: Study) -> list[Arm]:
     """The arms of ``todo`` in ``head``'s setting that share ``head``'s program, in study order."""
-    from experiments.plan_host import groups
+    from experiments.costs import groups
 
     for g in groups(study, [a for a in todo if a.setting == head.setting]):
         if head in g:
@@ -81,7 +89,8 @@ def group_dirs(arms: list[Arm], runs: pathlib.Path) -> tuple[pathlib.Path, pathl
 
 def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int,
                store: pathlib.Path | None = None) -> list[str]:
-    """The ``rdrl sweep`` arguments of a group; ``store``: the pretraining store (``arm_run.pretrain_store_of``)."""
+    """The ``rdrl sweep`` command line of a group, as it is shown (it parses to ``arm_run.arm_config(arms)``);
+    ``store``: the pretraining store (``arm_run.pretrain_store_of``)."""
     a = arms[0]
     argv = ["--variants", *[x.variant for x in arms], "--settings", a.setting, "--seeds", str(a.seeds),
             "--seed", str(a.seed), "--steps", str(a.steps), "--out", str(root), "--devices", str(devices)]
@@ -98,14 +107,17 @@ def run_group(arms: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib
     lanes = len(arms) * arms[0].seeds
     devices = usable_devices(lanes, len(jax.devices()))
     root, out = group_dirs(arms, runs)
+    store = pretrain_store_of(runs)
     print(f"group of {len(arms)} arms, {lanes} lanes over {devices} of {len(jax.devices())} device(s): "
           + ", ".join(a.label for a in arms), flush=True)
-    wall = run_stretch("sweep", sweep_argv(arms, study, root, devices, pretrain_store_of(runs)), out, time_limit)
+    config = arm_config(arms, study)
+    options = arm_options(config, study, root, store, devices=devices)
+    wall = run_stretch("sweep", sweep_argv(arms, study, root, devices, store), config, options, out, time_limit)
     for arm, sub in zip(arms, split_arms(out, arms)):
         command = ["rdrl", "arm", "--study", study_ref(study), "--group", "--variant", arm.variant,
                    "--setting", arm.setting]
         extra = arm_extra(sub, wall, arms, lanes, devices)
-        table, _ = file_arm(arm, sub, command, ledger, extra=extra)
+        table, _ = file_arm(arm, sub, command, ledger, extra=extra, config=arm_config(arm, study))
         print(f"filed {arm.label} (group of {len(arms)}): {table}")
     return 0
 

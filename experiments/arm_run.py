@@ -1,5 +1,10 @@
-"""Running and logging one arm's ``rdrl train`` job: the layer ``rdrl arm`` (``experiments.arm``), its stacked
-groups (``experiments.arm_group``) and ``rdrl plan`` (which parses an arm's flags to know its shape) share.
+"""Running and logging one arm's job: the layer ``rdrl arm`` (``experiments.arm``), its stacked groups
+(``experiments.arm_group``) and ``rdrl plan`` (which reads an arm's config to price it) share.
+
+An arm's run config (``rdrl_jax.config.RunConfig``) is built from the arm and its study directly
+(:func:`arm_config`): the study's ``train_args`` are parsed once into the config fields and run options they set
+(:func:`study_flags`). The ``rdrl train`` command line an arm is shown as (:func:`train_argv`) is rendered from
+the same pieces and parses to the same config.
 
 A stretch is one process's share of a run: resumed from the run directory's checkpoint if there is one, logged in
 its ``stretches.jsonl``; the run's wall-clock is the sum over its stretches.
@@ -7,17 +12,57 @@ its ``stretches.jsonl``; the run's wall-clock is the sum over its stretches.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import pathlib
 import time
 
 from experiments.common import CKPT_DIR, RunStopped
+from experiments.execute import RunOptions
 from experiments.study import REPO, Arm, Study
+from rdrl_jax.config import RunConfig
+
+
+@functools.cache
+def _flags(train_args: tuple) -> tuple[dict, dict]:
+    from experiments.train import build_parser, check_args, given_flags
+
+    check_args(build_parser().parse_args(list(train_args)))
+    return given_flags(list(train_args))
+
+
+def study_flags(study: Study) -> tuple[dict, dict]:
+    """(config fields, run options) that the study's ``train_args`` set (parsed once per distinct list)."""
+    fields, options = _flags(tuple(study.train_args))
+    return dict(fields), dict(options)
+
+
+def arm_config(arm: Arm | list[Arm], study: Study) -> RunConfig:
+    """The run config of an arm (or part), or of a group of arms of one setting stacked in one program: what
+    ``rdrl train`` (a group: ``rdrl sweep``) builds from the arm's flags, built directly."""
+    arms = arm if isinstance(arm, list) else [arm]
+    a = arms[0]
+    own = {"task": a.task, "robot": a.robot, "variants": tuple(x.variant for x in arms), "seeds": a.seeds,
+           "seed": a.seed, "steps": a.steps, "seed_index": a.lane,
+           "demos": str(REPO / a.demos) if any(x.uses_demos for x in arms) else None}
+    fields, _ = study_flags(study)
+    return RunConfig(**{**own, **fields})  # the study's flags come last, as on the command line
+
+
+def arm_options(config: RunConfig, study: Study, out: pathlib.Path, store: pathlib.Path | None = None,
+                **options) -> RunOptions:
+    """How the job of an arm's ``config`` runs: in ``out``, with the pretraining ``store`` when it reads demos (the
+    others pretrain nothing), the study's run flags and ``options``."""
+    _, flags = study_flags(study)
+    store = str(store) if store is not None and config.demos is not None else None
+    return RunOptions(**{"out": str(out), "pretrain_store": store, **flags, **options})
 
 
 def train_argv(arm: Arm, study: Study, out: pathlib.Path, store: pathlib.Path | None = None) -> list[str]:
-    """The ``rdrl train`` arguments of an arm (also what ``rdrl plan`` parses to know the arm's shape); ``store``:
-    the pretraining store its pretrainings are shared through (``pretrain_store_of``)."""
+    """The ``rdrl train`` command line of an arm, as it is shown (``--dry-run``, each stretch's log line); it
+    parses to :func:`arm_config`. ``store``: the pretraining store its pretrainings are shared through
+    (``pretrain_store_of``)."""
     argv = ["--variant", arm.variant, "--task", arm.task, "--robot", arm.robot, "--seeds", str(arm.seeds),
             "--seed", str(arm.seed), "--steps", str(arm.steps), "--out", str(out)]
     if arm.lane is not None:
@@ -35,32 +80,37 @@ def pretrain_store_of(runs: pathlib.Path) -> pathlib.Path:
     return runs / "pretrained"
 
 
-def run_stretch(command: str, argv: list[str], out: pathlib.Path, time_limit=None, from_checkpoint=None) -> float:
-    """One stretch of ``rdrl <command> argv`` whose run directory is ``out``: resumed from its checkpoint if it has
-    one (or from the export ``from_checkpoint``, imported first unless ``out`` holds the run at that step or a
-    later one), logged in ``stretches.jsonl``; re-raises ``RunStopped`` at the time limit. Returns the run's
-    wall-clock over all its stretches."""
-    from experiments.cli import build_parser as rdrl_parser
+def run_stretch(command: str, argv: list[str], config: RunConfig, options: RunOptions, out: pathlib.Path,
+                time_limit=None, from_checkpoint=None) -> float:
+    """One stretch of the job of ``config`` under ``options`` (``rdrl <command> argv``, the line printed) whose run
+    directory is ``out``: resumed from its checkpoint if it has one (or from the export ``from_checkpoint``,
+    imported first unless ``out`` holds the run at that step or a later one), logged in ``stretches.jsonl``;
+    re-raises ``RunStopped`` at the time limit. Returns the run's wall-clock over all its stretches."""
+    from experiments import sweep, train
 
-    argv = list(argv)
+    argv, stretch = list(argv), {}
     has_checkpoint = (out / CKPT_DIR / "index.json").is_file()
-    if from_checkpoint is not None:
-        argv += ["--from-checkpoint", str(from_checkpoint)]  # rdrl train checks it, imports it and resumes
+    if from_checkpoint is not None:  # rdrl train checks it, imports it and resumes
+        argv += ["--from-checkpoint", str(from_checkpoint)]
+        stretch["from_checkpoint"] = str(from_checkpoint)
     elif has_checkpoint:
         argv.append("--resume")
+        stretch["resume"] = True
     if not has_checkpoint and (out / "run.json").exists():
         argv.append("--overwrite")  # a start that died before its first checkpoint
+        stretch["overwrite"] = True
     if time_limit is not None:
         argv += ["--time-limit", str(time_limit)]
+        stretch["time_limit"] = float(time_limit)
     print(f"rdrl {command} " + " ".join(argv), flush=True)
-    args = rdrl_parser().parse_args([command, *argv])
+    options = dataclasses.replace(options, **stretch)
     start, t0, stopped = step_of(out), time.time(), None
     if from_checkpoint is not None:  # the stretch starts where the export (imported when newer) left off
         from experiments.checkpoint import export_step
 
         start = max(start, export_step(from_checkpoint))
     try:
-        args.func(args)
+        train.train(config, options) if command == "train" else sweep.sweep([config], options)
     except RunStopped as e:
         stopped = e
     log_stretch(out, start, time.time() - t0, "stopped" if stopped else "finished")

@@ -1,4 +1,4 @@
-"""Pieces the ``rdrl`` subcommands share: errors, common flags, the progress bar, the result table."""
+"""Pieces the ``rdrl`` subcommands share: errors, the progress bar, the result table, run directories, logging."""
 
 from __future__ import annotations
 
@@ -21,52 +21,6 @@ class RunStopped(Exception):
     def __init__(self, message: str, env_step: int, total: int):
         super().__init__(message)
         self.env_step, self.total = env_step, total
-
-
-def preset_default(presets, key: str) -> str:
-    """Help text for a flag whose default comes from the task's preset (``experiments.train.PRESETS``)."""
-    if not presets:
-        return "default: the task's preset"
-
-    def fmt(v):
-        if isinstance(v, tuple):
-            return " ".join(map(str, v))
-        return f"{v:,}" if isinstance(v, int) else f"{v:g}"
-    return f"default {fmt(presets['PointReach'][key])} on PointReach, {fmt(presets['default'][key])} on the cube tasks"
-
-
-def add_common_args(p, presets=None) -> None:
-    """The flags every training command shares; ``presets``: the per-task defaults, named in the help texts."""
-    p.add_argument("--task", default="PointReach",
-                   help="PickCube | PushCube | StackCube | PointReach (default %(default)s)")
-    p.add_argument("--robot", default="panda", help="panda | xarm6, ignored by PointReach (default %(default)s)")
-    p.add_argument("--seeds", type=int, default=4, help="number of seeds, vmapped in one program (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="base PRNG seed (default %(default)s)")
-    p.add_argument("--steps", type=int, default=None,
-                   help=f"online env steps per seed, rounded up to whole evaluation intervals "
-                        f"({preset_default(presets, 'steps')})")
-    p.add_argument("--num-envs", type=int, default=16,
-                   help="training envs per seed, stepped in parallel; must divide the 64 transitions collected "
-                        "between update bursts (default %(default)s)")
-    p.add_argument("--hidden", type=int, nargs="+", default=None,
-                   help=f"hidden layer widths of actor and critics ({preset_default(presets, 'hidden')})")
-    p.add_argument("--compute-dtype", choices=["float32", "bfloat16"], default="float32",
-                   help="hidden layers' compute dtype for the online learner (bfloat16: mixed precision; "
-                        "parameters, LayerNorm statistics and outputs stay float32; default %(default)s)")
-    p.add_argument("--mlp-kernel", choices=["xla", "pallas"], default="xla",
-                   help="how actor and critic MLPs run: xla (flax layers) or pallas (fused Pallas kernels, float32 "
-                        "Mish + LayerNorm bodies only; interpret mode without a GPU; default %(default)s)")
-    p.add_argument("--batch-size", type=int, default=None,
-                   help=f"replay slices per gradient step ({preset_default(presets, 'batch_size')})")
-    p.add_argument("--learning-starts", type=int, default=None,
-                   help=f"env steps collected before the first update "
-                        f"({preset_default(presets, 'learning_starts')})")
-    p.add_argument("--eval-every", type=int, default=None,
-                   help=f"env steps between evaluations, rounded to whole 64-step iterations "
-                        f"({preset_default(presets, 'eval_every')})")
-    p.add_argument("--buffer-capacity", type=int, default=None,
-                   help=f"replay capacity in transitions ({preset_default(presets, 'buffer_capacity')})")
-    p.add_argument("--out", default="runs/train", help="output directory (default %(default)s)")
 
 
 @contextlib.contextmanager
@@ -138,40 +92,7 @@ def pipe_safe(main, *args) -> int:
         return BROKEN_PIPE_STATUS
 
 
-# --- run-level flags, output directories, logging ------------------------------------------------
-
-def add_run_args(p) -> None:
-    """Flags of every command that drives a restartable run (train, expert, sweep)."""
-    p.add_argument("--eval-envs", type=int, default=None, help="evaluation envs per seed (default 12)")
-    p.add_argument("--eval-steps", type=int, default=None, help="steps of an evaluation rollout (default 100)")
-    p.add_argument("--resume", action="store_true", help="continue from the latest good checkpoint in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace a run already in --out (its checkpoints too)")
-    p.add_argument("--checkpoint-every", type=int, default=1,
-                   help="evaluations between checkpoints (default 1: every evaluation; 0 = no checkpoints)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
-                   help="stop cleanly, after a checkpoint, before an evaluation interval would end past MIN minutes "
-                        "of wall-clock (exit status 3; continue with --resume); default: no limit")
-    p.add_argument("--devices", type=int, default=None, metavar="N",
-                   help="shard the lanes over the first N visible devices (default: all of them; the lanes, seeds "
-                        "x stacked variants, must divide over them)")
-    p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
-    p.add_argument("--wandb", action="store_true", help="also log to Weights & Biases (must be installed)")
-    p.add_argument("--wandb-project", default="rdrl-jax", help="W&B project name with --wandb (default %(default)s)")
-
-
-def check_positive(args, *names) -> None:
-    for name in names:
-        v = getattr(args, name, None)
-        if v is not None and v < 1:
-            raise CliError(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
-
-
-def check_wandb(args) -> None:
-    if getattr(args, "wandb", False):
-        import importlib.util
-        if importlib.util.find_spec("wandb") is None:
-            raise CliError("--wandb: wandb is not installed (pip install wandb), or leave --wandb off")
-
+# --- devices, output directories, logging ------------------------------------------------------
 
 def device_mesh(lanes: int, devices: int | None = None):
     """The seed mesh over the first ``devices`` visible devices (default: all); CliError when there are fewer or

@@ -1,18 +1,73 @@
 """Running a job (``rdrl_jax.jobs.Job``) from the CLI: check the run directory, start or resume, log every
 evaluation, stop at ``--time-limit`` with a checkpoint, and write ``run.json``, ``curves.csv`` and
-``summary.json``. Shared by ``rdrl train``, ``rdrl sweep``, ``rdrl expert`` and ``rdrl arm``."""
+``summary.json``. Shared by ``rdrl train``, ``rdrl sweep``, ``rdrl expert`` and ``rdrl arm``.
+
+What a job computes is its run config's (``rdrl_jax.config.RunConfig``); how it is executed is
+:class:`RunOptions`': neither changes the other, so no option is part of a run's fingerprint."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import time
 
-from experiments.common import (CKPT_DIR, RUN_FILE, CliError, RunLogger, RunStopped, aggregate, check_run_dir,
-                                clear_run, device_mesh)
+from experiments.common import (
+    CKPT_DIR,
+    RUN_FILE,
+    CliError,
+    RunLogger,
+    RunStopped,
+    aggregate,
+    check_run_dir,
+    clear_run,
+    device_mesh,
+)
 
 
-def execute(job, args, mesh=None) -> dict:
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How a run is executed, by the names of its flags (``experiments.common.add_run_args``)."""
+
+    out: str = "runs/train"
+    resume: bool = False
+    overwrite: bool = False
+    checkpoint_every: int = 1  # evaluations between checkpoints; 0: none
+    time_limit: float | None = None  # minutes
+    devices: int | None = None
+    no_tensorboard: bool = False
+    wandb: bool = False
+    wandb_project: str = "rdrl-jax"
+    from_checkpoint: str | None = None
+    pretrain_store: str | None = None
+
+    @classmethod
+    def from_args(cls, args) -> RunOptions:
+        """The options among parsed flags (a command without one of them gets the default)."""
+        return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)})
+
+
+def add_run_args(p) -> None:
+    """The flags of :class:`RunOptions` (train, expert, sweep): how a restartable run is executed."""
+    o = RunOptions
+    p.add_argument("--out", default=o.out, help="output directory (default %(default)s)")
+    p.add_argument("--resume", action="store_true", help="continue from the latest good checkpoint in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace a run already in --out (its checkpoints too)")
+    p.add_argument("--checkpoint-every", type=int, default=o.checkpoint_every,
+                   help="evaluations between checkpoints (default %(default)s: every evaluation; 0 = no checkpoints)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
+                   help="stop cleanly, after a checkpoint, before an evaluation interval would end past MIN minutes "
+                        "of wall-clock (exit status 3; continue with --resume); default: no limit")
+    p.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="shard the lanes over the first N visible devices (default: all of them; the lanes, seeds "
+                        "x stacked variants, must divide over them)")
+    p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
+    p.add_argument("--wandb", action="store_true", help="also log to Weights & Biases (must be installed)")
+    p.add_argument("--wandb-project", default=o.wandb_project,
+                   help="W&B project name with --wandb (default %(default)s)")
+
+
+def execute(job, options: RunOptions, mesh=None) -> dict:
     """Checks, (re)starts and runs ``job``; writes its files; returns the summary. CliError before any write."""
     import jax
 
@@ -20,11 +75,11 @@ def execute(job, args, mesh=None) -> dict:
     from rdrl_jax.jobs import lanes_of, scheduled_steps
 
     t_start = time.time()  # --time-limit counts from here: restoring and pretraining take wall-clock too
-    mesh = mesh or device_mesh(job.lanes, getattr(args, "devices", None))
-    resume, overwrite = args.resume, getattr(args, "overwrite", False)
+    mesh = mesh or device_mesh(job.lanes, options.devices)
+    resume, overwrite = options.resume, options.overwrite
     if resume and overwrite:
         raise CliError("--resume and --overwrite contradict each other; pass one")
-    source = getattr(args, "from_checkpoint", None)
+    source = options.from_checkpoint
     if source is not None:  # an export brought from another machine: checked against this run, then resumed
         from experiments.checkpoint import import_run
 
@@ -53,19 +108,19 @@ def execute(job, args, mesh=None) -> dict:
     total = scheduled_steps(job.trainer, job.steps)
     start = 0 if resume_state is None else int(resume_state.env_step[resume_state.evals - 1])
     wandb_args = None
-    if args.wandb:
-        wandb_args = dict(project=args.wandb_project, name=job.out.name, dir=str(job.out),
+    if options.wandb:
+        wandb_args = dict(project=options.wandb_project, name=job.out.name, dir=str(job.out),
                           config={**job.fingerprint, "out": str(job.out)}, resume="allow")
     desc = f"{'+'.join(job.variants)} {job.task}-{job.robot} x{job.lanes}"
     t0 = time.time()
-    with RunLogger(job.out, desc, total, job.lanes, tensorboard=not args.no_tensorboard, wandb_args=wandb_args,
+    with RunLogger(job.out, desc, total, job.lanes, tensorboard=not options.no_tensorboard, wandb_args=wandb_args,
                    start_step=start, labels=job.labels) as logger:
-        limit = getattr(args, "time_limit", None)
+        limit = options.time_limit
         on_eval = logger if limit is None else stop_at_time_limit(logger, t_start, limit * 60.0, total)
         state, curves = driver.run(
             job.trainer, job.seed_keys, job.steps, initial=initial, resume=resume_state, mesh=mesh,
-            checkpoints=job.out / CKPT_DIR if args.checkpoint_every else None,
-            checkpoint_every=max(args.checkpoint_every, 1), checkpoint_meta={"variants": job.variants},
+            checkpoints=job.out / CKPT_DIR if options.checkpoint_every else None,
+            checkpoint_every=max(options.checkpoint_every, 1), checkpoint_meta={"variants": job.variants},
             on_eval=on_eval)
     wall = time.time() - t0
     rows = write_lanes(job.out / "curves.csv", curves, job)

@@ -51,11 +51,12 @@ def save_buffer(out: pathlib.Path, state, summary: dict, task: str, robot: str) 
 
 
 def run(args) -> int:
-    from experiments.execute import execute
-    from experiments.train import algo_job, check_args
+    from experiments.execute import RunOptions, execute
+    from experiments.train import algo_job, check_args, run_config
 
     check_args(args)
-    job = algo_job(args, pathlib.Path(args.out))
-    job.after = lambda state, summary: save_buffer(job.out, state, summary, args.task, args.robot)
-    execute(job, args)
+    config, options = run_config(args), RunOptions.from_args(args)
+    job = algo_job(config, pathlib.Path(options.out))
+    job.after = lambda state, summary: save_buffer(job.out, state, summary, config.task, config.robot)
+    execute(job, options)
     return 0

@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ledger", default=None, help="results ledger directory (default: the repository's results/)")
     p.add_argument("--devices", type=int, default=None, metavar="D",
                    help="project the missing arms onto one host of D such GPUs, stacked as rdrl sweep runs them "
-                        "(experiments.plan_host)")
+                        "(experiments.costs)")
     p.add_argument("--scaling", type=pathlib.Path, default=None,
                    help="benchmarks.scaling records for --devices (default benchmarks/results/scaling.json)")
     p.add_argument("--steps", type=int, default=None, help="price another step budget than the study file's")
@@ -107,13 +107,26 @@ def _emit(args, plan: dict) -> None:
 
 def _host(args, study: Study, arms: list, records, factor: float) -> int:
     """``--devices``: the projection (a group shares its pretrainings, so the per-arm calibration is not used)."""
-    from experiments.plan_host import SCALING, load_scaling, print_projection, project
-
-    scaling = load_scaling(args.device, study.matmul_precision, args.scaling or SCALING)
-    p = project(study, arms, args.devices, records, scaling, factor)
+    scaling = costs.load_scaling(args.device, study.matmul_precision, args.scaling or costs.SCALING)
+    p = costs.project(study, arms, args.devices, records, scaling, factor)
     plan = {"study": study.name, "device": args.device, "matmul_precision": study.matmul_precision,
             "steps": study.steps, "seeds": study.seeds, "loop_factor": factor, **p}
     if not args.json:
         print_projection(p, study, args.device)
     _emit(args, plan)
     return 0
+
+
+def print_projection(p: dict, study: Study, device: str) -> None:
+    print(f"study {study.name}: {p['arms']} missing arms in {len(p['groups'])} stacked programs, projected onto "
+          f"{p['devices']} x {device} ({study.matmul_precision})")
+    print(f"{'setting':<16} {'entries':>7} {'lanes':>5} {'GPUs':>4} {'critics':>7} {'utd':>4} "
+          f"{'sharded min':>11} {'1-GPU min':>9}  first variant")
+    for r in p["groups"]:
+        print(f"{r['setting']:<16} {len(r['variants']):>7} {r['lanes']:>5} {r['devices_used']:>4} {r['critics']:>7} "
+              f"{r['utd']:>4g} {r['sharded_min']:>11.1f} {r['one_device_min']:>9.1f}  {r['variants'][0]}")
+    eff = sorted({r["efficiency_basis"] for r in p["groups"]})
+    print(f"sharded (each group over the GPUs its lanes divide over, one after another): {p['sharded_hours']:.1f} h; "
+          f"queued (whole groups per GPU, longest first): {p['queued_hours']:.1f} h; best: {p['best']}, "
+          f"{p['hours']:.1f} h")
+    print(f"scaling efficiency: {'; '.join(eff)}")

@@ -20,6 +20,7 @@ import tempfile
 import time
 
 from experiments.common import fail
+from rdrl_jax import defaults
 
 METHODS = ("bc", "bc_gauss", "cql_h", "cql_rho", "calql", "mcq")
 
@@ -39,19 +40,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--filter", default=None,
                    help="keep episodes by return: all | topX, e.g. top15 (default: the method's reference dataset: "
                         "top15 for bc, top10 for bc_gauss, all for cql_h, cql_rho, calql, mcq)")
-    p.add_argument("--max-transitions", type=int, default=10_000,
+    p.add_argument("--max-transitions", type=int, default=defaults.OFFLINE_CAPACITY,
                    help="read at most this many transitions, the file's newest episodes after the filter "
                         "(default %(default)s: the reference's offline_buffer_size)")
     p.add_argument("--seeds", type=int, default=1, help="number of seeds, vmapped in one program (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="base PRNG seed (default %(default)s)")
-    p.add_argument("--steps", type=int, default=50_000,
+    p.add_argument("--steps", type=int, default=defaults.PRETRAIN_STEPS,
                    help="gradient steps, rounded up to whole eval chunks (default %(default)s)")
-    p.add_argument("--eval-every", type=int, default=5_000,
+    p.add_argument("--eval-every", type=int, default=defaults.PRETRAIN_EVAL_EVERY,
                    help="gradient steps between evaluations (default %(default)s)")
-    p.add_argument("--eval-envs", type=int, default=12, help="evaluation envs per seed (default %(default)s)")
-    p.add_argument("--batch-size", type=int, default=None, help="slices per gradient step (default 1024)")
-    p.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden widths (default 256 256 256)")
-    p.add_argument("--num-critics", type=int, default=None, help="critic ensemble size (default 2)")
+    p.add_argument("--eval-envs", type=int, default=defaults.EVAL_ENVS,
+                   help="evaluation envs per seed (default %(default)s)")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help=f"slices per gradient step (default {defaults.BATCH_SIZE})")
+    p.add_argument("--hidden", type=int, nargs="+", default=None,
+                   help=f"hidden widths (default {' '.join(map(str, defaults.HIDDEN))})")
+    p.add_argument("--num-critics", type=int, default=None,
+                   help=f"critic ensemble size (default {defaults.NUM_CRITICS})")
     p.add_argument("--out", required=True, help="output directory (must not exist or be empty)")
     return p
 

@@ -52,6 +52,8 @@ def merge_parts(arm: Arm, ledger: pathlib.Path = LEDGER) -> tuple[pathlib.Path, 
     record = {
         "arm": arm.identity(),
         "command": [r.get("command") for r in records],
+        # the parts' run configs differ only in their seed_index: the arm's is theirs with none
+        **({"config": {**records[0]["config"], "seed_index": None}} if records[0].get("config") else {}),
         "git_commit": _same(records, "git_commit"),
         "demos": records[0].get("demos"),
         "device": _same(records, "device"),
@@ -65,7 +67,7 @@ def merge_parts(arm: Arm, ledger: pathlib.Path = LEDGER) -> tuple[pathlib.Path, 
         "final_success": [f for r in records for f in r.get("final_success") or []],
         "stretches": sum(r.get("stretches") or 0 for r in records),
         "auc_basis": records[0].get("auc_basis"),
-        "filed": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "filed": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "seed_parts": records,
     }
     write_atomic(meta, json.dumps(record, indent=2, default=str))

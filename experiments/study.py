@@ -264,8 +264,9 @@ def git_state() -> dict:
 
 
 def file_arm(arm: Arm, run_dir: pathlib.Path, command: list[str], ledger: pathlib.Path = LEDGER,
-             extra: dict | None = None) -> tuple[pathlib.Path, pathlib.Path]:
-    """Copies a finished run's table into the ledger with its sidecar (atomically: table, then record)."""
+             extra: dict | None = None, config=None) -> tuple[pathlib.Path, pathlib.Path]:
+    """Copies a finished run's table into the ledger with its sidecar (atomically: table, then record); ``config``:
+    the arm's run config (``rdrl_jax.config.RunConfig``, ``arm_run.arm_config``), kept whole in the record."""
     import jax
 
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -279,6 +280,7 @@ def file_arm(arm: Arm, run_dir: pathlib.Path, command: list[str], ledger: pathli
     record = {
         "arm": arm.identity(),
         "command": command,
+        **({} if config is None else {"config": config.as_dict()}),
         **git_state(),
         "demos": None if not arm.uses_demos else {"path": arm.demos, "sha256": arm.demos_sha256,
                                                  **(summary.get("config", {}).get("demos") or {})},
@@ -293,7 +295,7 @@ def file_arm(arm: Arm, run_dir: pathlib.Path, command: list[str], ledger: pathli
         "updates_per_s": summary.get("updates_per_s_all_seeds"),
         "auc_success_per_seed": summary.get("auc_success"),
         "final_success": summary.get("final_success"),
-        "filed": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "filed": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         **(extra or {}),
     }
     write_atomic(meta, json.dumps(record, indent=2, default=str))

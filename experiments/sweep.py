@@ -20,8 +20,8 @@ lists the groups. ``--resume`` skips finished groups, resumes interrupted ones a
 from __future__ import annotations
 
 import argparse
-import copy
 import csv
+import dataclasses
 import json
 import pathlib
 
@@ -52,13 +52,13 @@ def parse_setting(s: str) -> tuple[str, str]:
     return task, robot
 
 
-def groups(names: list, args) -> list[list[tuple[str, dict]]]:
-    """(variant, hyperparameter point) entries grouped by shared program (first-seen order): the unit that
-    runs as one vmapped program."""
-    from experiments.train import entry_configs
+def groups(config) -> list[list[tuple[str, dict]]]:
+    """The config's (variant, hyperparameter point) entries grouped by shared program (first-seen order): the unit
+    that runs as one vmapped program."""
     from rdrl_jax import variants
 
-    entries, configs = entry_configs(names, args)
+    entries = config.entries()
+    configs = [config.variant_config(n, p) for n, p in entries]
     return [[entries[i] for i in g] for g in variants.stack_groups(configs)]
 
 
@@ -69,58 +69,63 @@ def group_dir(group: list) -> str:
 
 
 def run(args) -> int:
-    from experiments.common import device_mesh
-    from experiments.execute import execute
-    from experiments.train import check_args, load_demos, make_env, variant_config, variants_job
-    from rdrl_jax.variant_names import SAC
+    from experiments.execute import RunOptions
+    from experiments.train import check_args, run_config
 
     check_args(args)
-    names = list(dict.fromkeys(args.variants))
-    for n in names:
-        variant_config(n, args)  # unknown names fail here, before anything is built
     settings = [parse_setting(s) for s in dict.fromkeys(args.settings)]
-    out = pathlib.Path(args.out)
     if args.demos is not None and len(settings) > 1 and "{task}" not in args.demos:
         raise CliError("--demos: with several --settings use a pattern with {task} and {robot} "
                        "(e.g. 'demos/{task}-{robot}.h5')")
+    configs = [run_config(args, task=task, robot=robot,
+                          demos=None if args.demos is None else args.demos.format(task=task, robot=robot))
+               for task, robot in settings]
+    return sweep(configs, RunOptions.from_args(args))
+
+
+def sweep(configs: list, options) -> int:
+    """Runs every setting's config (a ``RunConfig`` per setting, the same variants) as groups of one program each,
+    under ``options.out``; what ``rdrl sweep`` and a study's stacked group (``experiments.arm_group``) run."""
+    from experiments.common import check_run_dir, device_mesh
+    from experiments.execute import execute
+    from experiments.train import entry_configs, load_demos, make_env, variants_job
+
+    for config in configs:
+        entry_configs(config)  # unknown names fail here, before anything is built
+    out = pathlib.Path(options.out)
 
     # Everything is checked (envs, datasets, devices, run directories) before the first job writes a file.
     plan = []
-    for task, robot in settings:
-        a = copy.copy(args)
-        a.task, a.robot = task, robot
-        a.demos = None if args.demos is None else args.demos.format(task=task, robot=robot)
-        env = make_env(task, robot)
-        grouped = groups(names, a)
-        c0 = variant_config(names[0], a)
-        demos = load_demos(a, env, c0.agent.gamma, c0.train.episode_length, needed=any(n != SAC for n in names),
-                           max_transitions=c0.offline_capacity)
+    for config in configs:
+        env = make_env(config.task, config.robot)
+        grouped = groups(config)
+        (c0,) = entry_configs(config, [(config.variants[0], {})])  # the demos are read for the first variant
+        demos = load_demos(config, env, c0.agent.gamma, c0.train.episode_length, max_transitions=c0.offline_capacity)
         cache: dict = {}
         for g in grouped:
-            job = variants_job(a, out / f"{task}-{robot}" / group_dir(g), [n for n, _ in g], env=env, demos=demos,
-                               cache=cache, points=[p for _, p in g])
-            device_mesh(job.lanes, a.devices)
-            ja = copy.copy(a)
+            job = variants_job(config, options, out / f"{config.task}-{config.robot}" / group_dir(g), env=env,
+                               demos=demos, cache=cache, entries=g)
+            device_mesh(job.lanes, options.devices)
             done = (job.out / "summary.json").is_file()
-            ja.resume = args.resume and (job.out / CKPT_DIR / "index.json").is_file()
-            if not args.resume and not args.overwrite and (job.out / "run.json").exists():
+            resume = options.resume and (job.out / CKPT_DIR / "index.json").is_file()
+            if not options.resume and not options.overwrite and (job.out / "run.json").exists():
                 raise CliError(f"{job.out} already holds a run; pass --resume to continue the sweep")
-            if ja.resume:
-                from experiments.common import check_run_dir
+            if resume:
                 check_run_dir(job.out, job.fingerprint, True)
-            plan.append((job, ja, done and args.resume))
+            plan.append((job, dataclasses.replace(options, resume=resume), done and options.resume))
 
     tables = []
-    for job, ja, skip in plan:
+    for job, job_options, skip in plan:
         if skip:
             print(f"{job.out}: finished, skipped")
         else:
-            execute(job, ja)
+            execute(job, job_options)
         tables.append(job.out / "curves.csv")
     rows = concat_tables(tables, out / "results.csv")
+    c = configs[0]
     (out / "sweep.json").write_text(json.dumps(
-        {"variants": names, "settings": [f"{t}-{r}" for t, r in settings], "seeds": args.seeds,
-         "hparams": args.hparams or [],
+        {"variants": list(c.variants), "settings": [f"{x.task}-{x.robot}" for x in configs], "seeds": c.seeds,
+         "hparams": [f"{k}={','.join(f'{v:g}' for v in vs)}" for k, vs in c.hparams],
          "groups": [{"dir": str(j.out), "variants": j.entries, "lanes": j.lanes} for j, _, _ in plan],
          "stacking": "same-program entries (variant x hyperparameter point) concatenated on the seed axis; "
                      "other groups in sequence"}, indent=2))

@@ -5,7 +5,8 @@ docstring and checked by tests/test_mixers.py."""
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -1,6 +1,6 @@
 """Exclusive claims on shared work by processes of one host: a small JSON file created with ``O_EXCL``.
 
-Workers that share a directory (one per GPU on a host: ``experiments/host_queue.sh``) claim a piece of work before
+Workers that share a directory (one per GPU on a host: ``lab/gpu/host_queue.sh``) claim a piece of work before
 doing it, so no two do the same: a study's arm group (``experiments/arm_group.py``), one pretraining in the
 pretraining store (``rdrl_jax.pretrain_store``). A claim names its host and pid; one made on this host by a process
 that no longer runs is *stale* and is taken over; another host's claim cannot be checked from here and is left.
@@ -30,7 +30,7 @@ def try_claim(path: pathlib.Path) -> bool:
         with os.fdopen(fd, "w") as f:
             json.dump({"host": socket.gethostname(), "pid": os.getpid(),
                        "devices": os.environ.get("CUDA_VISIBLE_DEVICES"),
-                       "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}, f)
+                       "since": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}, f)
         return True
     return False
 

@@ -30,10 +30,12 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from rdrl_jax import replay
+from rdrl_jax import defaults, replay
+
 # The episode container and the file I/O live in their own modules; these stay the public names.
 from rdrl_jax.h5_files import read_h5, sidecar_path, write_h5
 from rdrl_jax.trajectories import DatasetError, Trajectories
+
 
 def counts(traj: Trajectories) -> dict:
     """Episode and transition counts plus return and success statistics (for logs and reports)."""
@@ -84,7 +86,7 @@ def filter_by_return(traj: Trajectories, fraction: float | None) -> Trajectories
 
 # --- which data each method learns from (docs/reference-differences.md, item 2) ---------------------
 
-OFFLINE_BUFFER_SIZE = 10_000  # reference ``offline_buffer_size``: transitions of every offline dataset
+OFFLINE_BUFFER_SIZE = defaults.OFFLINE_CAPACITY  # reference ``offline_buffer_size``: transitions of every dataset
 # The reference's dataset per pretraining method (``utils/defaults.py``: BC_DET reads ``rlexpert-det``, the
 # top-15 % file; BC_GAUSS ``rlexpert-gauss``, the top-10 % file; CQL, Cal-QL and MCQ ``rlbuffer``, unfiltered).
 METHOD_FILTERS = {"bc": "top15", "bc_gauss": "top10", "cql_h": "all", "cql_rho": "all", "calql": "all",

@@ -66,7 +66,7 @@ class HybridTD3(HybridParts, TD3):
     TRACED = TD3.TRACED + HYBRID_TRACED
 
     @classmethod
-    def build(cls, config: HybridTD3Config, obs_size: int, action_size: int, low, high) -> "HybridTD3":
+    def build(cls, config: HybridTD3Config, obs_size: int, action_size: int, low, high) -> HybridTD3:
         nets = make_nets(config, action_size, low, high, actor=DeterministicActor,
                          zero_init_output=mixers.learning(config.mixer).residual)
         prior = prior_network(config, action_size)

@@ -3,8 +3,9 @@
 A :class:`Job` is one program: a trainer over ``lanes`` = seeds x stacked entries (a variant, or a variant at
 one traced-hyperparameter point), its seed keys, the fingerprint a resume is checked against, and how to start
 (``make_initial``: pretraining, rollouts) or resume (``abstract``: the initial state's shapes, without computing
-it). ``rdrl train``, ``rdrl sweep`` and ``rdrl expert`` resolve their flags into configs and call
-:func:`algo_job` or :func:`variants_job`; ``experiments.execute`` runs the job and writes its files.
+it). A job is built from a run's config (``rdrl_jax.config.RunConfig``: what ``rdrl train``, ``rdrl sweep``,
+``rdrl expert`` and a study arm resolve their inputs into) by :func:`algo_job` or :func:`variants_job`;
+``experiments.execute`` runs it and writes its files.
 
 Stacked entries share the seeds (entry i's lane s has the key of seed s), so comparisons between variants are
 paired. ``seed_index`` runs one seed of ``seeds`` alone, with the key it has in the whole run: a study arm
@@ -15,12 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from rdrl_jax import replay, strategies, variants
+from rdrl_jax.config import RunConfig
 from rdrl_jax.run import abstract_seeds, schedule, schedule_of
 from rdrl_jax.train import Curves, TrainConfig, Trainer, action_bounds
 
@@ -122,21 +125,23 @@ def lanes_of(curves: Curves, i: int, seeds: int) -> Curves:
     return Curves(curves.env_step, curves.success[sl], curves.ret[sl], curves.diverged[sl], once)
 
 
-def algo_job(out: pathlib.Path, task: str, robot: str, env, agent_cls, agent_cfg, train_cfg: TrainConfig,
-             steps: int, seed: int, seeds: int, algo: str, seed_index: int | None = None) -> Job:
-    """A plain online agent (``algo`` = "sac" | "td3") without the variant grid."""
+def algo_job(config: RunConfig, env, out: pathlib.Path) -> Job:
+    """The plain online agent ``config.algo`` ("sac" | "td3") without the variant grid."""
+    agent_cls, agent_cfg = config.agent_config()
+    train_cfg = config.train_config()
     low, high = action_bounds(env)
     agent = agent_cls.build(agent_cfg, env.observation_size, env.action_size, low, high)
     trainer = Trainer(env, agent, train_cfg)
+    algo, seed, seeds = config.algo, config.seed, config.seeds
     variant = "none-none-none-none" if algo == "sac" else f"{algo}-baseline"
-    keys = seed_keys(seed, seeds, index=seed_index)
-    config = {"algo": algo, "agent": dataclasses.asdict(agent_cfg), "train": dataclasses.asdict(train_cfg)}
-    fp = {"kind": "algo", "variants": [variant], "task": task, "robot": robot, "seeds": seeds, "seed": seed,
-          "steps": scheduled_steps(trainer, steps), "warmup": train_cfg.warmup,
+    keys = seed_keys(seed, seeds, index=config.seed_index)
+    summary = {"algo": algo, "agent": dataclasses.asdict(agent_cfg), "train": dataclasses.asdict(train_cfg)}
+    fp = {"kind": "algo", "variants": [variant], "task": config.task, "robot": config.robot, "seeds": seeds,
+          "seed": seed, "steps": scheduled_steps(trainer, config.steps), "warmup": train_cfg.warmup,
           "config": repr((agent_cfg, train_cfg))}
-    fp, n = seed_part(fp, seeds, seed_index)
-    return Job(out, task, robot, [variant], n, seed, steps, trainer, keys, fp, config,
-               abstract=lambda: abstract_seeds(trainer, keys), seed_index=seed_index)
+    fp, n = seed_part(fp, seeds, config.seed_index)
+    return Job(out, config.task, config.robot, [variant], n, seed, config.steps, trainer, keys, fp, summary,
+               abstract=lambda: abstract_seeds(trainer, keys), seed_index=config.seed_index)
 
 
 def demos_used(sets, info, configs) -> dict | None:
@@ -175,17 +180,31 @@ def check_one_program(names: list, configs: list) -> None:
         raise ValueError(f"variants {list(dict.fromkeys(names))} do not share one program and cannot be stacked")
 
 
-def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, points: list, configs: list,
-                 demos, steps: int, seed: int, seeds: int, cache: dict | None = None, progress=None,
-                 store=None, seed_index: int | None = None) -> Job:
-    """Variant configs (harmonised, one program: ``variants.harmonise``) stacked on the seed axis.
+def entry_configs(config: RunConfig, entries: list | None = None) -> tuple[list, list, list]:
+    """(names, point labels, configs) of the entries (default ``config.entries()``: every variant x every point),
+    harmonised to share one program (``variants.harmonise``); ValueError naming the first entry without one."""
+    entries = config.entries() if entries is None else entries
+    configs = []
+    for n, p in entries:
+        try:
+            configs.append(config.variant_config(n, p))
+        except (ValueError, TypeError) as e:  # an invalid name or setting, in one line
+            raise ValueError(f"variant {n!r}: {str(e).splitlines()[0]}") from None
+    return [n for n, _ in entries], [point_label(p) for _, p in entries], variants.harmonise(configs)
 
-    ``names`` / ``points``: each entry's table name and hyperparameter label ("" at the defaults); ``demos``:
-    (``variants.DemoSets`` or None, what the file holds); ``cache``: pretraining results shared by the jobs of a
-    sweep; ``progress``: ``variants.prepare``'s pretraining callback; ``store``: its pretraining store (or None);
-    ``seed_index``: run that one of the ``seeds`` alone. Raises ValueError if the configs do not share one program.
+
+def variants_job(config: RunConfig, env, out: pathlib.Path, demos, entries: list | None = None,
+                 cache: dict | None = None, progress=None, store=None) -> Job:
+    """The variant entries of ``config`` (harmonised, one program: ``variants.harmonise``) stacked on the seed axis.
+
+    ``entries``: (variant, hyperparameter point) pairs (default: every variant x every point, ``config.entries``);
+    ``demos``: (``variants.DemoSets`` or None, what the file holds); ``cache``: pretraining results shared by the
+    jobs of a sweep; ``progress``: ``variants.prepare``'s pretraining callback; ``store``: its pretraining store
+    (or None). Raises ValueError if the entries do not share one program.
     """
+    names, points, configs = entry_configs(config, entries)
     check_one_program(names, configs)
+    seed, seeds, seed_index = config.seed, config.seeds, config.seed_index
     c0 = configs[0]
     if c0.algo != "sac":  # tables and reports keep TD3 rows apart from the SAC grid's: "td3:<variant>"
         names = [f"{c0.algo}:{n}" for n in names]
@@ -206,11 +225,11 @@ def variants_job(out: pathlib.Path, task: str, robot: str, env, names: list, poi
         return one[0] if len(one) == 1 else jax.eval_shape(variants.concat_seeds, one)
 
     demo_fp = demos_used(dataset, demo_info, configs)
-    entries = [entry_label(n, h) for n, h in zip(names, points)]
-    fp = {"kind": "variants", "variants": entries, "task": task, "robot": robot, "seeds": seeds, "seed": seed,
-          "steps": scheduled_steps(trainer, steps), "warmup": c0.train.warmup, "config": repr(list(configs)),
-          "demos": demo_fp}
-    config = {"variants": {e: config_dict(c) for e, c in zip(entries, configs)}, "demos": demo_fp}
+    labels = [entry_label(n, h) for n, h in zip(names, points)]
+    fp = {"kind": "variants", "variants": labels, "task": config.task, "robot": config.robot, "seeds": seeds,
+          "seed": seed, "steps": scheduled_steps(trainer, config.steps), "warmup": c0.train.warmup,
+          "config": repr(list(configs)), "demos": demo_fp}
+    summary = {"variants": {e: config_dict(c) for e, c in zip(labels, configs)}, "demos": demo_fp}
     fp, n = seed_part(fp, seeds, seed_index)
-    return Job(out, task, robot, names, n, seed, steps, trainer, all_keys, fp, config,
+    return Job(out, config.task, config.robot, names, n, seed, config.steps, trainer, all_keys, fp, summary,
                make_initial=make_initial, abstract=abstract, hparams=points, seed_index=seed_index)

@@ -18,7 +18,7 @@ bfloat16 outputs), as ``flax.linen.LayerNorm(force_float32_reductions=True)`` do
 from __future__ import annotations
 
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 import chex
 import flax.linen as nn

@@ -41,7 +41,8 @@ Sec. 4 and eq. 6 (the lambda schedule); Residual RL, Johannink et al. 2019 / Sil
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import chex
 import jax

@@ -19,14 +19,15 @@ the same parameters; a vmapped stack of them (the critic ensemble, seeds) is one
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import chex
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from rdrl_jax import layers
+from rdrl_jax import defaults, layers
 from rdrl_jax.kernels import fused_mlp
 
 LOG_STD_MIN = -5.0
@@ -52,7 +53,7 @@ class Body(NamedTuple):
     fused: bool = False
     kernel: str = "xla"
 
-    def check(self) -> "Body":
+    def check(self) -> Body:
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {self.activation!r}; valid: {', '.join(ACTIVATIONS)}")
         if self.dtype not in COMPUTE_DTYPES:
@@ -122,7 +123,7 @@ class CriticEnsemble(nn.Module):
     """N critics with parameters stacked on axis 0; returns Q of shape [N, *batch]."""
 
     hidden: Sequence[int]
-    num_critics: int = 2
+    num_critics: int = defaults.NUM_CRITICS
     body: Body = Body()
 
     @nn.compact

@@ -22,11 +22,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rdrl_jax import data, replay
+from rdrl_jax import data, defaults, replay
 from rdrl_jax.train import SeedState, Trainer
 
-OFFLINE_CAPACITY = 10_000  # reference offline_buffer_size
-ROLLOUT_STEPS = 50_000  # reference offline_rollout_steps
+OFFLINE_CAPACITY = defaults.OFFLINE_CAPACITY  # reference offline_buffer_size
+ROLLOUT_STEPS = defaults.ROLLOUT_STEPS  # reference offline_rollout_steps
 
 
 # --- offline data: demos and rollouts --------------------------------------------------------------
@@ -85,7 +85,7 @@ def collect_rollouts(trainer: Trainer, seed: SeedState, num_steps: int = ROLLOUT
 
 
 def train_bc_prior(agent, key, offline: replay.EpisodeBuffer, steps: int, batch_size: int = 256,
-                   lr: float = 3e-4):
+                   lr: float = defaults.LR):
     """Parameters of ``agent.prior_net`` (a hybrid agent's) fitted by MSE to the offline (s, a) pairs (reference
     ``BCDeterministicAgent``).
 

@@ -245,7 +245,7 @@ def write(tree, out_dir, meta: dict | None = None, *, part_bytes: int = PART_BYT
     parts = [data[k:k + part_bytes] for k in range(0, len(data), part_bytes)] or [b""]
     manifest = {
         "format": FORMAT,
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "meta": meta or {},
         "sizes": {"state_bytes": int(sum(x.nbytes for x in leaves)),
                   "kept_bytes": kept_bytes, "stored_bytes": total},

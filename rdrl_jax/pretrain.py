@@ -23,19 +23,20 @@ import dataclasses
 import json
 import math
 import os
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from rdrl_jax import checkpoint, replay
+from rdrl_jax import checkpoint, defaults, replay
 from rdrl_jax.agents.offline import METHODS, OfflineConfig, make_offline_agent
 from rdrl_jax.train import action_bounds, all_finite, compiler_options
 
 SELECT_FINAL = ("mcq",)  # methods whose final state is used; the others use the best evaluation
-EVAL_EVERY = 5_000
+EVAL_EVERY = defaults.PRETRAIN_EVAL_EVERY
 
 
 @struct.dataclass
@@ -53,7 +54,8 @@ class PretrainResult:
     method: str = struct.field(pytree_node=False, default="")
 
 
-def evaluate_policy(agent, env, actor_params, key, *, eval_envs: int = 12, eval_steps: int = 100):
+def evaluate_policy(agent, env, actor_params, key, *, eval_envs: int = defaults.EVAL_ENVS,
+                    eval_steps: int = defaults.EVAL_STEPS):
     """Deterministic policy on ``eval_envs`` fresh envs for ``eval_steps`` steps (no resets), one seed.
 
     Returns (success rate at the final step, mean undiscounted return); the same protocol as ``Trainer.evaluate``.
@@ -107,8 +109,9 @@ def result_template(method: str, env, seed_keys, steps: int | None = None, *, co
 
 
 def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: int | None = None, *,
-             config: OfflineConfig | None = None, eval_every: int = EVAL_EVERY, eval_envs: int = 12,
-             eval_steps: int = 100, progress: Callable | None = None, **config_overrides) -> PretrainResult:
+             config: OfflineConfig | None = None, eval_every: int = EVAL_EVERY,
+             eval_envs: int = defaults.EVAL_ENVS, eval_steps: int = defaults.EVAL_STEPS,
+             progress: Callable | None = None, **config_overrides) -> PretrainResult:
     """Trains ``method`` on ``dataset`` for every seed in ``seed_keys`` ([S] keys).
 
     Args:

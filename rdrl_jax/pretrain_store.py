@@ -30,7 +30,7 @@ import pathlib
 import shutil
 import socket
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import numpy as np
@@ -145,7 +145,7 @@ class PretrainStore:
         tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         pt.save_pretrained(tmp, result, {"fingerprint": fp, "host": socket.gethostname(),
-                                         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(
+                                         "created": datetime.datetime.now(datetime.UTC).isoformat(
                                              timespec="seconds")})
         try:
             os.rename(tmp, path)

@@ -23,7 +23,8 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -92,6 +93,24 @@ def schedule_of(config, total_steps: int) -> tuple[int, int, int]:
     return n, chunks, chunks * n * config.steps_per_iteration
 
 
+def updates_between(first_end: int, last_end: int, learning_starts: int, steps_per_iteration: int,
+                    updates_per_iteration: int) -> int:
+    """Gradient steps per seed of the iterations that end at env steps ``first_end``, ``first_end +
+    steps_per_iteration``, ... up to ``last_end``: each one ending at E >= ``learning_starts`` runs its burst of
+    ``updates_per_iteration`` (``Trainer.iteration``). The one count of updates: a run's (:func:`updates_until`,
+    ``rdrl plan``'s estimates), a chunk's (:func:`updates_in_chunk`) and residual RL's burn-in
+    (``strategies.burn_in_updates``)."""
+    if learning_starts > first_end:  # the first iteration that learns
+        first_end += -(-(learning_starts - first_end) // steps_per_iteration) * steps_per_iteration
+    return max(0, (last_end - first_end) // steps_per_iteration + 1) * updates_per_iteration
+
+
+def updates_until(config, env_step: int) -> int:
+    """Gradient steps per seed of a run (TrainConfig ``config``) whose iterations end at or before ``env_step``."""
+    return updates_between(config.steps_per_iteration, env_step, config.learning_starts, config.steps_per_iteration,
+                           config.updates_per_iteration)
+
+
 def updates_in_chunk(end_step: int, iterations: int, steps_per_iteration: int, learning_starts: int,
                      updates_per_iteration: int) -> int:
     """Gradient steps per seed in a chunk of ``iterations`` that ends at env step ``end_step``.
@@ -100,10 +119,8 @@ def updates_in_chunk(end_step: int, iterations: int, steps_per_iteration: int, l
     so a chunk before learning starts updates nothing and its metrics are the NaN placeholders of
     ``Trainer.skip_learning``: the driver reports them as None (nothing to log, no 0/0 scalars).
     """
-    if end_step < learning_starts:
-        return 0
-    learned = min(iterations, (end_step - learning_starts) // steps_per_iteration + 1)
-    return learned * updates_per_iteration
+    return updates_between(end_step - (iterations - 1) * steps_per_iteration, end_step, learning_starts,
+                           steps_per_iteration, updates_per_iteration)
 
 
 # --- checkpoint pytree <-> RunState ------------------------------------------------------------------

@@ -18,7 +18,8 @@ all-gathers non-addressable arrays.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import numpy as np

@@ -38,20 +38,28 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from rdrl_jax import mixers, replay
-# The offline-data helpers live in rdrl_jax.offline_data; the names stay importable from here.
-from rdrl_jax.offline_data import (OFFLINE_CAPACITY, ROLLOUT_STEPS, collect_rollouts, demo_buffer,  # noqa: F401
-                                   stack_seeds, train_bc_prior)
+from rdrl_jax import defaults, mixers, replay
 from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
 from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import ensemble_min, flatten_positions
 from rdrl_jax.losses.sac import h_step_critic_loss, sample_action
 from rdrl_jax.networks import box_to_unit, deterministic_tanh_gaussian, sample_tanh_gaussian
+
+# The offline-data helpers live in rdrl_jax.offline_data; the names stay importable from here.
+from rdrl_jax.offline_data import (  # noqa: F401
+    OFFLINE_CAPACITY,
+    ROLLOUT_STEPS,
+    collect_rollouts,
+    demo_buffer,
+    stack_seeds,
+    train_bc_prior,
+)
+from rdrl_jax.run import updates_between
 from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import HybridBatch, Slices
 
-PREFILL_BATCH = 1024
+PREFILL_BATCH = defaults.PREFILL_BATCH
 # aux-BC's pure functions live in rdrl_jax.losses.auxbc; the names stay importable from here.
 BC_ALPHA, BC_LAMBDA_FORMS = auxbc_losses.BC_ALPHA, auxbc_losses.BC_LAMBDA_FORMS
 bc_lambda, aux_bc_actor_loss = auxbc_losses.bc_lambda, auxbc_losses.aux_bc_actor_loss
@@ -80,7 +88,7 @@ class HybridSAC(HybridParts, SAC):
     TRACED = SAC.TRACED + HYBRID_TRACED
 
     @classmethod
-    def build(cls, config: HybridSACConfig, obs_size: int, action_size: int, low, high) -> "HybridSAC":
+    def build(cls, config: HybridSACConfig, obs_size: int, action_size: int, low, high) -> HybridSAC:
         nets = make_nets(config, action_size, low, high, zero_init_output=mixers.learning(config.mixer).residual)
         prior = prior_network(config, action_size)
         # Unit step sizes: the learning rates are data in state.hparams (``SAC.TRACED``).
@@ -178,9 +186,8 @@ def burn_in_updates(burn_in_env_steps: int, learning_starts: int, steps_per_iter
     happen after every ``steps_per_iteration`` env steps from ``learning_starts`` on, so the same gate in
     gradient steps is (bursts at env steps E, learning_starts <= E < burn_in) x updates per burst.
     """
-    first = -(-max(learning_starts, steps_per_iteration) // steps_per_iteration)  # first burst index (E = k * spi)
-    last = -(-burn_in_env_steps // steps_per_iteration) - 1  # last k with k * spi < burn_in
-    return max(0, last - first + 1) * updates_per_iteration
+    return updates_between(steps_per_iteration, burn_in_env_steps - 1, learning_starts, steps_per_iteration,
+                           updates_per_iteration)
 
 
 # --- the hybrid trainer ---------------------------------------------------------------------------

@@ -29,8 +29,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from rdrl_jax import replay
-
+from rdrl_jax import defaults, replay
 
 WARMUPS = ("policy", "uniform")
 
@@ -51,16 +50,16 @@ def policy_acts(warmup: str, learning):
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    num_envs: int = 16
-    steps_per_iteration: int = 64  # transitions collected between update bursts (all envs together)
-    utd: float = 1.0  # gradient steps per collected transition
-    learning_starts: int = 5_000
-    eval_every: int = 5_000
-    eval_envs: int = 12
-    eval_steps: int = 100
-    episode_length: int = 50
-    buffer_capacity: int = 500_000  # transitions; the reference's online_buffer_size
-    warmup: str = "policy"  # who acts before learning_starts: "policy" (reference code) | "uniform" (paper text)
+    num_envs: int = defaults.NUM_ENVS
+    steps_per_iteration: int = defaults.STEPS_PER_ITERATION  # transitions collected between update bursts
+    utd: float = defaults.UTD  # gradient steps per collected transition
+    learning_starts: int = defaults.LEARNING_STARTS
+    eval_every: int = defaults.EVAL_EVERY
+    eval_envs: int = defaults.EVAL_ENVS
+    eval_steps: int = defaults.EVAL_STEPS
+    episode_length: int = defaults.EPISODE_LENGTH
+    buffer_capacity: int = defaults.BUFFER_CAPACITY  # transitions
+    warmup: str = defaults.WARMUP  # who acts before learning_starts: "policy" (reference code) | "uniform" (paper)
 
     def __post_init__(self):
         if self.warmup not in WARMUPS:

@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 
+
 class DatasetError(ValueError):
     """A dataset file that cannot be used; the message names the file and the problem."""
 
@@ -40,7 +41,7 @@ class Trajectories:
 
     # --- construction -------------------------------------------------------------------------
     @classmethod
-    def from_padded(cls, obs, actions, rewards, length=None, success=None, env_info=None) -> "Trajectories":
+    def from_padded(cls, obs, actions, rewards, length=None, success=None, env_info=None) -> Trajectories:
         """From padded arrays obs [E, T+1, D], actions [E, T, A], rewards [E, T] and lengths [E] (default T).
 
         Episodes end by the time limit: truncated is True at the last step, terminated is all False.
@@ -90,7 +91,7 @@ class Trajectories:
         """Undiscounted return of every episode (float64)."""
         return np.asarray([float(np.sum(r, dtype=np.float64)) for r in self.rewards])
 
-    def select(self, keep) -> "Trajectories":
+    def select(self, keep) -> Trajectories:
         """The episodes at indices ``keep`` (in that order)."""
         keep = [int(i) for i in keep]
         pick = lambda xs: None if xs is None else [xs[i] for i in keep]  # noqa: E731

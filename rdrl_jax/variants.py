@@ -41,13 +41,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from rdrl_jax import mixers, replay, strategies
+from rdrl_jax import defaults, mixers, replay, strategies
 from rdrl_jax.agents import sac as sac_agent
 from rdrl_jax.hybrid_td3 import HybridTD3, HybridTD3Config
 from rdrl_jax.mixers import RESRL_BURN_IN
 from rdrl_jax.offline_data import DEMO_USES, DemoSets, dataset_for, demo_sets  # noqa: F401 (the variants' API)
-from rdrl_jax.strategies import HybridSAC, HybridSACConfig, HybridTrainer
 from rdrl_jax.run import train
+from rdrl_jax.strategies import HybridSAC, HybridSACConfig, HybridTrainer
 from rdrl_jax.train import TrainConfig, action_bounds, compiler_options
 from rdrl_jax.variant_names import SAC, Variant, all_variants, parse
 
@@ -55,7 +55,6 @@ from rdrl_jax.variant_names import SAC, Variant, all_variants, parse
 PRETRAIN_METHODS = {"bc": ("bc_gauss", False), "cql-h": ("cql_h", True), "cql-rho": ("cql_rho", True),
                     "calql": ("calql", True), "mcq": ("mcq", True)}
 PRIOR_METHOD = "bc"  # the deterministic BC control prior of every mixer
-PREFILL_CRITICS, PREFILL_UTD = 5, 5.0
 MCQ_POLICIES = ("bc", "mcq")  # the policy an mcq variant starts from: Gaussian BC (reference, paper) | MCQ's own
 # The online algorithms a variant runs on: (agent class, its config class).
 ALGOS = {"sac": (HybridSAC, HybridSACConfig), "td3": (HybridTD3, HybridTD3Config)}
@@ -77,14 +76,14 @@ class VariantConfig:
     variant: Variant
     agent: HybridSACConfig
     train: TrainConfig
-    offline_batch: int = strategies.PREFILL_BATCH
-    offline_capacity: int = strategies.OFFLINE_CAPACITY
-    rollout_steps: int = strategies.ROLLOUT_STEPS
-    pretrain_steps: int = 50_000
-    prior_steps: int = 50_000
+    offline_batch: int = defaults.PREFILL_BATCH
+    offline_capacity: int = defaults.OFFLINE_CAPACITY
+    rollout_steps: int = defaults.ROLLOUT_STEPS
+    pretrain_steps: int = defaults.PRETRAIN_STEPS
+    prior_steps: int = defaults.PRETRAIN_STEPS
     pretrain_batch: int | None = None  # offline batch size of pretraining (default: the agent's batch_size)
-    pretrain_eval_every: int = 5_000
-    mcq_policy: str = "bc"  # MCQ_POLICIES: what an mcq variant's actor starts from (not part of the program)
+    pretrain_eval_every: int = defaults.PRETRAIN_EVAL_EVERY
+    mcq_policy: str = defaults.MCQ_POLICY  # MCQ_POLICIES: what an mcq variant's actor starts from (not in the program)
 
     @property
     def name(self) -> str:
@@ -100,47 +99,45 @@ class VariantConfig:
         return self.variant.prefill
 
 
-def make_config(name: str | Variant, *, hidden=(256, 256, 256), batch_size: int = 1024,
-                offline_batch: int | None = None, num_envs: int = 16, learning_starts: int = 5_000,
-                eval_every: int = 5_000, eval_envs: int = 12, eval_steps: int = 100, episode_length: int = 50,
-                buffer_capacity: int = 500_000, resrl_burn_in: int = RESRL_BURN_IN,
-                offline_capacity: int = strategies.OFFLINE_CAPACITY, rollout_steps: int = strategies.ROLLOUT_STEPS,
-                pretrain_steps: int = 50_000, prior_steps: int = 50_000, pretrain_eval_every: int = 5_000,
-                bc_lambda: str = "faithful", num_critics: int | None = None, utd: float | None = None,
-                warmup: str = "policy", algo: str = "sac", mcq_policy: str = "bc",
-                **agent_overrides) -> VariantConfig:
-    """The config of one variant; the keyword arguments scale it (the defaults are the paper's numbers).
+_TRAIN_FIELDS = frozenset(f.name for f in dataclasses.fields(TrainConfig))
+_VARIANT_FIELDS = frozenset(f.name for f in dataclasses.fields(VariantConfig)) - {"variant", "agent", "train"}
 
-    ``offline_batch`` defaults to ``batch_size`` (1024 + 1024 for prefill); ``num_critics``/``utd`` default to
-    5/5 with prefill and 2/1 otherwise. ``warmup`` is ``TrainConfig.warmup`` (who acts before learning starts:
-    the variant's own policy by default, as the reference code). An invalid name raises ``ValueError`` with the
-    nearest valid names. ``algo`` picks the online agent (``ALGOS``: SAC or TD3; TD3 has no temperature, so an
-    ``alpha_lr`` override is dropped for it); ``mcq_policy`` what an ``mcq`` variant's policy starts from.
+
+def make_config(name: str | Variant, *, algo: str = defaults.ALGO, num_critics: int | None = None,
+                utd: float | None = None, resrl_burn_in: int = RESRL_BURN_IN, **fields) -> VariantConfig:
+    """The config of one variant; ``fields`` scale it, by name: ``TrainConfig``'s (``learning_starts``, ...),
+    ``VariantConfig``'s (``pretrain_steps``, ``mcq_policy``, ...) or the agent config's (``hidden``, ``gamma``,
+    ``bc_lambda``, the learning rates, ...). Whatever is left out is the paper's (``rdrl_jax.defaults``).
+
+    ``num_critics`` / ``utd``: the prefill rule unless given (``defaults.num_critics``, ``defaults.utd``);
+    ``offline_batch`` defaults to the agent's ``batch_size`` (1024 + 1024 for prefill). An invalid name raises
+    ``ValueError`` with the nearest valid names. ``algo`` picks the online agent (``ALGOS``: SAC or TD3; TD3 has no
+    temperature, so an ``alpha_lr`` is dropped for it); ``mcq_policy`` what an ``mcq`` variant's policy starts from.
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
+    mcq_policy = fields.get("mcq_policy", defaults.MCQ_POLICY)
     if mcq_policy not in MCQ_POLICIES:
         raise ValueError(f"unknown mcq_policy {mcq_policy!r}; valid: {', '.join(MCQ_POLICIES)}")
     v = name if isinstance(name, Variant) else parse(name)
     if isinstance(name, Variant) and not v.valid:
         parse(v.name)  # raises with the reason
-    num_critics = num_critics or (PREFILL_CRITICS if v.prefill else 2)
-    utd = utd or (PREFILL_UTD if v.prefill else 1.0)
-    train_cfg = TrainConfig(num_envs=num_envs, utd=utd, learning_starts=learning_starts, eval_every=eval_every,
-                            eval_envs=eval_envs, eval_steps=eval_steps, episode_length=episode_length,
-                            buffer_capacity=buffer_capacity, warmup=warmup)
+    train_cfg = TrainConfig(utd=defaults.utd(v.prefill, utd), **{k: x for k, x in fields.items() if k in _TRAIN_FIELDS})
+    own = {k: x for k, x in fields.items() if k in _VARIANT_FIELDS}
+    agent_fields = {k: x for k, x in fields.items() if k not in _TRAIN_FIELDS and k not in _VARIANT_FIELDS}
     burn_in = 0
     if mixers.learning(v.mixer).residual:  # residual RL's critic burn-in (reference resrl_critic_burn_in_steps)
-        burn_in = strategies.burn_in_updates(resrl_burn_in, learning_starts, train_cfg.steps_per_iteration,
+        burn_in = strategies.burn_in_updates(resrl_burn_in, train_cfg.learning_starts, train_cfg.steps_per_iteration,
                                              train_cfg.updates_per_iteration)
     agent_cls, config_cls = ALGOS[algo]
     if algo == "td3":
-        agent_overrides.pop("alpha_lr", None)
-    agent = config_cls(hidden=tuple(hidden), num_critics=num_critics, batch_size=batch_size, mixer=v.mixer,
-                       auxbc=v.auxbc, bc_lambda=bc_lambda, actor_burn_in_updates=burn_in, **agent_overrides)
-    return VariantConfig(v, agent, train_cfg, offline_batch=offline_batch or batch_size,
-                         offline_capacity=offline_capacity, rollout_steps=rollout_steps, pretrain_steps=pretrain_steps,
-                         prior_steps=prior_steps, pretrain_eval_every=pretrain_eval_every, mcq_policy=mcq_policy)
+        agent_fields.pop("alpha_lr", None)
+    if "hidden" in agent_fields:
+        agent_fields["hidden"] = tuple(agent_fields["hidden"])
+    agent = config_cls(num_critics=defaults.num_critics(v.prefill, num_critics), mixer=v.mixer, auxbc=v.auxbc,
+                       actor_burn_in_updates=burn_in, **agent_fields)
+    own["offline_batch"] = own.get("offline_batch") or agent.batch_size
+    return VariantConfig(v, agent, train_cfg, **own)
 
 
 def agent_class(config: VariantConfig):

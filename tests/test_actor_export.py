@@ -37,7 +37,7 @@ def runs(tmp_path_factory):
 
 def reference(run, argv):
     """seed, obs -> the trainer's evaluation action of that seed, from the driver's own restore of the run."""
-    job = train.algo_job(build_parser().parse_args(["train", *argv]), run)
+    job = train.algo_job(train.run_config(build_parser().parse_args(["train", *argv])), run)
     state, _ = driver.restore(run / "checkpoints", job.trainer, job.abstract(), job.steps,
                               key_impl=jax.random.key_impl(job.seed_keys))
     return lambda s, obs: job.trainer.eval_action(jax.tree.map(lambda x: x[s], state.seeds), obs, jax.random.key(0))

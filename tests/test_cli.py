@@ -88,7 +88,7 @@ def test_train_runs_on_a_cube_task_and_its_checkpoint_restores(tmp_path):
     rdrl_jax.train.compiler_options), and a checkpoint of its state (the MJX Data holds empty arrays) restores."""
     import jax
 
-    from experiments.train import algo_job
+    from experiments.train import algo_job, run_config
     from rdrl_jax import run as driver
     from tests.pipeline_helpers import tiny_args
 
@@ -101,7 +101,7 @@ def test_train_runs_on_a_cube_task_and_its_checkpoint_restores(tmp_path):
     assert len(rows) == 2 * 3 and {r["task"] for r in rows} == {"PickCube"}
     assert all(np.isfinite(float(r["eval_return"])) and r["diverged"] == "False" for r in rows)
     args = tiny_args(*flags)
-    job = algo_job(args, out)
+    job = algo_job(run_config(args), out)
     state, name = driver.restore(out / common.CKPT_DIR, job.trainer, job.abstract(), job.steps,
                                  key_impl=jax.random.key_impl(job.seed_keys))
     assert int(state.env_step[state.evals - 1]) == 256
@@ -154,18 +154,19 @@ def test_variant_killed_and_resumed(pipeline, tmp_path, monkeypatch, capsys):
 
 def test_sweep_groups_variants_by_program():
     from experiments.sweep import group_dir, groups
+    from experiments.train import run_config
     from tests.pipeline_helpers import tiny_args
 
     names = ["demos-prefill-bc-none", "none-none-none-none", "demos-prefill-none-none", "demos-prefill-cql-h-none",
              "demos-prefill-none-ibrl", "demos-prefill-auxbc-none-none"]
-    got = groups(names, tiny_args())
+    got = groups(run_config(tiny_args(), variants=tuple(names)))
     assert [[n for n, _ in g] for g in got] == [
         ["demos-prefill-bc-none", "demos-prefill-none-none", "demos-prefill-cql-h-none",
          "demos-prefill-auxbc-none-none"],  # aux-BC on/off is data (bc_weight), so the prefill pair shares
         ["none-none-none-none"], ["demos-prefill-none-ibrl"]]
     args = tiny_args()
     args.hparams = ["critic_lr=1e-3,3e-3", "gamma=0.9"]
-    got = groups(["none-none-none-none", "none-none-bc-none"], args)
+    got = groups(run_config(args, variants=("none-none-none-none", "none-none-bc-none")))
     assert len(got) == 1 and [p for _, p in got[0]] == [{"critic_lr": 1e-3, "gamma": 0.9},
                                                         {"critic_lr": 3e-3, "gamma": 0.9}] * 2
     assert group_dir(got[0]) == "none-none-none-none+none-none-bc-none-x2"

@@ -103,13 +103,13 @@ def test_every_option_has_help_naming_its_default():
 
 
 def test_preset_defaults_are_spelled_out_in_train_help():
-    from experiments import train
+    from rdrl_jax import defaults
 
     for name, parser in all_parsers():
         if name in ("rdrl train", "rdrl expert", "rdrl sweep"):
             text = " ".join(parser.format_help().split())
-            pr, cube = train.PRESETS["PointReach"], train.PRESETS["default"]
-            assert f"default {pr['steps']:,} on PointReach, {cube['steps']:,} on the cube tasks" in text, name
+            pr, cube = defaults.POINTREACH, defaults.CUBE
+            assert f"default {pr.steps:,} on PointReach, {cube.steps:,} on the cube tasks" in text, name
             assert "(default 16)" in text and "(default 0.8, the paper's)" in text, name
             seeds = 1 if name == "rdrl expert" else 4  # expert's own default, through set_defaults
             assert f"vmapped in one program (default {seeds})" in text, name

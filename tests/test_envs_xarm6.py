@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from envs.robots import robotiq_collision as RC
 from envs.robots import xarm6 as X
 from envs.tasks import grasp
 from envs.validation import parity
@@ -183,12 +184,12 @@ def test_four_bar_loops_close(standalone):
 def test_finger_prisms_are_the_profiles_and_stay_behind_the_pads(standalone):
     """The inner / outer finger collision meshes, back in their link frames (MuJoCo recentres a mesh on its
     centroid), are the profile polygons swept over +-half width; and the inner finger stays behind its pad's
-    face and above its lower edge, so a cube between the pads meets the pads first (NOTES_xarm6_gripper.md: a box fitted
-    by IoU alone reached 5 mm past the pad face and StackCube's held-out replay fell from 23/24 to 12/24)."""
+    face and above its lower edge, so a cube between the pads meets the pads first (lab/notes/xarm6_gripper.md: a box
+    fitted by IoU alone reached 5 mm past the pad face and StackCube's held-out replay fell from 23/24 to 12/24)."""
     m, d = standalone
     mujoco.mj_kinematics(m, d)
-    for link, profile, half in (("inner_finger", X.INNER_FINGER_PROFILE, X.INNER_FINGER_HALF_WIDTH),
-                                ("outer_finger", X.OUTER_FINGER_PROFILE, X.OUTER_FINGER_HALF_WIDTH)):
+    for link, profile, half in (("inner_finger", RC.INNER_FINGER_PROFILE, RC.INNER_FINGER_HALF_WIDTH),
+                                ("outer_finger", RC.OUTER_FINGER_PROFILE, RC.OUTER_FINGER_HALF_WIDTH)):
         want = np.array([(x, y, z) for x in (-half, half) for y, z in profile])
         for side in ("left", "right"):
             g = m.geom(f"{side}_{link}_col")
@@ -200,7 +201,7 @@ def test_finger_prisms_are_the_profiles_and_stay_behind_the_pads(standalone):
             assert n == len(want)
             dist = np.linalg.norm(got[:, None] - want[None], axis=-1)
             assert dist.min(axis=1).max() < 1e-6 and dist.min(axis=0).max() < 1e-6
-    ys, zs = np.array(X.INNER_FINGER_PROFILE).T
+    ys, zs = np.array(RC.INNER_FINGER_PROFILE).T
     pad_face = X.PAD_ORIGIN[1] - X.PAD_HALF[1]
     pad_bottom = X.PAD_ORIGIN[2] + X.PAD_HALF[2]
     assert ys.min() > pad_face + 1e-3 and zs.max() < pad_bottom - 5e-3
@@ -320,9 +321,9 @@ def test_demo_replay_slow(runners, task, record_property):
     ``xarm6.GRIPPER_SOLIMP_HARD``).  These replays are chaotic: PushCube's planner drives the closed gripper onto
     the cube and into the table, and in ManiSkill itself changing the knuckle joint friction by +-10 % moves the
     cube up to 24 cm and the final success to 9/12 and 7/12 (any-step success 11/12 and 12/12).  PushCube's count
-    moves by up to 2 of 12 between replays from starts moved by 1e-6 rad (``what_if --set fixtures --perturb 4``,
-    NOTES_xarm6_gripper.md), so one replay is not a measurement of the port; with the elliptic cones
-    it is 11/12 at some step (8/12 with the pyramid, which this test expected to fail)."""
+    moves by up to 2 of 12 between replays from starts moved by 1e-6 rad (``python -m lab.validation.what_if --set
+    fixtures --perturb 4``, lab/notes/xarm6_gripper.md), so one replay is not a measurement of the port; with the
+    elliptic cones it is 11/12 at some step (8/12 with the pyramid, which this test expected to fail)."""
     r = runners(task).demo_replay()
     record_property("demo_replay", r)
     assert r["success_any"] >= 0.8, r

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import envs
-from rdrl_jax import mixers, replay, strategies as S, variants
+from rdrl_jax import mixers, replay, variants
+from rdrl_jax import strategies as S
 from rdrl_jax.hybrid_td3 import HybridTD3, HybridTD3Config
 from rdrl_jax.losses.common import ensemble_min, flatten_positions
 from rdrl_jax.train import TrainConfig, action_bounds
@@ -212,9 +213,9 @@ def test_cli_maps_algo_and_mcq_policy_onto_the_variant_config():
 
     args = cli.build_parser().parse_args(["train", "--task", "PointReach", "--algo", "td3", "--variant",
                                           "none-none-mcq-ibrl", "--mcq-policy", "mcq"])
-    config = train_cli.variant_config(args.variant, args)
+    config = train_cli.run_config(args).variant_config(args.variant)
     assert isinstance(config.agent, HybridTD3Config) and config.mcq_policy == "mcq"
     default = cli.build_parser().parse_args(["train", "--task", "PointReach", "--variant", "none-none-mcq-ibrl"])
-    config = train_cli.variant_config(default.variant, default)
+    config = train_cli.run_config(default).variant_config(default.variant)
     assert config.algo == "sac" and config.mcq_policy == "bc"
     assert train_cli.hparam_points(args) == [{}]

@@ -41,7 +41,7 @@ def init(nets, key):
 # --- jit and vmap -----------------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _params(deterministic=False):
     nets = make_nets(deterministic)
     with jax.ensure_compile_time_eval():  # concrete even when first called inside a trace

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rdrl_jax import losses
-from rdrl_jax.agents import SAC, SACConfig, TD3, TD3Config
+from rdrl_jax.agents import SAC, TD3, SACConfig, TD3Config
 from rdrl_jax.train import compiler_options
 from rdrl_jax.types import Slices
 

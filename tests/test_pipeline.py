@@ -25,9 +25,9 @@ class Killed(Exception):
 @pytest.fixture(scope="module")
 def job():
     enable_compile_cache()
-    from experiments.train import algo_job
+    from experiments.train import algo_job, run_config
 
-    return algo_job(tiny_args(), pathlib.Path("unused"))
+    return algo_job(run_config(tiny_args()), pathlib.Path("unused"))
 
 
 @pytest.fixture(scope="module")

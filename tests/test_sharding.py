@@ -16,12 +16,12 @@ SCRIPT = textwrap.dedent("""
     import contextlib, io, json, pathlib, sys
     import jax, numpy as np
     from experiments.cli import main
-    from experiments.train import algo_job
+    from experiments.train import algo_job, run_config
     from rdrl_jax import run as driver, sharding
     from tests.pipeline_helpers import tiny_args
 
     assert len(jax.devices()) == 4, jax.devices()
-    job = algo_job(tiny_args("--seeds", "4"), pathlib.Path("unused"))
+    job = algo_job(run_config(tiny_args("--seeds", "4")), pathlib.Path("unused"))
     steps = 768
     four, c4 = driver.run(job.trainer, job.seed_keys, steps, mesh=sharding.seed_mesh())
     one, c1 = driver.run(job.trainer, job.seed_keys, steps, mesh=sharding.seed_mesh(jax.devices()[:1]))

@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 import envs
-from rdrl_jax import metrics, replay, strategies as S, variants
+from rdrl_jax import metrics, replay, variants
+from rdrl_jax import strategies as S
 from rdrl_jax.train import TrainConfig, action_bounds
 from tests.test_variants import expert_dataset
 

@@ -108,7 +108,9 @@ def test_estimates_grow_with_steps_and_prefill_costs_most(tmp_path):
     e_sac = costs.estimate(sac_arm, s, RECORDS, 0.7, {})
     e_pre = costs.estimate(prefill_arm, s, RECORDS, 0.7, {})
     assert (e_pre["critics"], e_pre["utd"], e_pre["batch_slices"]) == (5, 5.0, 2048)
-    assert e_sac["updates_per_seed"] == 24960 - 5000 and e_pre["updates_per_seed"] == 5 * (24960 - 5000)
+    # the loop's own count: a burst of 64 x UTD after each 64 env steps from 5,056 (the first >= 5,000) to 24,960
+    bursts = (24960 - 5056) // 64 + 1
+    assert e_sac["updates_per_seed"] == bursts * 64 and e_pre["updates_per_seed"] == 5 * bursts * 64
     assert e_pre["minutes"] > 3 * e_sac["minutes"]
     longer = dataclasses.replace(s, steps=2 * 24960)
     assert costs.estimate(longer.arms()[0], longer, RECORDS, 0.7, {})["minutes"] > e_sac["minutes"]

@@ -10,9 +10,9 @@ import pytest
 from flax import struct
 
 import envs
-from rdrl_jax.agents import SAC, SACConfig, TD3, TD3Config
+from rdrl_jax.agents import SAC, TD3, SACConfig, TD3Config
 from rdrl_jax.run import train
-from rdrl_jax.train import Trainer, TrainConfig, action_bounds, make_programs
+from rdrl_jax.train import TrainConfig, Trainer, action_bounds, make_programs
 
 TINY = TrainConfig(num_envs=8, steps_per_iteration=32, learning_starts=96, eval_every=160, eval_envs=4,
                    eval_steps=20, buffer_capacity=2_000)

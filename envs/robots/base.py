@@ -17,13 +17,13 @@ SAPIEN joints.  The tasks integrate it implicitly (see ``envs.tasks.physics``) b
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Optional, Tuple
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-Vec3 = Tuple[float, float, float]
+Vec3 = tuple[float, float, float]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,10 +40,10 @@ class LinkageDrive:
       servo_slack: how far (rad/s) the MuJoCo solve may miss the servo's target velocity before the side counts as
         blocked and gets the drive's limit as a plain force.  The servo is so stiff (``servo_damping``) that a
         solver miss of flim / servo_damping = 5e-5 rad/s already exceeds the force limit; such misses are noise
-        of the loop's soft constraints, not a contact (NOTES_xarm6_gripper.md, *The gripper's one-step response*).
+        of the loop's soft constraints, not a contact (lab/notes/xarm6_gripper.md, *The gripper's one-step response*).
     """
 
-    sides: Tuple[Tuple[Tuple[int, float], ...], ...]
+    sides: tuple[tuple[tuple[int, float], ...], ...]
     friction: float = 1.0
     iterations: int = 15
     velocity_iterations: int = 1
@@ -51,7 +51,7 @@ class LinkageDrive:
     servo_slack: float = 0.05
 
     @property
-    def driven(self) -> Tuple[int, ...]:
+    def driven(self) -> tuple[int, ...]:
         return tuple(side[0][0] for side in self.sides)
 
     def patterns(self, nr: int) -> np.ndarray:
@@ -100,38 +100,38 @@ class RobotSpec:
 
     name: str
     mjcf_body: Callable[[], str]
-    joint_names: Tuple[str, ...]
-    ms_joint_order: Tuple[int, ...]
+    joint_names: tuple[str, ...]
+    ms_joint_order: tuple[int, ...]
     action_size: int
-    action_to_targets: Callable[[jax.Array], Tuple[jax.Array, jax.Array]]
-    drive_kp: Tuple[float, ...]
-    drive_kd: Tuple[float, ...]
-    drive_force_limit: Tuple[float, ...]
+    action_to_targets: Callable[[jax.Array], tuple[jax.Array, jax.Array]]
+    drive_kp: tuple[float, ...]
+    drive_kd: tuple[float, ...]
+    drive_force_limit: tuple[float, ...]
     arm_dofs: int
     tcp_site: str
     tcp_body: str
-    finger_bodies: Tuple[str, str]
-    finger_open_axes: Tuple[Vec3, Vec3]
-    finger_geoms: Tuple[Tuple[str, ...], Tuple[str, ...]]
-    gripper_geoms: Tuple[str, ...]
-    rest_qpos: Tuple[float, ...]
+    finger_bodies: tuple[str, str]
+    finger_open_axes: tuple[Vec3, Vec3]
+    finger_geoms: tuple[tuple[str, ...], tuple[str, ...]]
+    gripper_geoms: tuple[str, ...]
+    rest_qpos: tuple[float, ...]
     qpos_noise: float
-    noise_mask: Tuple[float, ...]
+    noise_mask: tuple[float, ...]
     base_pos: Vec3
     gripper_width: float
-    link_bodies: Tuple[str, ...] = ()
-    extra_sites: Tuple[str, ...] = ()
+    link_bodies: tuple[str, ...] = ()
+    extra_sites: tuple[str, ...] = ()
     # --- optional hooks (added for the xArm6 + Robotiq port; the defaults are the Panda behaviour) ---
     # mjcf_equality: ``f() -> str`` of ``<equality>`` children (the Robotiq's four-bar ``connect``s)
-    mjcf_equality: Optional[Callable[[], str]] = None
+    mjcf_equality: Callable[[], str] | None = None
     # mjcf_asset: ``f() -> str`` of ``<asset>`` children ``mjcf_body`` refers to (the Robotiq fingers' prisms)
-    mjcf_asset: Optional[Callable[[], str]] = None
+    mjcf_asset: Callable[[], str] | None = None
     # static_reward_dofs: joints whose velocities PickCube's static *reward* uses (ManiSkill strips the
     # fingers only for panda/widowxai/so100: the xArm6 uses all 12); None -> ``arm_dofs``
-    static_reward_dofs: Optional[int] = None
+    static_reward_dofs: int | None = None
     # ungrasp_fn: ``f(qpos in ManiSkill order) -> ungrasp reward`` for StackCube; None -> ManiSkill's
     # ``sum(qpos[-2:]) / gripper_width`` (finite only where the last joint's upper limit is > 0)
-    ungrasp_fn: Optional[Callable[[jax.Array], jax.Array]] = None
+    ungrasp_fn: Callable[[jax.Array], jax.Array] | None = None
     # drive_scheme: "resolve" (default) or "armature" (implicit drive damping as added joint inertia, so
     # equality constraints such as closed linkages see it; see ``envs.tasks.drives.JointDrives.armature``)
     drive_scheme: str = "resolve"
@@ -139,15 +139,15 @@ class RobotSpec:
     # ``solver_position_iterations`` substeps of dt/N, each one Gauss-Seidel pass over the joint drives);
     # None -> the exact (converged) implicit drive.  Only with drive_scheme="armature"; see
     # ``envs.tasks.drives.JointDrives.tgs_free_velocity`` for why it matters (Panda's base joint lags more in PhysX)
-    drive_solver_iterations: Optional[int] = None
+    drive_solver_iterations: int | None = None
     # action_low / action_high: the action box the learners scale their outputs to; None -> ManiSkill's
     # normalised [-1, 1] on every dimension (the xArm6's gripper takes raw radians in [0, 0.81])
-    action_low: Optional[Tuple[float, ...]] = None
-    action_high: Optional[Tuple[float, ...]] = None
+    action_low: tuple[float, ...] | None = None
+    action_high: tuple[float, ...] | None = None
     # linkage_drive: a closed-linkage gripper driven through one joint per side whose PhysX TGS solve (joint
     # friction, accumulated force limit, substeps) is emulated per side; None -> the implicit drive on every joint.
     # Only with drive_scheme="armature"; see ``envs.tasks.physics``
-    linkage_drive: Optional["LinkageDrive"] = None
+    linkage_drive: LinkageDrive | None = None
     # sticky_grasp: a cube held between both pads moves rigidly with the gripper while the pads' friction can
     # hold it (PhysX's anchored patch friction; MuJoCo's soft friction creeps); see ``envs.tasks.grasp``.  The
     # pads are the first geom of each ``finger_geoms`` entry.  PhysicsOptions.sticky_grasp can switch it off.
@@ -156,12 +156,12 @@ class RobotSpec:
     # [nq], applied every substep: PhysX's unconverged solve leaks a held cube's squeeze into the arm (the xArm6's
     # joint 5; evidence at ``envs.robots.xarm6.GRASP_DRIFT``).  None -> no such load.  PhysicsOptions.grasp_drift
     # can switch it off.  Needs drive_scheme="armature".
-    grasp_drift: Optional[Tuple[float, ...]] = None
+    grasp_drift: tuple[float, ...] | None = None
     # physics_defaults: ``PhysicsOptions`` fields this robot's scenes start from, as (name, value) pairs; a caller's
     # ``physics`` dict goes on top, an explicit ``PhysicsOptions`` replaces them.  The xArm6 takes elliptic friction
-    # cones (PhysX's friction is isotropic; NOTES_xarm6_gripper.md, *PhysX loses its own PushCube demos*); () -> the
+    # cones (PhysX's friction is isotropic; lab/notes/xarm6_gripper.md, *PhysX loses its own PushCube demos*); () -> the
     # PhysicsOptions defaults
-    physics_defaults: Tuple[Tuple[str, object], ...] = ()
+    physics_defaults: tuple[tuple[str, object], ...] = ()
 
     @property
     def nq(self) -> int:

@@ -1,11 +1,11 @@
 """The Robotiq 2F-85's inner and outer finger collision shapes, as MuJoCo convex meshes
-(``envs/validation/NOTES_xarm6_gripper.md``, *Finger shapes fitted to PhysX's hulls*).  ``envs.robots.xarm6`` builds the
+(``lab/notes/xarm6_gripper.md``, *Finger shapes fitted to PhysX's hulls*).  ``envs.robots.xarm6`` builds the
 gripper around them."""
 
 # The inner and outer fingers' collision shapes: prisms along the joint axis x, each a polygon in the link's
 # (y, z) plane (m) swept over +-half width.  PhysX collides with the convex hulls of the Robotiq meshes, which are
 # such extrusions; these polygons are the 6 and 8 hull vertices that keep the most of the hull's profile area
-# (94.8 % and 96.7 %), measured with envs/validation/collision_fit.py (NOTES_xarm6_gripper.md).
+# (94.8 % and 96.7 %), measured with lab/validation/collision_fit.py (lab/notes/xarm6_gripper.md).
 # The capsules they replace covered 49 % / 40 % of the hulls by volume (IoU).
 INNER_FINGER_PROFILE = ((-0.0189, 0.04451), (-0.0239, 0.01351), (-0.01995, 0.00088), (-0.00205, -0.00564),
                         (0.00556, 0.00225), (-0.0139, 0.04451))

@@ -52,8 +52,7 @@ import dataclasses
 import numpy as np
 
 from envs.robots.base import LinkageDrive, RobotSpec, fmt, rpy_to_quat
-from envs.robots.robotiq_collision import (  # noqa: F401  (re-exported: the spec and the tests read them here)
-    INNER_FINGER_HALF_WIDTH, INNER_FINGER_PROFILE, OUTER_FINGER_HALF_WIDTH, OUTER_FINGER_PROFILE, mjcf_asset)
+from envs.robots.robotiq_collision import mjcf_asset
 
 NAME = "xarm6_robotiq"
 BASE_POS = (-0.522, 0.0, 0.0)
@@ -69,7 +68,7 @@ GRIPPER_DAMPING = 2000.0
 GRIPPER_FORCE_LIMIT = 0.1
 GRIPPER_FRICTION = 1.0  # PhysX joint friction on the outer knuckles: modelled by LINKAGE_DRIVE
 PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
-# PhysX's squeeze-driven arm drift (envs/validation/NOTES_xarm6_gripper.md, *The drift follows the squeeze*).  While the
+# PhysX's squeeze-driven arm drift (lab/notes/xarm6_gripper.md, *The drift follows the squeeze*).  While the
 # pads squeeze a cube, CPU PhysX's arm leaves its pd_joint_vel command as if a load acted on it: read through the
 # 1000 N m s/rad drives (tau = kd (v - v_cmd)) over the held, steady steps of the 24 fixture demos (PickCube and
 # StackCube, 271 steps), joint 5 carries -5.64 N m (sd 0.91; the held-out set's 1068 steps: -5.53, sd 1.02)
@@ -78,11 +77,11 @@ PAD_FRICTION = 2.0  # urdf_config: pads static = dynamic friction 2.0
 # gripper's force limit, ten times the drift.  So: -5.64 N m / 1.94 N (ManiSkill's squeeze per pad) per newton.
 GRASP_DRIFT = (0.0, 0.0, 0.0, 0.0, -5.64 / 1.94, 0.0) + (0.0,) * 6
 # Elliptic friction cones: PhysX's friction is isotropic, MuJoCo's default pyramid is not; with them perturbed PushCube
-# replays come within noise of PhysX's own (16.9 vs 18.4 of 24; pyramid 13.9; NOTES_xarm6_gripper.md).
+# replays come within noise of PhysX's own (16.9 vs 18.4 of 24; pyramid 13.9; lab/notes/xarm6_gripper.md).
 # A stiffer cube-table contact (d 0.99 -> 0.999 past 1 mm: ~160 N/mm on the 64 g cube against the pads' ~16, PhysX's
 # ratio): when the closed pads come down on the cube's top, PhysX's table holds and its pads sink into the cube;
 # with one impedance for both MuJoCo shared the overlap and drove the cube into the table.  Fresh-seed PushCube
-# (holdout2, 18 of 24 demos pads-on-top): perturbed mean 9.9 -> 16.7 of 24, PhysX 20.9 (NOTES_xarm6_gripper.md,
+# (holdout2, 18 of 24 demos pads-on-top): perturbed mean 9.9 -> 16.7 of 24, PhysX 20.9 (lab/notes/xarm6_gripper.md,
 # *holdout2*).
 TABLE_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
 PHYSICS_DEFAULTS = (("cone", "elliptic"), ("table_solimp", TABLE_SOLIMP))
@@ -128,7 +127,7 @@ LOOP_ANCHOR_FINGER = (0.0, -0.017901, 0.0065160)
 # Gripper limits and four-bar loops, stiff (dmax 0.9999 as the Panda's finger limits, solref unchanged): MuJoCo's
 # regulariser uses the inverse weight of the bare 13-27 g links, so at dmax 0.95 the demos' ~100 N loads bent the
 # loops by 0.07-0.14 rad (cubes slid out of non-parallel pads) and flipped an unlimited inner finger to +2.5 rad.
-# PhysX's own loop opens by 0.2-0.65 rad where PushCube's pads press on the table (NOTES_xarm6_gripper.md s. 23).
+# PhysX's own loop opens by 0.2-0.65 rad where PushCube's pads press on the table (lab/notes/xarm6_gripper.md s. 23).
 GRIPPER_SOLIMP_HARD = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 
 # density-1000 inertials of the collision hulls (see module docstring): com, mass, (ixx iyy izz ixy ixz iyz)
@@ -325,7 +324,7 @@ def _drive(per_joint):
 # PhysX's solve of the Robotiq drive (joint friction 1 on the outer knuckles, force limit on the accumulated
 # impulse, 15 TGS iterations + 1 velocity iteration), emulated per side along the parallelogram manifold
 # (inner_knuckle = outer_knuckle, inner_finger = -outer_knuckle): envs/tasks/physics.py, evidence in
-# envs/validation/NOTES_xarm6_gripper.md
+# lab/notes/xarm6_gripper.md
 LINKAGE_DRIVE = LinkageDrive(
     sides=tuple(
         tuple((JOINT_NAMES.index(f"{s}_{n}_joint"), c)

@@ -16,7 +16,7 @@ by a fresh reset of that env and flagged in ``info["nonfinite"]``.
 
 from __future__ import annotations
 
-from typing import Dict, Sequence, Tuple
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -72,7 +72,7 @@ class CubeTaskEnv(Env):
     ``physics`` (a ``scene.PhysicsOptions`` or a dict of its fields); ``substeps`` (5).
     """
 
-    cubes: Tuple[str, ...] = ("cube",)
+    cubes: tuple[str, ...] = ("cube",)
     has_goal: bool = True
     max_reward: float = 1.0
     task_name: str = ""
@@ -234,7 +234,7 @@ class CubeTaskEnv(Env):
             d1, squeeze1 = self.sticky.hold(d, d1, self.grasp_anchor)
         return d1, (squeeze if self._drift is None else squeeze1)
 
-    def grasp_anchor(self, qpos: jax.Array) -> Tuple[jax.Array, jax.Array]:
+    def grasp_anchor(self, qpos: jax.Array) -> tuple[jax.Array, jax.Array]:
         """The frame a held cube moves with: the midpoint of the two finger (pad) bodies, oriented as the TCP
         body.  The pads, not the gripper base: with both finger drives saturated the grasp's sideways position is
         neutral and the fingers wander together; a cube pinned to the base would leave one pad behind."""
@@ -271,7 +271,7 @@ class CubeTaskEnv(Env):
         a = self.cube_qadr[c]
         return d.qpos[a: a + 7]
 
-    def cube_vel(self, d: mjx.Data, c: str) -> Tuple[jax.Array, jax.Array]:
+    def cube_vel(self, d: mjx.Data, c: str) -> tuple[jax.Array, jax.Array]:
         """(linear, angular) velocity in the world frame (MuJoCo keeps free-joint angular velocity in the
         body frame; ManiSkill reports world frame)."""
         a = self.cube_dadr[c]
@@ -308,12 +308,12 @@ class CubeTaskEnv(Env):
             flags.append((jnp.linalg.norm(force) >= min_force) & (angle <= max_angle))
         return (flags[0] & flags[1]).astype(jnp.float32)
 
-    def _grasp_flags(self, d: mjx.Data) -> Dict[str, jax.Array]:
+    def _grasp_flags(self, d: mjx.Data) -> dict[str, jax.Array]:
         # one evaluation of the contact forces for every finger and cube
         forces = contact_forces(self.sys, d) if d._impl.contact.dim.size else None
         return {c: self.is_grasping(d, c, forces=forces) for c in self.cubes}
 
-    def _zero_grasp(self, d: mjx.Data) -> Dict[str, jax.Array]:
+    def _zero_grasp(self, d: mjx.Data) -> dict[str, jax.Array]:
         return {c: jnp.zeros(()) for c in self.cubes}
 
     def robot_qpos(self, d):
@@ -339,14 +339,14 @@ class CubeTaskEnv(Env):
             r = r / self.max_reward
         return r.astype(jnp.float32)
 
-    def _metrics(self, info) -> Dict[str, jax.Array]:
+    def _metrics(self, info) -> dict[str, jax.Array]:
         return {"success": info["success"]}
 
     # ------------------------------------------------------------------ task hooks
-    def _sample_task(self, key) -> Tuple[Dict[str, jax.Array], jax.Array]:
+    def _sample_task(self, key) -> tuple[dict[str, jax.Array], jax.Array]:
         raise NotImplementedError
 
-    def _evaluate(self, d, grasp) -> Dict[str, jax.Array]:
+    def _evaluate(self, d, grasp) -> dict[str, jax.Array]:
         raise NotImplementedError
 
     def _dense_reward(self, d, info) -> jax.Array:
@@ -356,7 +356,7 @@ class CubeTaskEnv(Env):
         raise NotImplementedError
 
     # ------------------------------------------------------------------ helpers for tests/validation
-    def compute(self, d: mjx.Data, grasp: Dict[str, jax.Array] | None = None):
+    def compute(self, d: mjx.Data, grasp: dict[str, jax.Array] | None = None):
         """(obs, dense reward, info) of a physics state; ``grasp`` overrides the contact-based
         is_grasping flags (used to compare with ManiSkill from identical states)."""
         g = self._grasp_flags(d) if grasp is None else grasp

@@ -6,7 +6,7 @@ solver, so :class:`JointDrives` writes the drive into the substep itself, one of
 drive_scheme``): ``resolve`` (the Panda's first port: re-solve the velocity update with the drive implicit) or
 ``armature`` (the drive as added inertia the constraint solve sees; optional TGS emulation of the arm,
 ``drive_solver_iterations``, and of the Robotiq's closed linkage, :mod:`envs.tasks.physics`). The evidence for
-each modelling choice is in the methods' docstrings and ``envs/validation/NOTES*.md``.
+each modelling choice is in the methods' docstrings and ``lab/notes/xarm6_gripper.md``.
 """
 
 from __future__ import annotations

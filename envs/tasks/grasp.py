@@ -1,6 +1,6 @@
 """Sticking friction for a cube held between both pads (the xArm6's Robotiq).
 
-Why (``envs/validation/NOTES_xarm6_gripper.md``, up to *Sticking grasp and arm drift modelled*).  PhysX's patch friction
+Why (``lab/notes/xarm6_gripper.md``, up to *Sticking grasp and arm drift modelled*).  PhysX's patch friction
 keeps anchor points and corrects their drift at position level, so a cube held between two pads does not move in the
 gripper's frame: <= 1.9 mm over holds of up to 185 control steps in ManiSkill's own StackCube recordings.  MuJoCo's
 friction is soft: under a steady load the cube creeps through the pads at a velocity set by the friction force and the
@@ -32,7 +32,8 @@ cube shows, its squeeze-driven arm drift (``RobotSpec.grasp_drift``, applied by 
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -9,7 +9,7 @@ translation about the joint axis at the body origin) for the ancestors of the re
 
 from __future__ import annotations
 
-from typing import Dict, Sequence, Tuple
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -70,7 +70,7 @@ class ChainFK:
                 js.append((int(t), int(m.jnt_qposadr[j]), np.array(m.jnt_axis[j])))
             self.joints[b] = js
 
-    def __call__(self, qpos: jax.Array) -> Dict[int, Tuple[jax.Array, jax.Array]]:
+    def __call__(self, qpos: jax.Array) -> dict[int, tuple[jax.Array, jax.Array]]:
         out = {0: (jnp.zeros(3), jnp.array([1.0, 0.0, 0.0, 0.0]))}
         for b in self.order:
             ppos, pquat = out[self.parent[b]]

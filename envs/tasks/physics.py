@@ -1,6 +1,6 @@
 """PhysX drive emulation for closed-linkage grippers (the xArm6's Robotiq 2F-85), used by ``CubeTaskEnv``.
 
-Why (evidence in ``envs/validation/NOTES_xarm6_gripper.md``).  ManiSkill drives each Robotiq side through
+Why (evidence in ``lab/notes/xarm6_gripper.md``).  ManiSkill drives each Robotiq side through
 one joint, the outer knuckle (stiffness 1e5, damping 2000, force limit 0.1 N m, PhysX joint friction 1), and closes
 the four-bar loop with a maximal-coordinate D6 joint.  CPU PhysX 5.3.1 solves that with TGS, 15 position
 iterations of h = dt / 15 and one velocity iteration, and three things in that solve set how fast the gripper

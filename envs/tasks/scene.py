@@ -18,7 +18,7 @@ every candidate pair every substep, so this list *is* the collision cost.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 
@@ -43,10 +43,10 @@ class PhysicsOptions:
       iterations / ls_iterations: Newton solver iterations and line-search iterations.
       solver: "Newton" or "CG".
       cone: "pyramidal" (cheaper in MJX) or "elliptic" (isotropic friction, as PhysX's; the xArm6 scenes start from
-        it through ``RobotSpec.physics_defaults``: NOTES_xarm6_gripper.md).
+        it through ``RobotSpec.physics_defaults``: lab/notes/xarm6_gripper.md).
       impratio: MuJoCo's ratio of frictional to normal constraint impedance. With elliptic cones, above 1 it
         makes friction stiffer than the soft normal contact, i.e. less creep of a held cube through the pads
-        (PhysX friction does not creep; see envs/validation/NOTES_xarm6_gripper.md).  With
+        (PhysX friction does not creep; see lab/notes/xarm6_gripper.md).  With
         pyramidal cones MJX divides every pyramid edge's regulariser by it (``_efc_contact_pyramidal``), so the
         normal direction stiffens with the friction (measured: *The drift follows the squeeze* in those notes).
       finger_condim: 3 (sliding friction) or 4 (adds torsional friction, cf. PhysX patch friction on the
@@ -65,7 +65,7 @@ class PhysicsOptions:
       grasp_drift: apply the robot's squeeze-driven arm load where it has one (``RobotSpec.grasp_drift``: the
         xArm6); False: none.
       finger_solimp / table_solimp: the solimp of the finger-cube and the cube-table pairs alone (empty: ``solimp``).
-        What-if knobs for the pads-on-top PushCube contacts (NOTES_xarm6_gripper.md, *holdout2*): PhysX's pads
+        What-if knobs for the pads-on-top PushCube contacts (lab/notes/xarm6_gripper.md, *holdout2*): PhysX's pads
         yield into the cube while its table holds, which asks for softer finger-cube than cube-table contacts.
       finger_solref / table_solref: the same pairs' solref (time constant, damping ratio; empty: ``solref``), the
         damping side of the same what-if (*Pads jammed on the table*).

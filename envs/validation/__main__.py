@@ -1,14 +1,13 @@
 """``python -m envs.validation [--tasks ...] [--robot panda]``: parity of the MJX ports with ManiSkill.
 
 Prints a per-task table, a per-joint tracking table (every arm and gripper joint on its own row, so that one
-joint's regression is not hidden by the others) and writes ``envs/validation/parity_{robot}.json``.  Uses only the
-committed fixtures (no ManiSkill needed): ``fixtures/`` (the set the ports were developed against) and, where it
-exists for the robot, ``holdout/`` (new seeds, gripper sweeps and steps, >= 24 demos per task; the gripper models were
-tuned on its PushCube demos) and ``holdout2/`` (the same kinds with seeds +10,000, recorded after that tuning, then used
-for the later what-ifs), ``holdout3/`` (seeds +20,000, recorded after those) and ``holdout4/`` (seeds +30,000, xArm6
-demos only, recorded after the last model change), reported side by side
-(``--sets`` picks).  ``--physics`` checks other MJX settings
-(speed tuning is allowed only where these gates still pass); write those reports elsewhere with ``--out``.
+joint's regression is not hidden by the others) and writes ``envs/validation/parity_{robot}.json``.  Uses only
+recorded files (no ManiSkill needed): ``fixtures/`` (the set the ports were developed against) and, where it exists
+for the robot, ``holdout/`` (new seeds, gripper sweeps and steps, >= 24 demos per task; the gripper models were
+tuned on its PushCube demos), reported side by side (``--sets`` picks).  ``--set-dir DIR`` adds other held-out sets
+that ``generate_holdout.py`` wrote (the three recorded after ``holdout/`` are in ``lab/validation/``).
+``--physics`` checks other MJX settings (speed tuning is allowed only where these gates still pass); write those
+reports elsewhere with ``--out``.
 """
 
 from __future__ import annotations
@@ -37,13 +36,17 @@ def main(argv=None):
     sets = ["fixtures", *parity.HELD_OUT_SETS]
     p.add_argument("--sets", nargs="+", choices=sets, default=sets,
                    help="validation sets to run (default: all; the held-out ones where their files exist)")
+    p.add_argument("--set-dir", nargs="+", type=pathlib.Path, default=[], metavar="DIR",
+                   help="more held-out sets, each a directory of generate_holdout.py's files (e.g. "
+                        "lab/validation/holdout2), reported under the directory's name")
     a = p.parse_args(argv)
     try:
         physics = scene.parse_physics(a.physics)
     except ValueError as e:
         p.error(str(e))
+    held_out = {**{n: r for n, r in parity.HELD_OUT_SETS.items() if n in a.sets}, **{d.name: d for d in a.set_dir}}
     t0 = time.time()
-    report = {"robot": a.robot, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    report = {"robot": a.robot, "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
               "jax": jax.__version__, "device": str(jax.devices()[0]), "host": host_info(),
               "fk": fk_check.fk_errors(a.robot), "tasks": {}}
     fk = report["fk"]
@@ -60,9 +63,9 @@ def main(argv=None):
             row["demo_replay"] = r.demo_replay()
             report["tasks"][task] = row
             print(json.dumps({task: row}), flush=True)
-        for name, root in parity.HELD_OUT_SETS.items():
+        for name, root in held_out.items():
             kinds = [k for k in HOLDOUT_KINDS if parity.available(task, a.robot, k, root)]
-            if name not in a.sets or not kinds:
+            if not kinds:
                 continue
             r.fixtures = root  # same compiled step, other files
             rollouts = [k for k in kinds if k != "demo"]  # a demos-only set (the Panda's) has no per-step states
@@ -83,7 +86,7 @@ def main(argv=None):
         print(f"{task:<10} {i['obs']:9.2e} {i['reward_dense']:9.2e} {i['success_mismatch']:7d} {s['max_rel']:9.4f} "
               f"{s['max_abs_rad']:9.4f} {rn['max_abs_rad']:9.4f} {dm['success_any']:8.2f} {dm['success_final']:8.2f} "
               f"{'n/a' if ga is None else f'{ga:.3f}':>9}")
-    for name, rows in (("fixtures", report["tasks"]), *((n, report.get(n, {})) for n in parity.HELD_OUT_SETS)):
+    for name, rows in (("fixtures", report["tasks"]), *((n, report.get(n, {})) for n in held_out)):
         for task, row in rows.items():
             print(per_joint_table(f"{name} {task}", row))
             dm = row.get("demo_replay")
@@ -102,13 +105,13 @@ def main(argv=None):
                     print(f"  ManiSkill's arm leaves its command by > {1000 * cd['tol_rad']:.0f} mrad while holding "
                           f"the cube in episodes {cd['episodes_drifting']}; success at the end in the other {keep}: "
                           f"{cd['success_final_where_maniskill_follows']:.2f} "
-                          "(NOTES_xarm6_gripper.md, *ManiSkill's own arm leaves its command*)")
+                          "(lab/notes/xarm6_gripper.md, *ManiSkill's own arm leaves its command*)")
                 hs = dm.get("held_cube_slip")
                 if hs is not None and "replay_worst_m" in hs:  # the held cube's motion in the gripper's frame
                     print(f"  held cube moves in the gripper's frame: ManiSkill <= {1000 * hs['maniskill_worst_m']:.1f}"
                           f" mm, replay median {1000 * hs['replay_median_m']:.1f} mm, worst "
                           f"{1000 * hs['replay_worst_m']:.1f} mm "
-                          "(NOTES_xarm6_gripper.md, *The drift follows the squeeze*)")
+                          "(lab/notes/xarm6_gripper.md, *The drift follows the squeeze*)")
     out = a.out or pathlib.Path(__file__).parent / f"parity_{a.robot}.json"
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"wrote {out}")

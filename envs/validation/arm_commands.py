@@ -1,6 +1,6 @@
-"""The three arm commands of the one-step comparison (NOTES_xarm6_gripper.md, *The gripper's one-step response*), shared
-by the ManiSkill side (``one_step_maniskill.py``, which imports this file as a sibling: it runs without MJX) and the MJX
-side (``one_step.py``).  numpy only."""
+"""The three arm commands of the one-step comparison (lab/notes/xarm6_gripper.md, *The gripper's one-step
+response*), shared by the ManiSkill side (``one_step_maniskill.py``, which imports this file as a sibling: it runs
+without MJX) and the MJX side (``one_step.py``).  numpy only."""
 
 import numpy as np
 

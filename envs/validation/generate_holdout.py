@@ -19,15 +19,13 @@ What it records (CPU PhysX, ``pd_joint_vel``, ``obs_mode="state"``, every episod
              stored actions (``add_tracks``; ``demos`` and ``all`` run it too)
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/generate_holdout.py all
-    ... generate_holdout.py all --set holdout2 --seed-offset 10000     # the third set
-    ... generate_holdout.py demos --set holdout2 --seed-offset 10000 --robot panda   # the Panda's first held-out set
-    ... generate_holdout.py all --set holdout3 --seed-offset 20000     # the fourth set
-    ... generate_holdout.py demos --set holdout4 --seed-offset 30000   # the fifth: demos only
+    ... generate_holdout.py all --set holdout2 --seed-offset 10000 --out-dir lab/validation/holdout2   # a later set
 
-``holdout2`` is a third set of the same kinds with seeds 10,000 higher, recorded after the models were tuned on
-``fixtures/`` and ``holdout/`` (the gripper models' what-ifs used the held-out PushCube demos), so that one set stays
-untouched by tuning: ``python -m envs.validation --robot xarm6 --sets holdout2`` reports it.  The later what-ifs
-were judged on ``holdout2``'s PushCube demos, so ``holdout3`` (seeds +20,000, recorded after them) is fresh again.
+``--set NAME`` names the set (its files' ``split``), ``--out-dir`` where it goes (default
+``envs/validation/NAME``); ``--seed-offset`` moves every base seed, so that a set recorded after tuning on the
+earlier ones shares no seed with them (``tests/test_parity_metrics.py`` checks the package's sets for that).
+``python -m envs.validation --robot xarm6 --set-dir DIR`` reports a set beside the package's own. The three sets
+recorded after this one (seeds +10,000, +20,000, +30,000) are in ``lab/validation/`` (``lab/validation/sets.py``).
 
 Keys follow ``fixtures/README.md``; the reward intermediates (``inter__*``) and the per-step info copies
 (``info__*``) are dropped to keep the files small, and the demo files keep the per-state actor/articulation
@@ -49,6 +47,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 OUT = HERE / "holdout"
+SPLIT = "holdout"  # the set's name, in its files
 ROBOT = "xarm6"
 TASKS = G.TASKS
 SEEDS = {"gsweep": 3000, "gstep": 3100, "gcube": 3200, "demo": 5000}
@@ -63,7 +62,7 @@ def save(name, d):
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / name
     np.savez_compressed(path, **d)
-    print(f"wrote {path.relative_to(G.REPO)} ({path.stat().st_size / 1024:.0f} KiB)", flush=True)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)", flush=True)
 
 
 def gsweep_actions(rng, T=50):
@@ -180,7 +179,7 @@ def gen_rollouts(task, kind):
     meta = G.common_meta(env.unwrapped, task, ROBOT)
     env.close()
     meta.update(seed=np.array(seeds, np.int64), kind=np.array(kind), max_episode_steps=np.int32(50),
-                split=np.array(OUT.name))
+                split=np.array(SPLIT))
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_{kind}.npz", G.stack_episodes(eps, meta))
 
 
@@ -216,7 +215,7 @@ def gen_demos(task, n_success=24, max_tries=120, max_steps=400, time_budget=6 * 
                 n_tried=np.int32(len(st)), n_planner_failed=np.int32((st == "planner_failed").sum()),
                 n_conversion_failed=np.int32((st == "conversion_failed").sum()),
                 n_too_long=np.int32((st == "too_long").sum()), max_demo_steps=np.int32(max_steps),
-                max_episode_steps=np.int32(1000), split=np.array(OUT.name))
+                max_episode_steps=np.int32(1000), split=np.array(SPLIT))
     out = G.stack_episodes(eps, meta, compact=True)
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_demo.npz", out)
 
@@ -257,17 +256,17 @@ def main(argv=None):
     ap.add_argument("--tasks", nargs="+", default=TASKS, choices=TASKS)
     ap.add_argument("--n-demos", type=int, default=24)
     ap.add_argument("--max-tries", type=int, default=120)
-    ap.add_argument("--set", default="holdout", metavar="NAME",
-                    help="the set's directory under envs/validation/ (default %(default)s; holdout2: seeds "
-                         "+10,000; holdout3: seeds +20,000; holdout4: seeds +30,000)")
+    ap.add_argument("--set", default="holdout", metavar="NAME", help="the set's name (default %(default)s)")
+    ap.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
+                    help="where its files go (default: envs/validation/NAME)")
     ap.add_argument("--seed-offset", type=int, default=0,
                     help="added to every base seed (default 0: the holdout set's seeds 3000-5999)")
     ap.add_argument("--robot", default="xarm6", choices=["xarm6", "panda"],
                     help="xarm6 (default; every kind) or panda (demos and tracks only: the gripper kinds drive the "
                          "Robotiq's range)")
     a = ap.parse_args(argv)
-    global OUT, ROBOT
-    OUT, ROBOT = HERE / a.set, a.robot
+    global OUT, ROBOT, SPLIT
+    OUT, ROBOT, SPLIT = (a.out_dir or HERE / a.set).resolve(), a.robot, a.set
     if ROBOT != "xarm6" and a.what not in ("demos", "tracks"):
         ap.error(f"--robot {ROBOT} records demos and tracks only")
     for k in SEEDS:

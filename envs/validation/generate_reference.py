@@ -32,12 +32,14 @@ import argparse
 import sys
 
 # maniskill_record first: it points MS_ASSET_DIR at the shared assets before ManiSkill is imported
+# isort: off
 from maniskill_record import (  # noqa: F401  (REPO, TASK_SHORT, goal_pos, Recorder: used by the scripts as G.<name>)
     FIXTURES, REPO, ROBOTS, TASK_SHORT, TASKS, Recorder, common_meta, goal_pos, joint_names, link_names,
     make_env, mani_skill, np, np1, pose7, sapien, save, stack_episodes, torch,
 )
 from maniskill_constants import gen_constants
 from maniskill_planner import gen_demos, plan_and_convert  # noqa: F401  (plan_and_convert: G.plan_and_convert)
+# isort: on
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -2,9 +2,9 @@
 
 XLA:CPU compiles for the host's vector instruction set, so the same program rounds differently on an AVX-512 host
 and an AVX2 one. Most parity numbers do not notice (observations agree to ~1e-7 either way), but an open-loop
-PushCube replay is chaotic: NOTES_xarm6_gripper.md (*PhysX at its own 15 iterations*) saw 4-7 of 24 demo outcomes change
-with ``XLA_FLAGS=--xla_cpu_max_isa=SSE4_2`` alone. A report that names the CPU and its widest vector set says which
-numbers a rerun elsewhere may not reproduce.
+PushCube replay is chaotic: lab/notes/xarm6_gripper.md (*PhysX at its own 15 iterations*) saw 4-7 of 24 demo outcomes
+change with ``XLA_FLAGS=--xla_cpu_max_isa=SSE4_2`` alone. A report that names the CPU and its widest vector set says
+which numbers a rerun elsewhere may not reproduce.
 """
 
 from __future__ import annotations

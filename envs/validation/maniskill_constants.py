@@ -11,7 +11,6 @@ import mani_skill
 import numpy as np
 import sapien
 import torch
-
 from maniskill_record import FIXTURES, REPO, ROBOTS, TASKS, joint_names, link_names, make_env, np1
 
 

@@ -12,7 +12,6 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
-
 from maniskill_record import TASK_SHORT, Recorder, common_meta, make_env, np1, save, stack_episodes
 
 

@@ -16,12 +16,11 @@ FIXTURES = HERE / "fixtures"
 os.environ.setdefault("MS_ASSET_DIR", str((REPO / ".." / "shared" / "maniskill_assets").resolve()))
 
 import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
 import mani_skill  # noqa: E402
 import mani_skill.envs  # noqa: E402 - registers the ManiSkill tasks with gymnasium
+import numpy as np  # noqa: E402
 import sapien  # noqa: E402
+import torch  # noqa: E402
 
 ROBOTS = {"panda": "panda", "xarm6": "xarm6_robotiq"}
 TASKS = ["PickCube-v1", "PushCube-v1", "StackCube-v1"]

@@ -1,7 +1,8 @@
-"""One MJX control step from every recorded ManiSkill state, against ManiSkill's own one step (NOTES_xarm6_gripper.md,
-*The gripper's one-step response*).  The ManiSkill side comes from ``one_step_maniskill.py`` (``orig``: the
-recorded action, ``hold``: the arm held at its velocity, ``zero``: the arm stopped); without that file only
-``orig`` is compared, against the recording itself (its next state is ManiSkill's one step).
+"""One MJX control step from every recorded ManiSkill state, against ManiSkill's own one step
+(lab/notes/xarm6_gripper.md, *The gripper's one-step response*).  The ManiSkill side comes from
+``one_step_maniskill.py`` (``orig``: the recorded action, ``hold``: the arm held at its velocity, ``zero``: the arm
+stopped); without that file only ``orig`` is compared, against the recording itself (its next state is ManiSkill's
+one step).
 
     python -m envs.validation.one_step --task PickCube --kind random [--maniskill runs/one_step_PickCube_random.npz]
 

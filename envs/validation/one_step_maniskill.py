@@ -1,4 +1,4 @@
-"""One control step from every recorded state, in ManiSkill itself (NOTES_xarm6_gripper.md, *The gripper's one-step
+"""One control step from every recorded state, in ManiSkill itself (lab/notes/xarm6_gripper.md, *The gripper's one-step
 response*).
 
 Replays each episode of an xArm6 fixture in ManiSkill 3.0.1 (CPU PhysX) from its seed and, at every step, saves the
@@ -7,7 +7,7 @@ state, steps once with the arm's command as recorded (``orig``), with the arm he
 command is the recorded one in all three.  ``python -m envs.validation.one_step`` takes the same steps in MJX from
 the same states and compares.  A one-step error cannot accumulate, so it separates a wrong response from a drifted
 state; the three arm commands separate the gripper's own dynamics from its coupling to the arm.  Runs under the
-ManiSkill interpreter, like ``maniskill_chaos.py``:
+ManiSkill interpreter, like ``generate_reference.py``:
 
     MS_ASSET_DIR=$PWD/../shared/maniskill_assets .venv-ms/bin/python envs/validation/one_step_maniskill.py \
         --task PickCube --kind random --out runs/one_step_PickCube_random.npz

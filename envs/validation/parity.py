@@ -8,7 +8,6 @@ fixed batch of ``BATCH`` episodes (fixtures are padded to it) and one jitted, vm
 from __future__ import annotations
 
 import pathlib
-from typing import Dict
 
 import jax
 import jax.numpy as jnp
@@ -19,15 +18,16 @@ from envs.maniskill import GOAL_ACTOR, state_from_maniskill
 from envs.validation.set_names import HELD_OUT
 
 FIXTURES = pathlib.Path(__file__).parent / "fixtures"
-# the held-out sets (generate_holdout.py), by name: what each is and what was tuned on it in set_names
+# the held-out sets (generate_holdout.py), by name: what each is and what was tuned on it in set_names; the lab's
+# later ones go through ``python -m envs.validation --set-dir`` or ``root=``
 HELD_OUT_SETS = {name: pathlib.Path(__file__).parent / name for name in HELD_OUT}
-HOLDOUT, HOLDOUT2 = HELD_OUT_SETS["holdout"], HELD_OUT_SETS["holdout2"]
+HOLDOUT = HELD_OUT_SETS["holdout"]
 # every set of recorded demos by name: the fixtures the port was tuned on and the held-out sets
 DEMO_SETS = {**HELD_OUT_SETS, "fixtures": FIXTURES}
 BATCH = 12
 
 
-def load(task: str, robot: str, kind: str, root: pathlib.Path = FIXTURES) -> Dict[str, np.ndarray]:
+def load(task: str, robot: str, kind: str, root: pathlib.Path = FIXTURES) -> dict[str, np.ndarray]:
     with np.load(root / f"{task}_{robot}_{kind}.npz", allow_pickle=False) as f:
         return {k: f[k] for k in f.files}
 
@@ -261,11 +261,11 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
     ``pd_joint_vel`` drives the arm with a 1000 N m s/rad damper, so in free space PhysX's arm joints move at the
     commanded velocity (to ~1e-3 rad/s).  While the gripper holds a cube, CPU PhysX 5.3.1 departs from it by up
     to ~0.008 rad/s, in proportion to the gripper drive's force limit, i.e. the squeeze (ten times the limit, ten
-    times the drift), whatever the cube's mass or inertia (envs/validation/NOTES_xarm6_gripper.md, *ManiSkill's own arm
+    times the drift), whatever the cube's mass or inertia (lab/notes/xarm6_gripper.md, *ManiSkill's own arm
     leaves its command* and *The drift follows the squeeze*: PhysX's unconverged 15-iteration solve;
-    ``probe_grasp_drift.py`` reproduces it).  No physical load of a 0.064 kg cube explains that.  Per episode: the arm's
-    position drift integrated over the *steady* steps (command within ``steady_tol`` rad/s of the step before) where
-    ManiSkill's ``is_grasped`` holds (the worst joint, rad), and whether it exceeds ``tol``.
+    ``lab/validation/probe_grasp_drift.py`` reproduces it).  No physical load of a 0.064 kg cube explains that.  Per
+    episode: the arm's position drift integrated over the *steady* steps (command within ``steady_tol`` rad/s of the
+    step before) where ManiSkill's ``is_grasped`` holds (the worst joint, rad), and whether it exceeds ``tol``.
 
     ``v_cmd``: the arm's velocity targets per step, [E, T, >= arm_dofs] (``velocity_targets``)."""
     rows = []
@@ -283,7 +283,7 @@ def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: 
 
 def held_cube_slip(fx, robot_q, cube_xyz, tcp_frame, cube: str, index: int = 0, settle: int = 5):
     """How far the held cube moves in the gripper's frame while ManiSkill's ``is_grasped`` holds, in ManiSkill
-    and in the replay (PhysX's friction sticks, MuJoCo's soft friction creeps: NOTES_xarm6_gripper.md, *The drift
+    and in the replay (PhysX's friction sticks, MuJoCo's soft friction creeps: lab/notes/xarm6_gripper.md, *The drift
     follows the squeeze*).
 
     Per episode with a grasp: the cube's displacement in the TCP frame from ``settle`` steps after ManiSkill's

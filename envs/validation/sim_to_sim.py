@@ -46,7 +46,8 @@ from envs.validation import sim_to_sim_stats as S
 HERE = pathlib.Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 WORKER = HERE / "sim_to_sim_worker.py"
-SEED_BASE = 100_000  # fresh: fixtures 1-202, demos 0-1,020, holdout sets 3,000-37,026 (set_names.py)
+# fresh: fixtures 1-202, demos 0-1,020, held-out sets 3,000-37,026 (set_names.py, lab/validation/sets.py)
+SEED_BASE = 100_000
 USED_SEEDS_BELOW = 40_000
 MS_VENV_HELP = ("python3 -m venv .venv-ms && WITH_MPLIB_NUMPY1=1 bash ../shared/tools/install-maniskill-cpu.sh "
                 ".venv-ms/bin/python")
@@ -212,7 +213,7 @@ def report(a, argv, meta, raw, mj, walls, env) -> dict:
                   "meta": meta},
         "seeds": {"first": int(raw["seed"][0]), "last": int(raw["seed"][-1]), "all": raw["seed"].tolist()},
         "command": shlex.join(["python", "-m", "envs.validation.sim_to_sim", *argv]),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "host": {**host_info(), "cpus": os.cpu_count(), "jax": jax.__version__, "jax_device": str(jax.devices()[0]),
                  "maniskill_side": ms_meta["versions"]},
         "maniskill_env": {"env_id": ms_meta["env_id"], **ms_meta["env_kwargs"]},
@@ -255,7 +256,6 @@ def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
     try:
         import envs
-
         from envs.tasks.scene import parse_physics
 
         try:

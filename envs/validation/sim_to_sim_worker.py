@@ -42,10 +42,9 @@ def main(argv=None) -> int:
     try:
         import gc
 
+        import maniskill_record as R  # sets MS_ASSET_DIR (../shared) if unset, then imports ManiSkill
         import numpy as np
         import torch
-
-        import maniskill_record as R  # sets MS_ASSET_DIR (../shared) if unset, then imports ManiSkill
     except ImportError as e:
         print(f"sim_to_sim_worker: {sys.executable} cannot import ManiSkill ({e})", file=sys.stderr)
         return 3

@@ -6,23 +6,25 @@ they are hashable Python values; the per-lane traced copies of the scalar ones l
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
+
+from rdrl_jax import defaults
 
 
 @dataclasses.dataclass(frozen=True)
 class ActorCriticConfig:
-    hidden: Sequence[int] = (256, 256, 256)
-    num_critics: int = 2
-    gamma: float = 0.8
+    hidden: Sequence[int] = defaults.HIDDEN
+    num_critics: int = defaults.NUM_CRITICS
+    gamma: float = defaults.GAMMA
     tau: float = 0.01
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
+    actor_lr: float = defaults.LR
+    critic_lr: float = defaults.LR
     target_subset: int | None = None  # min over a random k-subset of target critics
-    batch_size: int = 1024
-    horizon: int = 3  # h of the h-step slice targets
+    batch_size: int = defaults.BATCH_SIZE
+    horizon: int = defaults.HORIZON  # h of the h-step slice targets
     # Hidden layers (networks.Body): the paper's Mish + LayerNorm in float32 unless asked otherwise.
     activation: str = "mish"
     layer_norm: bool = True
-    compute_dtype: str = "float32"  # "bfloat16": mixed precision, parameters and outputs stay float32
+    compute_dtype: str = defaults.COMPUTE_DTYPE  # "bfloat16": mixed precision, parameters and outputs stay float32
     fused_layer_norm: bool = False  # rdrl_jax.layers' recomputing LayerNorm + activation; slower on an H100
-    mlp_kernel: str = "xla"  # "pallas": each MLP as fused Pallas kernels (rdrl_jax.kernels.fused_mlp)
+    mlp_kernel: str = defaults.MLP_KERNEL  # "pallas": each MLP as fused Pallas kernels (rdrl_jax.kernels.fused_mlp)

@@ -25,12 +25,12 @@ import dataclasses
 import jax
 import optax
 
-from rdrl_jax import losses
+from rdrl_jax import defaults, losses
 from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets, scaled_step
 from rdrl_jax.networks import DeterministicActor, scale_to_box
 
 METHODS = ("bc", "bc_gauss", "cql_h", "cql_rho", "calql", "mcq")
-OFFLINE_STEPS = 50_000
+OFFLINE_STEPS = defaults.PRETRAIN_STEPS
 CQL_ACTOR_LR = 3e-5
 
 

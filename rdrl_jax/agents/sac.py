@@ -15,18 +15,18 @@ whose direction is scaled by the state's learning rate: the same arithmetic as `
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from rdrl_jax import losses
+from rdrl_jax import defaults, losses
 from rdrl_jax.agents.config import ActorCriticConfig
 from rdrl_jax.losses.common import flatten_positions
-from rdrl_jax.networks import CriticEnsemble, TanhGaussianActor, body_of, deterministic_tanh_gaussian
 from rdrl_jax.losses.sac import ActorCriticNets, sample_action
+from rdrl_jax.networks import CriticEnsemble, TanhGaussianActor, body_of, deterministic_tanh_gaussian
 
 
 def every_k(step, k: int, fn: Callable, state):
@@ -72,7 +72,7 @@ def scan_updates(update: Callable, state, sample_fn: Callable, key, num_steps: i
 class SACConfig(ActorCriticConfig):
     """SAC's static settings: the shared ones (``agents.config``) plus the temperature and the actor's delay."""
 
-    alpha_lr: float = 3e-4
+    alpha_lr: float = defaults.LR
     init_alpha: float = 1.0
     actor_delay: int = 1  # actor/alpha step every k critic steps
 
@@ -120,7 +120,7 @@ class SAC:
     TRACED = ("gamma", "tau", "actor_lr", "critic_lr", "alpha_lr")
 
     @classmethod
-    def build(cls, config: SACConfig, obs_size: int, action_size: int, low, high) -> "SAC":
+    def build(cls, config: SACConfig, obs_size: int, action_size: int, low, high) -> SAC:
         # Unit step sizes: the learning rates are applied from state.hparams (see ``scaled_step``).
         return cls(config, make_nets(config, action_size, low, high), obs_size, action_size,
                    optax.adam(1.0), optax.adam(1.0), optax.adam(1.0))

@@ -17,7 +17,7 @@ As SAC, the scalars in :data:`TD3.TRACED` (gamma, tau, the learning rates) are d
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -79,7 +79,7 @@ class TD3:
     TRACED = ("gamma", "tau", "actor_lr", "critic_lr")
 
     @classmethod
-    def build(cls, config: TD3Config, obs_size: int, action_size: int, low, high) -> "TD3":
+    def build(cls, config: TD3Config, obs_size: int, action_size: int, low, high) -> TD3:
         nets = make_nets(config, action_size, low, high, actor=DeterministicActor)
         # Unit step sizes: the learning rates are applied from state.hparams (``sac.scaled_step``).
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0))

@@ -27,7 +27,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +47,7 @@ class KernelConfig(NamedTuple):
     max_chunk: int = 64  # widest column chunk: bigger ones mean fewer, larger matmuls and more live registers
     interpret: bool | None = None  # None: interpret mode unless the default backend is a GPU
 
-    def check(self) -> "KernelConfig":
+    def check(self) -> KernelConfig:
         for name, n in zip(("block_rows", "bwd_block_rows", "max_chunk"), (self.block_rows, self.bwd_block_rows,
                                                                           self.max_chunk)):
             if n < 16 or n & (n - 1):

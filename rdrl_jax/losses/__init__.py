@@ -14,8 +14,7 @@ __all__ = [
 ]
 
 # Offline losses: behaviour cloning, CQL-H / CQL-rho, Cal-QL, MCQ.
-from rdrl_jax.losses.bc import (BC_LOSSES, bc_gaussian_nll_loss, bc_mse_loss, bc_tanh_mean_loss,
-                                tanh_gaussian_log_prob)
+from rdrl_jax.losses.bc import BC_LOSSES, bc_gaussian_nll_loss, bc_mse_loss, bc_tanh_mean_loss, tanh_gaussian_log_prob
 from rdrl_jax.losses.calql import calibrate, calql_critic_loss, calql_penalty
 from rdrl_jax.losses.cql import cql_critic_loss, cql_h_penalty, cql_rho_penalty, no_entropy_targets
 from rdrl_jax.losses.mcq import mcq_critic_loss

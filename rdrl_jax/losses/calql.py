@@ -22,8 +22,16 @@ import jax
 import jax.numpy as jnp
 
 from rdrl_jax.losses.common import critic_regression_loss
-from rdrl_jax.losses.cql import (CQL_NUM_ACTIONS, CQL_WEIGHT, flat_positions, log_box_volume, no_entropy_targets,
-                                 policy_actions, q_at, uniform_actions)
+from rdrl_jax.losses.cql import (
+    CQL_NUM_ACTIONS,
+    CQL_WEIGHT,
+    flat_positions,
+    log_box_volume,
+    no_entropy_targets,
+    policy_actions,
+    q_at,
+    uniform_actions,
+)
 from rdrl_jax.losses.sac import slice_q
 from rdrl_jax.types import Slices
 
