@@ -36,24 +36,46 @@ RESULTS = pathlib.Path(__file__).parent / "results" / "env_throughput.json"
 # --drive: the validated robot drives, or cheaper ones that show what the PhysX emulation costs (speed probes
 # only: "exact" drops the TGS emulation, which the Panda's sweep tracking needs; "resolve" also drops the
 # second constraint solve, which the xArm6's four-bar loops need).
-DRIVES = {"validated": {}, "exact": {"drive_solver_iterations": None},
-          "resolve": {"drive_scheme": "resolve", "drive_solver_iterations": None}}
+DRIVES = {
+    "validated": {},
+    "exact": {"drive_solver_iterations": None},
+    "resolve": {"drive_scheme": "resolve", "drive_solver_iterations": None},
+}
 
 
 # Named scopes of one env step: MJX's forward stages (collisions and constraint rows sit in fwd_position),
 # its constraint solve, and envs.tasks' drive emulation, sensing (obs, reward, is_grasping) and auto-reset.
-STEP_SCOPES = ("fwd_position", "fwd_velocity", "fwd_actuation", "fwd_acceleration", "solve", "euler",
-               "drive_tgs", "sense", "autoreset")
+STEP_SCOPES = (
+    "fwd_position",
+    "fwd_velocity",
+    "fwd_actuation",
+    "fwd_acceleration",
+    "solve",
+    "euler",
+    "drive_tgs",
+    "sense",
+    "autoreset",
+)
 
 
-def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: int = 0, physics=None,
-          cpu_fusion: bool = False, drive: str = "validated", profile: bool = False) -> dict:
+def bench(
+    task: str,
+    robot: str,
+    num_envs: int,
+    steps: int,
+    repeats: int,
+    seed: int = 0,
+    physics=None,
+    cpu_fusion: bool = False,
+    drive: str = "validated",
+    profile: bool = False,
+) -> dict:
     import dataclasses
 
     from envs.robots import get_robot
     from envs.tasks import make_task
     from envs.tasks.wrappers import AutoReset
-    from rdrl_jax.train import compiler_options
+    from rdrl_jax.loop import compiler_options
 
     spec = dataclasses.replace(get_robot(robot), **DRIVES[drive])
     base = make_task(task, spec, **({"physics": physics} if physics else {}))
@@ -110,8 +132,13 @@ def bench(task: str, robot: str, num_envs: int, steps: int, repeats: int, seed: 
         "xla_options": opts or {},
         "xla_flags": os.environ.get("XLA_FLAGS", ""),  # e.g. command buffers off for a per-kernel profile
         "drive": {"option": drive, "scheme": spec.drive_scheme, "solver_iterations": spec.drive_solver_iterations},
-        "mjx_options": {**base.physics.as_dict(), "substeps": base.substeps, "timestep": float(base.sys.opt.timestep),
-                        "ncon": int(base._data0._impl.ncon), "nefc": int(base._data0._impl.nefc)},
+        "mjx_options": {
+            **base.physics.as_dict(),
+            "substeps": base.substeps,
+            "timestep": float(base.sys.opt.timestep),
+            "ncon": int(base._data0._impl.ncon),
+            "nefc": int(base._data0._impl.nefc),
+        },
         "mean_reward": float(r),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         **({"profile": breakdown} if breakdown is not None else {}),
@@ -142,30 +169,53 @@ def main(argv=None):
     p.add_argument("--num-envs", nargs="+", type=int, default=[1024, 4096, 8192])
     p.add_argument("--steps", type=int, default=100, help="env steps per timed run (one lax.scan)")
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--physics", nargs="+", type=physics_setting, default=[{}], metavar="NAME=VALUE,...",
-                   help="PhysicsOptions overrides, one record per setting, e.g. iterations=4,ls_iterations=8 "
-                        "max_contact_points=-1 (default: the task's PhysicsOptions, 2 / 2 iterations and 24 "
-                        "contacts)")
-    p.add_argument("--cpu-fusion", choices=["off", "on", "both"], default="off",
-                   help="XLA:CPU fusion pass for the env program: off (what training uses), on (XLA's default) or "
-                        "both (one record each); ignored on GPU")
-    p.add_argument("--drive", nargs="+", choices=list(DRIVES), default=["validated"],
-                   help="robot drive model: validated (default), or speed probes without the PhysX TGS emulation "
-                        "(exact) or without the second constraint solve too (resolve); one record each")
-    p.add_argument("--profile", action="store_true",
-                   help="add a per-kernel breakdown of one traced run, per batched env step (on a GPU set "
-                        "XLA_FLAGS=--xla_gpu_enable_command_buffer= to see kernels, not CUDA graphs)")
+    p.add_argument(
+        "--physics",
+        nargs="+",
+        type=physics_setting,
+        default=[{}],
+        metavar="NAME=VALUE,...",
+        help="PhysicsOptions overrides, one record per setting, e.g. iterations=4,ls_iterations=8 "
+        "max_contact_points=-1 (default: the task's PhysicsOptions, 2 / 2 iterations and 24 "
+        "contacts)",
+    )
+    p.add_argument(
+        "--cpu-fusion",
+        choices=["off", "on", "both"],
+        default="off",
+        help="XLA:CPU fusion pass for the env program: off (what training uses), on (XLA's default) or "
+        "both (one record each); ignored on GPU",
+    )
+    p.add_argument(
+        "--drive",
+        nargs="+",
+        choices=list(DRIVES),
+        default=["validated"],
+        help="robot drive model: validated (default), or speed probes without the PhysX TGS emulation "
+        "(exact) or without the second constraint solve too (resolve); one record each",
+    )
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="add a per-kernel breakdown of one traced run, per batched env step (on a GPU set "
+        "XLA_FLAGS=--xla_gpu_enable_command_buffer= to see kernels, not CUDA graphs)",
+    )
     p.add_argument("--no-save", action="store_true", help="print the records only (default: append them to --out)")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS, help="the JSON list of records (default %(default)s)")
     a = p.parse_args(argv)
     # XLA:CPU's fusion pass is a CPU-only switch: on a GPU one setting is measured
-    fusions = {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion] if jax.default_backend() == "cpu" \
+    fusions = (
+        {"off": [False], "on": [True], "both": [False, True]}[a.cpu_fusion]
+        if jax.default_backend() == "cpu"
         else [False]
+    )
     records = []
-    for robot, task, n, fusion, drive, physics in itertools.product(a.robots, a.tasks, a.num_envs, fusions, a.drive,
-                                                                    a.physics):
-        rec = bench(task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive,
-                    profile=a.profile)
+    for robot, task, n, fusion, drive, physics in itertools.product(
+        a.robots, a.tasks, a.num_envs, fusions, a.drive, a.physics
+    ):
+        rec = bench(
+            task, robot, n, a.steps, a.repeats, physics=physics, cpu_fusion=fusion, drive=drive, profile=a.profile
+        )
         print(json.dumps({k: v for k, v in rec.items() if k != "profile"}), flush=True)
         if "profile" in rec:
             print(kernel_profile.format_profile(rec["profile"], unit="step"), flush=True)

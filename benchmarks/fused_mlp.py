@@ -33,9 +33,12 @@ from rdrl_jax import networks as nw
 from rdrl_jax.kernels import KernelConfig, fused_mlp
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "fused_mlp.json"
-SHAPES = {"sac": dict(critics=defaults.NUM_CRITICS, slices=defaults.BATCH_SIZE, horizon=defaults.HORIZON),
-          "prefill": dict(critics=defaults.PREFILL_CRITICS, slices=defaults.BATCH_SIZE + defaults.PREFILL_BATCH,
-                          horizon=defaults.HORIZON)}
+SHAPES = {
+    "sac": dict(critics=defaults.NUM_CRITICS, slices=defaults.BATCH_SIZE, horizon=defaults.HORIZON),
+    "prefill": dict(
+        critics=defaults.PREFILL_CRITICS, slices=defaults.BATCH_SIZE + defaults.PREFILL_BATCH, horizon=defaults.HORIZON
+    ),
+}
 HIDDEN, OBS, ACT = defaults.HIDDEN, 42, 8  # a Panda cube task's observation and action sizes
 
 
@@ -69,8 +72,15 @@ def apply_fn(net, body: str, config: KernelConfig | None):
     def q(params, obs, act):
         p = params["params"]["VmapCritic_0"]["MLP_0"]
         n = len(HIDDEN)
-        hidden = [(p[f"Dense_{i}"]["kernel"], p[f"Dense_{i}"]["bias"], p[f"LayerNorm_{i}"]["scale"],
-                   p[f"LayerNorm_{i}"]["bias"]) for i in range(n)]
+        hidden = [
+            (
+                p[f"Dense_{i}"]["kernel"],
+                p[f"Dense_{i}"]["bias"],
+                p[f"LayerNorm_{i}"]["scale"],
+                p[f"LayerNorm_{i}"]["bias"],
+            )
+            for i in range(n)
+        ]
         head = (p[f"Dense_{n}"]["kernel"], p[f"Dense_{n}"]["bias"])
         x = jnp.concatenate([obs, act], axis=-1)
         # over the stacked critics: Pallas' batching rule makes them (and the seeds) grid axes
@@ -97,12 +107,21 @@ def check(shape: str, configs, seeds: int = 2) -> list[dict]:
             want = jax.jit(grads_fn(apply_fn(net, "xla", None)))(params, obs, act)
             for config in configs:
                 got = jax.jit(grads_fn(apply_fn(net, "pallas", config)))(params, obs, act)
-                errs = [float(jnp.max(jnp.abs(g - w)) / (jnp.max(jnp.abs(w)) + 1e-30))
-                        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want))]
-                out.append(dict(precision=precision, config=config_label(config), max_rel_error=max(errs),
-                                q_rel_error=errs[1] if len(errs) > 1 else None))
-                print(f"check {shape} {precision:14s} {config_label(config):12s} max rel err {max(errs):.2e}",
-                      flush=True)
+                errs = [
+                    float(jnp.max(jnp.abs(g - w)) / (jnp.max(jnp.abs(w)) + 1e-30))
+                    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want))
+                ]
+                out.append(
+                    dict(
+                        precision=precision,
+                        config=config_label(config),
+                        max_rel_error=max(errs),
+                        q_rel_error=errs[1] if len(errs) > 1 else None,
+                    )
+                )
+                print(
+                    f"check {shape} {precision:14s} {config_label(config):12s} max rel err {max(errs):.2e}", flush=True
+                )
     return out
 
 
@@ -125,6 +144,7 @@ def time_body(shape: str, seeds: int, body: str, config, steps: int, repeats: in
                 return jax.tree.map(lambda x: x + 1e-9 * jnp.mean(out), p), None
             (_, _), (g, _) = out  # a dependent chain of steps: each starts from the last one's parameters
             return jax.tree.map(lambda x, d: x - 1e-9 * d, p, g), None
+
         return jax.lax.scan(step, params, None, length=steps)[0]
 
     t0 = time.perf_counter()
@@ -140,17 +160,29 @@ def time_body(shape: str, seeds: int, body: str, config, steps: int, repeats: in
     device = jax.devices()[0]
     fl = flops(shape, seeds) / (3 if forward_only else 1)
     spec = SHAPES[shape]
-    return {"benchmark": "fused_mlp", "shape": shape, "seeds": seeds, "critics": spec["critics"],
-            "mlps": seeds * spec["critics"], "rows_per_mlp": spec["slices"] * spec["horizon"],
-            "widths": [OBS + ACT, *HIDDEN, 1], "body": body, "config": config_label(config) if config else None,
-            "pass": "forward" if forward_only else "forward+backward", "ms": round(ms, 4),
-            "matmul_tflops": round(fl / ms / 1e9, 2), "steps_per_call": steps, "repeats": repeats,
-            "compile_plus_first_call_s": round(compile_s, 2), "device": f"{device.platform}:{device.device_kind}",
-            "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
-                                               str(jax.config.jax_default_matmul_precision)),
-            "jax": jax.__version__,
-            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
-
+    return {
+        "benchmark": "fused_mlp",
+        "shape": shape,
+        "seeds": seeds,
+        "critics": spec["critics"],
+        "mlps": seeds * spec["critics"],
+        "rows_per_mlp": spec["slices"] * spec["horizon"],
+        "widths": [OBS + ACT, *HIDDEN, 1],
+        "body": body,
+        "config": config_label(config) if config else None,
+        "pass": "forward" if forward_only else "forward+backward",
+        "ms": round(ms, 4),
+        "matmul_tflops": round(fl / ms / 1e9, 2),
+        "steps_per_call": steps,
+        "repeats": repeats,
+        "compile_plus_first_call_s": round(compile_s, 2),
+        "device": f"{device.platform}:{device.device_kind}",
+        "matmul_precision": os.environ.get(
+            "JAX_DEFAULT_MATMUL_PRECISION", str(jax.config.jax_default_matmul_precision)
+        ),
+        "jax": jax.__version__,
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    }
 
 
 def main(argv=None):
@@ -173,14 +205,30 @@ def main(argv=None):
     print("device", jax.devices()[0].device_kind, "jax", jax.__version__, flush=True)
     checks = [] if args.no_check else check("sac", args.configs[:1])
     if checks:  # check_s: compiles included (on an H100 the first check took most of a 100 s deadline)
-        append([{"benchmark": "fused_mlp_check", "device": jax.devices()[0].device_kind, "jax": jax.__version__,
-                 "shape": "sac", "seeds": 2, "check_s": round(time.perf_counter() - start, 1), "results": checks}],
-               args.out)
+        append(
+            [
+                {
+                    "benchmark": "fused_mlp_check",
+                    "device": jax.devices()[0].device_kind,
+                    "jax": jax.__version__,
+                    "shape": "sac",
+                    "seeds": 2,
+                    "check_s": round(time.perf_counter() - start, 1),
+                    "results": checks,
+                }
+            ],
+            args.out,
+        )
     # flax and the first config on every shape first, then the other configs on the first shape (a sweep that a
     # deadline may cut short)
     bodies = [("xla", None), ("pallas", args.configs[0])]
-    plan = [(shape, seeds, body, config, fwd) for fwd in ([False, True] if args.forward else [False])
-            for shape in args.shapes for seeds in args.seeds for body, config in bodies]
+    plan = [
+        (shape, seeds, body, config, fwd)
+        for fwd in ([False, True] if args.forward else [False])
+        for shape in args.shapes
+        for seeds in args.seeds
+        for body, config in bodies
+    ]
     plan += [(args.shapes[0], args.seeds[0], "pallas", c, False) for c in args.configs[1:]]
     records = []
     for shape, seeds, body, config, fwd in plan:
@@ -188,8 +236,11 @@ def main(argv=None):
             print(f"SKIP (deadline) {shape} {seeds} {body} {config}", flush=True)
             continue
         rec = time_body(shape, seeds, body, config, args.steps_per_call, args.repeats, fwd)
-        print(f"{shape:8s} seeds={seeds:2d} {body:6s} {rec['config'] or '':12s} {rec['pass']:17s} {rec['ms']:8.3f} ms  "
-              f"{rec['matmul_tflops']:6.1f} TFLOP/s  (compile {rec['compile_plus_first_call_s']} s)", flush=True)
+        print(
+            f"{shape:8s} seeds={seeds:2d} {body:6s} {rec['config'] or '':12s} {rec['pass']:17s} {rec['ms']:8.3f} ms  "
+            f"{rec['matmul_tflops']:6.1f} TFLOP/s  (compile {rec['compile_plus_first_call_s']} s)",
+            flush=True,
+        )
         records.append(rec)
         append([rec], args.out)
     return records

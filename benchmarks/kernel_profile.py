@@ -102,12 +102,22 @@ def summarize(events, hlo_text: str, wall_s: float, updates: int, top: int = 12,
         "kernels_per_update": round(sum(counts.values()) / updates, 1),
         "us_per_update_by_category": {c: us(v) for c, v in by_cat.items()},
         "share_by_category": {c: round(v / busy, 4) if busy else None for c, v in by_cat.items()},
-        "top_ops": [{"op": n, "category": kinds.get(n, ("other", ""))[0], "us_per_update": us(ns),
-                     "calls_per_update": round(counts[n] / updates, 2), "source": kinds.get(n, ("", ""))[1][-160:]}
-                    for n, ns in ordered[:top]],
+        "top_ops": [
+            {
+                "op": n,
+                "category": kinds.get(n, ("other", ""))[0],
+                "us_per_update": us(ns),
+                "calls_per_update": round(counts[n] / updates, 2),
+                "source": kinds.get(n, ("", ""))[1][-160:],
+            }
+            for n, ns in ordered[:top]
+        ],
         # every op with at least 0.1 % of the busy time, so a record can be re-read without re-running it
-        "ops": [[n, kinds.get(n, ("other", ""))[0], us(ns), round(counts[n] / updates, 2)]
-                for n, ns in ordered if ns >= 1e-3 * busy],
+        "ops": [
+            [n, kinds.get(n, ("other", ""))[0], us(ns), round(counts[n] / updates, 2)]
+            for n, ns in ordered
+            if ns >= 1e-3 * busy
+        ],
         **scoped,
     }
 
@@ -118,14 +128,17 @@ def format_profile(prof: dict, ops: int = 6, unit: str = "update") -> str:
     lines = []
     if "us_per_update_by_category" in prof:
         cats = "  ".join(f"{c} {v:,.0f}" for c, v in prof["us_per_update_by_category"].items())
-        lines.append(f"    us/{unit}: wall {prof['wall_us_per_update']:,.0f}  "
-                     f"busy {prof['device_busy_us_per_update']:,.0f}  {cats}")
+        lines.append(
+            f"    us/{unit}: wall {prof['wall_us_per_update']:,.0f}  "
+            f"busy {prof['device_busy_us_per_update']:,.0f}  {cats}"
+        )
         if "us_per_update_by_scope" in prof:
             scopes = "  ".join(f"{k} {v:,.0f}" for k, v in prof["us_per_update_by_scope"].items())
             lines.append("    by scope: " + scopes)
         for op in prof["top_ops"][:ops]:
-            lines.append(f"      {op['us_per_update']:8,.1f} us {op['category']:11s} "
-                         f"{op['op'][:40]:40s} {op['source'][-70:]}")
+            lines.append(
+                f"      {op['us_per_update']:8,.1f} us {op['category']:11s} {op['op'][:40]:40s} {op['source'][-70:]}"
+            )
     if "note" in prof:
         lines.append(f"    profile: {prof['note']}")
     return "\n".join(lines)
@@ -171,12 +184,18 @@ def profile(compiled, args, calls: int, updates_per_call: int, scopes=()) -> dic
 
         events, seen = device_op_events(ProfileData.from_file(files[0])) if files else ([], [])
     if not events:
-        return {"note": f"no device op events in the trace (backend {jax.default_backend()}): nothing to break down",
-                "trace_lines": seen[:20]}
-    rec = {**summarize(events, compiled.as_text(), wall, calls * updates_per_call, scopes=scopes),
-           "trace_lines": seen[:20]}
+        return {
+            "note": f"no device op events in the trace (backend {jax.default_backend()}): nothing to break down",
+            "trace_lines": seen[:20],
+        }
+    rec = {
+        **summarize(events, compiled.as_text(), wall, calls * updates_per_call, scopes=scopes),
+        "trace_lines": seen[:20],
+    }
     if any(name.startswith("command_buffer") for name, _ in events):
         # Seen on an H100 (jax 0.11.2): 99.9 % of the time sat in two command_buffer ops.
-        rec["note"] = ("kernels ran inside CUDA-graph command buffers, which hide them; set "
-                       "XLA_FLAGS=--xla_gpu_enable_command_buffer= to see them one by one")
+        rec["note"] = (
+            "kernels ran inside CUDA-graph command buffers, which hide them; set "
+            "XLA_FLAGS=--xla_gpu_enable_command_buffer= to see them one by one"
+        )
     return rec

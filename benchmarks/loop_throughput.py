@@ -34,7 +34,7 @@ import jax.numpy as jnp
 
 from benchmarks.records import add_trainer_args, append, trainer_overrides
 from rdrl_jax import replay, variants
-from rdrl_jax.train import compiler_options
+from rdrl_jax.loop import compiler_options
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "loop_throughput.json"
 PARTS = ("loop", "collect", "learn", "sample", "bare")
@@ -46,9 +46,13 @@ def random_offline(trainer, n_seeds: int, capacity: int, key):
     rows = capacity // t
     k = jax.random.split(key, 3)
     buf = replay.init_buffer(capacity, t, d, a)
-    buf = replay.add_episodes(buf, jax.random.normal(k[0], (rows, t + 1, d)),
-                              jax.random.uniform(k[1], (rows, t, a), minval=-1, maxval=1),
-                              jax.random.normal(k[2], (rows, t)), trainer.agent.config.gamma)
+    buf = replay.add_episodes(
+        buf,
+        jax.random.normal(k[0], (rows, t + 1, d)),
+        jax.random.uniform(k[1], (rows, t, a), minval=-1, maxval=1),
+        jax.random.normal(k[2], (rows, t)),
+        trainer.agent.config.gamma,
+    )
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n_seeds,) + x.shape), buf)
 
 
@@ -75,8 +79,9 @@ def programs(trainer, n: int):
 
     def learn(seeds, clock):
         del clock
-        return jax.lax.scan(lambda s, _: (lambda o: (o[0], jax.tree.leaves(o[1])[0]))(jax.vmap(trainer.learn)(s)),
-                            seeds, None, length=n)[1]
+        return jax.lax.scan(
+            lambda s, _: (lambda o: (o[0], jax.tree.leaves(o[1])[0]))(jax.vmap(trainer.learn)(s)), seeds, None, length=n
+        )[1]
 
     def sample(seeds, clock):
         del clock
@@ -117,8 +122,9 @@ def time_program(fn, args, repeats: int, opts, compiled=None) -> tuple[float, fl
     return first, statistics.median(times)
 
 
-def measure(task: str, robot: str, variant: str, n_seeds: int, iterations: int, repeats: int,
-            parts=PARTS, **overrides) -> dict:
+def measure(
+    task: str, robot: str, variant: str, n_seeds: int, iterations: int, repeats: int, parts=PARTS, **overrides
+) -> dict:
     import envs
 
     env = envs.make(task, robot)
@@ -143,13 +149,25 @@ def measure(task: str, robot: str, variant: str, n_seeds: int, iterations: int, 
         (seeds, clock), _ = loop(seeds, clock)
     jax.block_until_ready(seeds.buffer.count)
     fill_s = time.perf_counter() - t0
-    rec = {"benchmark": "loop_throughput", "task": task, "robot": robot, "variant": variant, "seeds": n_seeds,
-           "iterations_per_call": iterations, "repeats": repeats, "num_envs": cfg.num_envs,
-           "steps_per_iteration": cfg.steps_per_iteration, "updates_per_iteration": cfg.updates_per_iteration,
-           "batch_slices": config.agent.batch_size + (config.offline_batch if config.prefill else 0),
-           "critics": config.agent.num_critics, "buffer_capacity": cfg.buffer_capacity,
-           "buffer_rows": int(seeds.buffer.rows), "env_steps_before_timing": int(clock.env_step),
-           "compile_plus_fill_s": round(fill_s, 2), "parts": {}}
+    rec = {
+        "benchmark": "loop_throughput",
+        "task": task,
+        "robot": robot,
+        "variant": variant,
+        "seeds": n_seeds,
+        "iterations_per_call": iterations,
+        "repeats": repeats,
+        "num_envs": cfg.num_envs,
+        "steps_per_iteration": cfg.steps_per_iteration,
+        "updates_per_iteration": cfg.updates_per_iteration,
+        "batch_slices": config.agent.batch_size + (config.offline_batch if config.prefill else 0),
+        "critics": config.agent.num_critics,
+        "buffer_capacity": cfg.buffer_capacity,
+        "buffer_rows": int(seeds.buffer.rows),
+        "env_steps_before_timing": int(clock.env_step),
+        "compile_plus_fill_s": round(fill_s, 2),
+        "parts": {},
+    }
     for part in parts:
         first, dt = time_program(progs[part], (seeds, clock), repeats, opts, loop if part == "loop" else None)
         per_iter_ms = 1e3 * dt / iterations
@@ -157,34 +175,48 @@ def measure(task: str, robot: str, variant: str, n_seeds: int, iterations: int, 
         if part in ("loop", "learn", "bare"):
             entry["seed_updates_per_s"] = round(n_seeds * cfg.updates_per_iteration * iterations / dt, 1)
         rec["parts"][part] = entry
-        print(f"{variant} seeds={n_seeds} {part:8s} {per_iter_ms:9.3f} ms/iteration "
-              + (f"{entry['seed_updates_per_s']:>9,.0f} seed-updates/s" if "seed_updates_per_s" in entry else ""),
-              flush=True)
+        print(
+            f"{variant} seeds={n_seeds} {part:8s} {per_iter_ms:9.3f} ms/iteration "
+            + (f"{entry['seed_updates_per_s']:>9,.0f} seed-updates/s" if "seed_updates_per_s" in entry else ""),
+            flush=True,
+        )
     first, dt = time_program(jax.vmap(trainer.evaluate), (seeds, keys), repeats, opts)
-    rec["parts"]["evaluate"] = {"compile_plus_first_call_s": round(first, 2), "ms_per_call": round(1e3 * dt, 3),
-                                "ms_per_iteration_amortised": round(1e3 * dt / cfg.iterations_per_eval, 3)}
+    rec["parts"]["evaluate"] = {
+        "compile_plus_first_call_s": round(first, 2),
+        "ms_per_call": round(1e3 * dt, 3),
+        "ms_per_iteration_amortised": round(1e3 * dt / cfg.iterations_per_eval, 3),
+    }
     p = rec["parts"]
     if "loop" in p and "bare" in p:
         rec["loop_fraction_of_bare"] = round(p["loop"]["seed_updates_per_s"] / p["bare"]["seed_updates_per_s"], 3)
         loop_ms = p["loop"]["ms_per_iteration"] + p["evaluate"]["ms_per_iteration_amortised"]
         rec["train_fraction_of_bare_with_eval"] = round(p["bare"]["ms_per_iteration"] / loop_ms, 3)
-        rec["share_of_loop"] = {k: round(p[k]["ms_per_iteration"] / p["loop"]["ms_per_iteration"], 3)
-                                for k in ("collect", "sample", "bare") if k in p}
+        rec["share_of_loop"] = {
+            k: round(p[k]["ms_per_iteration"] / p["loop"]["ms_per_iteration"], 3)
+            for k in ("collect", "sample", "bare")
+            if k in p
+        }
     device = jax.devices()[0]
-    rec.update(device=f"{device.platform}:{device.device_kind}", jax=jax.__version__,
-               matmul_precision=os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
-                                               str(jax.config.jax_default_matmul_precision)),
-               date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))
+    rec.update(
+        device=f"{device.platform}:{device.device_kind}",
+        jax=jax.__version__,
+        matmul_precision=os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", str(jax.config.jax_default_matmul_precision)),
+        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    )
     return rec
-
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="PickCube", help="task name (as rdrl train --task)")
     p.add_argument("--robot", default="panda", help="robot name (as rdrl train --robot)")
-    p.add_argument("--variants", nargs="+", default=["none-none-none-none"], metavar="VARIANT",
-                   help="variant names (rdrl variants lists them); their shape sets critics, UTD and batch")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=["none-none-none-none"],
+        metavar="VARIANT",
+        help="variant names (rdrl variants lists them); their shape sets critics, UTD and batch",
+    )
     p.add_argument("--seeds", type=int, nargs="+", default=[3], help="vmapped seed counts to time")
     p.add_argument("--iterations", type=int, default=10, help="training iterations per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per part (the median is kept)")
@@ -200,8 +232,9 @@ def main(argv=None):
     records = []
     for name in args.variants:
         for s in args.seeds:
-            rec = measure(args.task, args.robot, name, s, args.iterations, args.repeats, args.parts,
-                          **trainer_overrides(args))
+            rec = measure(
+                args.task, args.robot, name, s, args.iterations, args.repeats, args.parts, **trainer_overrides(args)
+            )
             append([rec], args.out)  # at once: a job cut off by its lease keeps what it measured
             records.append(rec)
     return records

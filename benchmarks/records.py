@@ -12,20 +12,41 @@ from rdrl_jax import defaults
 
 def add_trainer_args(p) -> None:
     """The trainer-shape flags of the benchmarks that build a real trainer (loop_throughput, scaling)."""
-    p.add_argument("--batch-size", type=int, default=defaults.BATCH_SIZE,
-                   help="online slices per update (default %(default)s, the paper's)")
-    p.add_argument("--learning-starts", type=int, default=defaults.LEARNING_STARTS,
-                   help="transitions collected before timing (default %(default)s)")
-    p.add_argument("--hidden", type=int, nargs="+", default=list(defaults.HIDDEN),
-                   help="hidden widths (default %(default)s, the paper's)")
-    p.add_argument("--buffer-capacity", type=int, default=defaults.BUFFER_CAPACITY,
-                   help="online ring size in transitions (default %(default)s)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=defaults.BATCH_SIZE,
+        help="online slices per update (default %(default)s, the paper's)",
+    )
+    p.add_argument(
+        "--learning-starts",
+        type=int,
+        default=defaults.LEARNING_STARTS,
+        help="transitions collected before timing (default %(default)s)",
+    )
+    p.add_argument(
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=list(defaults.HIDDEN),
+        help="hidden widths (default %(default)s, the paper's)",
+    )
+    p.add_argument(
+        "--buffer-capacity",
+        type=int,
+        default=defaults.BUFFER_CAPACITY,
+        help="online ring size in transitions (default %(default)s)",
+    )
 
 
 def trainer_overrides(args) -> dict:
     """``variants.make_config`` keywords from :func:`add_trainer_args`' flags."""
-    return dict(batch_size=args.batch_size, learning_starts=args.learning_starts, hidden=tuple(args.hidden),
-                buffer_capacity=args.buffer_capacity)
+    return dict(
+        batch_size=args.batch_size,
+        learning_starts=args.learning_starts,
+        hidden=tuple(args.hidden),
+        buffer_capacity=args.buffer_capacity,
+    )
 
 
 def append(records: list[dict], path: pathlib.Path) -> None:

@@ -42,8 +42,16 @@ from rdrl_jax import sharding, variants
 
 RESULTS = pathlib.Path(__file__).parent / "results" / "scaling.json"
 # HLO op names that move data between devices (XLA's spellings, with their async -start forms).
-COLLECTIVE_OPS = ("all-reduce", "all-gather", "reduce-scatter", "all-to-all", "collective-permute",
-                  "collective-broadcast", "send", "recv")
+COLLECTIVE_OPS = (
+    "all-reduce",
+    "all-gather",
+    "reduce-scatter",
+    "all-to-all",
+    "collective-permute",
+    "collective-broadcast",
+    "send",
+    "recv",
+)
 _OP = re.compile(r"=\s*[^=]*?\b(" + "|".join(re.escape(o) for o in COLLECTIVE_OPS) + r")(?:-start)?\(")
 
 
@@ -109,17 +117,37 @@ def measure(trainer, config, lanes: int, devices: int, iterations: int, repeats:
     finite = bool(np.all(np.isfinite(np.asarray(jax.tree.leaves(sharding.to_host(metrics))[0]))))
     updates = lanes * cfg.updates_per_iteration * iterations / dt
     env_steps = lanes * cfg.steps_per_iteration * iterations / dt
-    return {"devices": devices, "lanes": lanes, "lanes_per_device": lanes // devices,
-            "seed_updates_per_s": round(updates, 1), "env_steps_per_s": round(env_steps, 1),
-            "seed_updates_per_s_per_device": round(updates / devices, 1),
-            "env_steps_per_s_per_device": round(env_steps / devices, 1),
-            "median_s_per_call": round(dt, 5), "iterations_per_call": iterations, "repeats": repeats,
-            "compile_s": round(compile_s, 2), "fill_s": round(fill_s, 2), "collectives": collectives,
-            "metrics_finite": finite, "device_names": [str(d) for d in mesh.devices.flat]}
+    return {
+        "devices": devices,
+        "lanes": lanes,
+        "lanes_per_device": lanes // devices,
+        "seed_updates_per_s": round(updates, 1),
+        "env_steps_per_s": round(env_steps, 1),
+        "seed_updates_per_s_per_device": round(updates / devices, 1),
+        "env_steps_per_s_per_device": round(env_steps / devices, 1),
+        "median_s_per_call": round(dt, 5),
+        "iterations_per_call": iterations,
+        "repeats": repeats,
+        "compile_s": round(compile_s, 2),
+        "fill_s": round(fill_s, 2),
+        "collectives": collectives,
+        "metrics_finite": finite,
+        "device_names": [str(d) for d in mesh.devices.flat],
+    }
 
 
-def run(task: str, robot: str, variant: str, lanes: int, device_counts: list[int], iterations: int, repeats: int,
-        load_baseline: bool = True, out: pathlib.Path | None = RESULTS, **overrides) -> list[dict]:
+def run(
+    task: str,
+    robot: str,
+    variant: str,
+    lanes: int,
+    device_counts: list[int],
+    iterations: int,
+    repeats: int,
+    load_baseline: bool = True,
+    out: pathlib.Path | None = RESULTS,
+    **overrides,
+) -> list[dict]:
     """Times the group on every count in ``device_counts``; appends each record to ``out`` at once.
 
     Order: 1 device, then the largest count, then the others downwards, so that a job cut off by its lease has
@@ -130,18 +158,29 @@ def run(task: str, robot: str, variant: str, lanes: int, device_counts: list[int
         raise ValueError(f"--devices {max(counts)}: only {visible} device(s) visible")
     for d in counts:
         if lanes % d:
-            raise ValueError(f"{lanes} lanes do not divide over {d} devices; pick --lanes as a multiple of "
-                             f"{np.lcm.reduce(np.asarray(counts))}")
+            raise ValueError(
+                f"{lanes} lanes do not divide over {d} devices; pick --lanes as a multiple of "
+                f"{np.lcm.reduce(np.asarray(counts))}"
+            )
     trainer, config = build(task, robot, variant, **overrides)
     dev = jax.devices()[0]
-    common = {"benchmark": "scaling", "task": task, "robot": robot, "variant": variant,
-              "critics": config.agent.num_critics, "utd": config.train.utd,
-              "batch_slices": config.agent.batch_size + (config.offline_batch if config.prefill else 0),
-              "device": f"{dev.platform}:{dev.device_kind}", "visible_devices": visible, "jax": jax.__version__,
-              "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
-                                                 str(jax.config.jax_default_matmul_precision or "default")),
-              "nccl_nvls_enable": os.environ.get("NCCL_NVLS_ENABLE"),
-              "run_id": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
+    common = {
+        "benchmark": "scaling",
+        "task": task,
+        "robot": robot,
+        "variant": variant,
+        "critics": config.agent.num_critics,
+        "utd": config.train.utd,
+        "batch_slices": config.agent.batch_size + (config.offline_batch if config.prefill else 0),
+        "device": f"{dev.platform}:{dev.device_kind}",
+        "visible_devices": visible,
+        "jax": jax.__version__,
+        "matmul_precision": os.environ.get(
+            "JAX_DEFAULT_MATMUL_PRECISION", str(jax.config.jax_default_matmul_precision or "default")
+        ),
+        "nccl_nvls_enable": os.environ.get("NCCL_NVLS_ENABLE"),
+        "run_id": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    }
     records, one_device = [], {}  # one_device: lanes -> seed-updates/s of ONE device running that many lanes
 
     def keep(rec):
@@ -149,11 +188,14 @@ def run(task: str, robot: str, variant: str, lanes: int, device_counts: list[int
         if out is not None:
             append([rec], out)
         records.append(rec)
-        print(f"{variant} lanes={rec['lanes']:>3} devices={rec['devices']}: {rec['seed_updates_per_s']:>10,.0f} "
-              f"seed-updates/s, {rec['env_steps_per_s']:>10,.0f} env-steps/s"
-              + (f", efficiency {rec['efficiency']:.3f}" if "efficiency" in rec else "")
-              + (f", same-load {rec['efficiency_same_load']:.3f}" if "efficiency_same_load" in rec else "")
-              + f", collectives {rec['collectives'] or 0}", flush=True)
+        print(
+            f"{variant} lanes={rec['lanes']:>3} devices={rec['devices']}: {rec['seed_updates_per_s']:>10,.0f} "
+            f"seed-updates/s, {rec['env_steps_per_s']:>10,.0f} env-steps/s"
+            + (f", efficiency {rec['efficiency']:.3f}" if "efficiency" in rec else "")
+            + (f", same-load {rec['efficiency_same_load']:.3f}" if "efficiency_same_load" in rec else "")
+            + f", collectives {rec['collectives'] or 0}",
+            flush=True,
+        )
 
     for d in counts:
         per = lanes // d
@@ -175,15 +217,27 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="PickCube", help="task name (as rdrl train --task)")
     p.add_argument("--robot", default="panda", help="robot name (as rdrl train --robot)")
-    p.add_argument("--variant", default="demos-prefill-none-none",
-                   help="the group's program, by one of its variants (its shape: critics, UTD, batch)")
+    p.add_argument(
+        "--variant",
+        default="demos-prefill-none-none",
+        help="the group's program, by one of its variants (its shape: critics, UTD, batch)",
+    )
     p.add_argument("--lanes", type=int, default=24, help="stacked variants x seeds of the group (default 8 x 3)")
-    p.add_argument("--devices", type=int, nargs="+", default=None,
-                   help="device counts to time (default: 1, 2, 4, ... up to every visible device)")
+    p.add_argument(
+        "--devices",
+        type=int,
+        nargs="+",
+        default=None,
+        help="device counts to time (default: 1, 2, 4, ... up to every visible device)",
+    )
     p.add_argument("--iterations", type=int, default=10, help="training iterations per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per configuration (the median is kept)")
-    p.add_argument("--no-load-baseline", dest="load_baseline", action="store_false",
-                   help="skip the one-device runs at lanes / D lanes (efficiency_same_load)")
+    p.add_argument(
+        "--no-load-baseline",
+        dest="load_baseline",
+        action="store_false",
+        help="skip the one-device runs at lanes / D lanes (efficiency_same_load)",
+    )
     p.add_argument("--num-envs", type=int, default=16, help="training envs per lane (the paper's 16)")
     add_trainer_args(p)
     p.add_argument("--out", type=pathlib.Path, default=RESULTS, help="JSON file the records are appended to")
@@ -197,8 +251,19 @@ def main(argv=None):
     if min(counts) < 1:
         p.error("--devices must be positive")
     try:
-        return run(args.task, args.robot, args.variant, args.lanes, counts, args.iterations, args.repeats,
-                   args.load_baseline, args.out, num_envs=args.num_envs, **trainer_overrides(args))
+        return run(
+            args.task,
+            args.robot,
+            args.variant,
+            args.lanes,
+            counts,
+            args.iterations,
+            args.repeats,
+            args.load_baseline,
+            args.out,
+            num_envs=args.num_envs,
+            **trainer_overrides(args),
+        )
     except ValueError as e:
         p.error(str(e))
 

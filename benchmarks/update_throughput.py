@@ -55,13 +55,16 @@ from rdrl_jax.types import Slices
 RESULTS = pathlib.Path(__file__).parent / "results" / "update_throughput.json"
 # What one timed "update" is: the whole SAC step, or only its critic or actor (+ temperature) half.
 PARTS = {"update": "update", "critic": "critic_step", "actor": "actor_step"}
-SHAPES = {"sac": dict(batch=defaults.BATCH_SIZE, critics=defaults.NUM_CRITICS, horizon=defaults.HORIZON),
-          # prefill: an offline batch beside every online one, the prefill rule's ensemble
-          "prefill": dict(batch=defaults.BATCH_SIZE + defaults.PREFILL_BATCH, critics=defaults.PREFILL_CRITICS,
-                          horizon=defaults.HORIZON),
-          # the scale reference given for a naive flax SAC update (one-step transitions, 5 critics, batch
-          # 1024, 6,359 seed-updates/s at 32 seeds on the H100); run it with --bodies relu-noln to compare
-          "naive": dict(batch=1024, critics=5, horizon=1)}
+SHAPES = {
+    "sac": dict(batch=defaults.BATCH_SIZE, critics=defaults.NUM_CRITICS, horizon=defaults.HORIZON),
+    # prefill: an offline batch beside every online one, the prefill rule's ensemble
+    "prefill": dict(
+        batch=defaults.BATCH_SIZE + defaults.PREFILL_BATCH, critics=defaults.PREFILL_CRITICS, horizon=defaults.HORIZON
+    ),
+    # the scale reference given for a naive flax SAC update (one-step transitions, 5 critics, batch
+    # 1024, 6,359 seed-updates/s at 32 seeds on the H100); run it with --bodies relu-noln to compare
+    "naive": dict(batch=1024, critics=5, horizon=1),
+}
 FLOPS_BASIS = "matmul FLOPs of one seed's update from its jaxpr (benchmarks.update_throughput.matmul_flops)"
 # Dense (no sparsity) TF32 tensor-core peaks, for the fraction-of-peak column.
 TF32_PEAK_TFLOPS = {"H100 SXM": 494.7, "H100 PCIe": 378.0, "H100": 494.7, "H200": 494.7}
@@ -71,10 +74,17 @@ def parse_body(spec: str) -> Body:
     """``activation[-noln][-bf16][-fused][-pallas]`` -> Body, e.g. ``relu-noln``, ``mish-bf16`` or ``mish-pallas``."""
     act, *flags = spec.split("-")
     if act not in ACTIVATIONS or not set(flags) <= {"noln", "bf16", "fused", "pallas"}:
-        raise argparse.ArgumentTypeError(f"bad body {spec!r}: want ACTIVATION[-noln][-bf16][-fused][-pallas] with "
-                                         f"ACTIVATION one of {', '.join(ACTIVATIONS)}")
-    body = Body(act, "noln" not in flags, "bfloat16" if "bf16" in flags else "float32", "fused" in flags,
-                "pallas" if "pallas" in flags else "xla")
+        raise argparse.ArgumentTypeError(
+            f"bad body {spec!r}: want ACTIVATION[-noln][-bf16][-fused][-pallas] with "
+            f"ACTIVATION one of {', '.join(ACTIVATIONS)}"
+        )
+    body = Body(
+        act,
+        "noln" not in flags,
+        "bfloat16" if "bf16" in flags else "float32",
+        "fused" in flags,
+        "pallas" if "pallas" in flags else "xla",
+    )
     try:
         return body.check()
     except ValueError as e:  # e.g. relu-pallas: the kernel is the paper's layer only
@@ -159,17 +169,35 @@ def launches(hlo_text: str) -> int:
 
 def random_batch(key, batch, horizon=3, obs=42, act=8) -> Slices:
     k = jax.random.split(key, 4)
-    return Slices(jax.random.normal(k[0], (batch, horizon + 1, obs)),
-                  jax.random.uniform(k[1], (batch, horizon, act), minval=-1, maxval=1),
-                  jax.random.normal(k[2], (batch, horizon)), jax.random.normal(k[3], (batch, horizon)))
+    return Slices(
+        jax.random.normal(k[0], (batch, horizon + 1, obs)),
+        jax.random.uniform(k[1], (batch, horizon, act), minval=-1, maxval=1),
+        jax.random.normal(k[2], (batch, horizon)),
+        jax.random.normal(k[3], (batch, horizon)),
+    )
 
 
-def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Body = Body(),
-            profile: bool = False, dump_hlo: pathlib.Path | None = None, part: str = "update") -> dict:
+def measure(
+    shape: str,
+    seeds: int,
+    steps_per_call: int,
+    repeats: int,
+    body: Body = Body(),
+    profile: bool = False,
+    dump_hlo: pathlib.Path | None = None,
+    part: str = "update",
+) -> dict:
     spec = SHAPES[shape]
-    config = SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=spec["horizon"],
-                       activation=body.activation, layer_norm=body.layer_norm, compute_dtype=body.dtype,
-                       fused_layer_norm=body.fused, mlp_kernel=body.kernel)
+    config = SACConfig(
+        num_critics=spec["critics"],
+        batch_size=spec["batch"],
+        horizon=spec["horizon"],
+        activation=body.activation,
+        layer_norm=body.layer_norm,
+        compute_dtype=body.dtype,
+        fused_layer_norm=body.fused,
+        mlp_kernel=body.kernel,
+    )
     agent = SAC.build(config, 42, 8, -jnp.ones(8), jnp.ones(8))
     keys = jax.random.split(jax.random.key(0), seeds)
     states = jax.jit(jax.vmap(agent.init))(keys)
@@ -223,29 +251,49 @@ def measure(shape: str, seeds: int, steps_per_call: int, repeats: int, body: Bod
     if profile:
         breakdown = kernel_profile.profile(many, (states, batches, jax.random.key(99)), 2, steps_per_call)
     return {
-        "benchmark": "update_throughput", "shape": shape, "part": part, "seeds": seeds, "batch_slices": spec["batch"],
-        "horizon": spec["horizon"], "critics": spec["critics"], "obs": 42, "act": 8, "hidden": [256, 256, 256],
-        "body": body_label(body), "activation": body.activation, "layer_norm": body.layer_norm,
+        "benchmark": "update_throughput",
+        "shape": shape,
+        "part": part,
+        "seeds": seeds,
+        "batch_slices": spec["batch"],
+        "horizon": spec["horizon"],
+        "critics": spec["critics"],
+        "obs": 42,
+        "act": 8,
+        "hidden": [256, 256, 256],
+        "body": body_label(body),
+        "activation": body.activation,
+        "layer_norm": body.layer_norm,
         "compute_dtype": body.dtype,
-        "fused_layer_norm": body.fused, "mlp_kernel": body.kernel,
-        "seed_updates_per_s": round(updates_per_s, 1), "flops_per_update": flops, "flops_basis": FLOPS_BASIS,
-        "xla_flops_per_update": xla_flops, "kernels_per_update": kernels,
+        "fused_layer_norm": body.fused,
+        "mlp_kernel": body.kernel,
+        "seed_updates_per_s": round(updates_per_s, 1),
+        "flops_per_update": flops,
+        "flops_basis": FLOPS_BASIS,
+        "xla_flops_per_update": xla_flops,
+        "kernels_per_update": kernels,
         "matmul_io_bytes_per_update": io_bytes,
         "achieved_matmul_io_tb_per_s": round(io_bytes * updates_per_s / 1e12, 3),
-        "hbm_tb_per_s_datasheet": hbm, "matmul_io_floor_tflops": floor,
+        "hbm_tb_per_s_datasheet": hbm,
+        "matmul_io_floor_tflops": floor,
         "matmul_io_floor_fraction_of_tf32_peak": round(floor / peak, 4) if floor and peak else None,
         "achieved_tflops": round(tflops, 2),
-        "fraction_of_tf32_peak": round(tflops / peak, 4) if peak else None, "tf32_peak_tflops": peak,
-        "median_s_per_call": dt, "updates_per_call": steps_per_call, "repeats": repeats,
-        "compile_plus_first_call_s": round(compile_s, 2), "device": f"{device.platform}:{device.device_kind}",
-        "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION",
-                                           str(jax.config.jax_default_matmul_precision)),
+        "fraction_of_tf32_peak": round(tflops / peak, 4) if peak else None,
+        "tf32_peak_tflops": peak,
+        "median_s_per_call": dt,
+        "updates_per_call": steps_per_call,
+        "repeats": repeats,
+        "compile_plus_first_call_s": round(compile_s, 2),
+        "device": f"{device.platform}:{device.device_kind}",
+        "matmul_precision": os.environ.get(
+            "JAX_DEFAULT_MATMUL_PRECISION", str(jax.config.jax_default_matmul_precision)
+        ),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "jax": jax.__version__, "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "jax": jax.__version__,
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "final_loss_finite": bool(jnp.all(jnp.isfinite(loss))),
         **({"profile": breakdown} if breakdown is not None else {}),
     }
-
 
 
 def main(argv=None):
@@ -254,10 +302,21 @@ def main(argv=None):
     p.add_argument("--shapes", nargs="+", default=list(SHAPES), choices=list(SHAPES))
     p.add_argument("--steps-per-call", type=int, default=50)
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--bodies", type=parse_body, nargs="+", default=[Body()], metavar="BODY",
-                   help="hidden-layer variants: ACTIVATION[-noln][-bf16][-fused][-pallas] (default: mish)")
-    p.add_argument("--parts", nargs="+", default=["update"], choices=list(PARTS),
-                   help="time the whole update or only its critic / actor step (a breakdown without a profiler)")
+    p.add_argument(
+        "--bodies",
+        type=parse_body,
+        nargs="+",
+        default=[Body()],
+        metavar="BODY",
+        help="hidden-layer variants: ACTIVATION[-noln][-bf16][-fused][-pallas] (default: mish)",
+    )
+    p.add_argument(
+        "--parts",
+        nargs="+",
+        default=["update"],
+        choices=list(PARTS),
+        help="time the whole update or only its critic / actor step (a breakdown without a profiler)",
+    )
     p.add_argument("--profile", action="store_true", help="add a per-kernel breakdown of one traced call")
     p.add_argument("--dump-hlo", type=pathlib.Path, metavar="DIR", help="write each update's optimised HLO here")
     p.add_argument("--out", type=pathlib.Path, default=RESULTS)
@@ -267,23 +326,36 @@ def main(argv=None):
         for body in args.bodies:
             for part in args.parts:
                 for s in args.seeds:
-                    records.append(report(measure(shape, s, args.steps_per_call, args.repeats, body, args.profile,
-                                                  args.dump_hlo, part)))
+                    records.append(
+                        report(
+                            measure(
+                                shape, s, args.steps_per_call, args.repeats, body, args.profile, args.dump_hlo, part
+                            )
+                        )
+                    )
                     append(records[-1:], args.out)  # at once: a job cut off by its lease keeps what it measured
     return records
 
 
 def body_label(body: Body) -> str:
     """The ``--bodies`` spelling of ``body`` (inverse of ``parse_body``)."""
-    return (body.activation + ("" if body.layer_norm else "-noln") + ("-bf16" if body.dtype == "bfloat16" else "")
-            + ("-fused" if body.fused else "") + ("-pallas" if body.kernel == "pallas" else ""))
+    return (
+        body.activation
+        + ("" if body.layer_norm else "-noln")
+        + ("-bf16" if body.dtype == "bfloat16" else "")
+        + ("-fused" if body.fused else "")
+        + ("-pallas" if body.kernel == "pallas" else "")
+    )
 
 
 def report(rec: dict) -> dict:
-    print(f"{rec['shape']:8s} {rec['body']:14s} {rec['part']:6s} seeds={rec['seeds']:3d} "
-          f"{rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
-          f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
-          f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels", flush=True)
+    print(
+        f"{rec['shape']:8s} {rec['body']:14s} {rec['part']:6s} seeds={rec['seeds']:3d} "
+        f"{rec['seed_updates_per_s']:>10,.0f} seed-updates/s "
+        f"{rec['achieved_tflops']:7.2f} TFLOP/s  frac={rec['fraction_of_tf32_peak']}  "
+        f"{rec['flops_per_update'] / 1e9:.2f} GFLOP/update  {rec['kernels_per_update']} kernels",
+        flush=True,
+    )
     if rec.get("profile"):
         print(kernel_profile.format_profile(rec["profile"]), flush=True)
     return rec

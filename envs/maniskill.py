@@ -27,14 +27,14 @@ def _physics_from_state_dict(env: CubeTaskEnv, state_dict, goal_pos):
     n = robot.nq
     qpos = jnp.asarray(env.mj_model.qpos0, jnp.float32)
     qvel = jnp.zeros(env.sys.nv)
-    qpos = qpos.at[:n].set(robot.qpos_from_maniskill(art[13: 13 + n]))
-    qvel = qvel.at[:n].set(robot.qpos_from_maniskill(art[13 + n: 13 + 2 * n]))
+    qpos = qpos.at[:n].set(robot.qpos_from_maniskill(art[13 : 13 + n]))
+    qvel = qvel.at[:n].set(robot.qpos_from_maniskill(art[13 + n : 13 + 2 * n]))
     for c in env.cubes:
         a = jnp.asarray(state_dict["actors"][c])
         qa, da = env.cube_qadr[c], env.cube_dadr[c]
-        qpos = qpos.at[qa: qa + 7].set(a[:7])
+        qpos = qpos.at[qa : qa + 7].set(a[:7])
         R = quat_to_mat(a[3:7])
-        qvel = qvel.at[da: da + 3].set(a[7:10]).at[da + 3: da + 6].set(R.T @ a[10:13])
+        qvel = qvel.at[da : da + 3].set(a[7:10]).at[da + 3 : da + 6].set(R.T @ a[10:13])
     d = env._data0.replace(qpos=qpos, qvel=qvel)
     if env.has_goal:
         if goal_pos is None:

@@ -47,9 +47,11 @@ def compatibility_error(mujoco_version: str, mjx_version: str) -> str | None:
         return None
     if _release(mjx_version) >= _release(mujoco_version):
         return None
-    return (f"mujoco {mujoco_version} with mujoco-mjx {mjx_version} cannot load models (mjx is older than "
-            f"mujoco): install the versions in constraints.txt, `pip install -e . -c constraints.txt` "
-            f"(mujoco=={PINNED['mujoco']}, mujoco-mjx=={PINNED['mujoco-mjx']}); set {SKIP_ENV}=1 to try anyway")
+    return (
+        f"mujoco {mujoco_version} with mujoco-mjx {mjx_version} cannot load models (mjx is older than "
+        f"mujoco): install the versions in constraints.txt, `pip install -e . -c constraints.txt` "
+        f"(mujoco=={PINNED['mujoco']}, mujoco-mjx=={PINNED['mujoco-mjx']}); set {SKIP_ENV}=1 to try anyway"
+    )
 
 
 def installed_versions() -> tuple[str, str]:
@@ -58,7 +60,8 @@ def installed_versions() -> tuple[str, str]:
         return importlib.metadata.version("mujoco"), importlib.metadata.version("mujoco-mjx")
     except importlib.metadata.PackageNotFoundError as e:
         raise IncompatiblePhysicsStack(
-            f"{e.name} is not installed: install the project, `pip install -e . -c constraints.txt`") from None
+            f"{e.name} is not installed: install the project, `pip install -e . -c constraints.txt`"
+        ) from None
 
 
 def check() -> None:

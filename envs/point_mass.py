@@ -20,8 +20,7 @@ with warp_notices_dropped():  # brax.envs.base imports mujoco.mjx, which prints 
 class PointReach(Env):
     """obs = [position (2), goal (2), goal - position (2)]; action = velocity command in [-1, 1]^2."""
 
-    def __init__(self, dt: float = 0.1, v_max: float = 1.0, success_radius: float = 0.05,
-                 episode_length: int = 50):
+    def __init__(self, dt: float = 0.1, v_max: float = 1.0, success_radius: float = 0.05, episode_length: int = 50):
         self.dt, self.v_max, self.success_radius = dt, v_max, success_radius
         self.episode_length = episode_length
         self.action_low = -jnp.ones(2)
@@ -35,8 +34,14 @@ class PointReach(Env):
         pos = jax.random.uniform(k_p, (2,), minval=-0.8, maxval=0.8)
         goal = jax.random.uniform(k_g, (2,), minval=-0.8, maxval=0.8)
         zero = jnp.zeros(())
-        return State(pipeline_state=None, obs=self._obs(pos, goal), reward=zero, done=zero,
-                     metrics={}, info={"pos": pos, "goal": goal, "success": zero, "steps": zero})
+        return State(
+            pipeline_state=None,
+            obs=self._obs(pos, goal),
+            reward=zero,
+            done=zero,
+            metrics={},
+            info={"pos": pos, "goal": goal, "success": zero, "steps": zero},
+        )
 
     def step(self, state: State, action: jax.Array) -> State:
         if action.shape[-1] != self.action_size:

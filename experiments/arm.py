@@ -35,7 +35,8 @@ from experiments.arm_run import (
     study_ref,
     train_argv,
 )
-from experiments.common import CKPT_DIR, CliError
+from experiments.errors import CliError
+from experiments.run_dir import CKPT_DIR
 from experiments.study import REPO, Arm, Study, check_demos, file_arm, load_study, read_record, run_dir, status
 from rdrl_jax.sharding import usable_devices
 
@@ -53,32 +54,65 @@ def build_parser() -> argparse.ArgumentParser:
     pick.add_argument("--next", action="store_true", help="the first arm of the study not yet in the ledger")
     pick.add_argument("--variant", help="this variant (with --setting when the study has several settings)")
     p.add_argument("--setting", default=None, help="TASK-ROBOT of the arm (default: the study's only setting)")
-    p.add_argument("--seed-index", type=int, default=None, metavar="K",
-                   help="with --variant: run only seed K of the arm (a part, filed as <variant>.seed<K>; the last "
-                        "part merges them into the arm's table)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
-                   help="stop cleanly after a checkpoint before MIN minutes (exit status 3); default: no limit")
+    p.add_argument(
+        "--seed-index",
+        type=int,
+        default=None,
+        metavar="K",
+        help="with --variant: run only seed K of the arm (a part, filed as <variant>.seed<K>; the last "
+        "part merges them into the arm's table)",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="MIN",
+        help="stop cleanly after a checkpoint before MIN minutes (exit status 3); default: no limit",
+    )
     p.add_argument("--runs", default=DEFAULT_RUNS, help=f"root of the arms' run directories (default {DEFAULT_RUNS})")
     p.add_argument("--ledger", default=None, help="results ledger directory (default: the repository's results/)")
-    p.add_argument("--group", action="store_true",
-                   help="run the arm together with the study's other missing arms of its setting that share its "
-                        "program, as one stacked job over as many devices as divide its lanes "
-                        "(experiments.arm_group); each arm is filed on its own")
-    p.add_argument("--compile-cache", default=None, metavar="DIR",
-                   help="persistent XLA compilation cache, so that a resumed stretch skips the compile (a PickCube "
-                        "arm's took 9.6 minutes on 2 busy CPU cores); default: $JAX_COMPILATION_CACHE_DIR if "
-                        "set, else <runs>/jax_cache; 'off': none")
-    p.add_argument("--budget-minutes", type=float, default=None, metavar="MIN",
-                   help="with --next: skip queued arms whose `rdrl plan` estimate is over MIN device minutes (an "
-                        "arm already started here is continued whatever its cost); none fits: nothing runs")
-    p.add_argument("--budget-margin", type=float, default=BUDGET_MARGIN,
-                   help=f"an arm fits when margin x its estimate is within the budget (default {BUDGET_MARGIN:g})")
-    p.add_argument("--budget-device", default="H100",
-                   help="whose benchmark records price the arms for --budget-minutes (default H100)")
-    p.add_argument("--from-checkpoint", default=None, metavar="DIR",
-                   help="continue the arm or part from an export of its checkpoint brought from another machine "
-                        "(rdrl checkpoint export; experiments.checkpoint): refused when it is another run's; with "
-                        "--next, the arm or part it was exported from")
+    p.add_argument(
+        "--group",
+        action="store_true",
+        help="run the arm together with the study's other missing arms of its setting that share its "
+        "program, as one stacked job over as many devices as divide its lanes "
+        "(experiments.arm_group); each arm is filed on its own",
+    )
+    p.add_argument(
+        "--compile-cache",
+        default=None,
+        metavar="DIR",
+        help="persistent XLA compilation cache, so that a resumed stretch skips the compile (a PickCube "
+        "arm's took 9.6 minutes on 2 busy CPU cores); default: $JAX_COMPILATION_CACHE_DIR if "
+        "set, else <runs>/jax_cache; 'off': none",
+    )
+    p.add_argument(
+        "--budget-minutes",
+        type=float,
+        default=None,
+        metavar="MIN",
+        help="with --next: skip queued arms whose `rdrl plan` estimate is over MIN device minutes (an "
+        "arm already started here is continued whatever its cost); none fits: nothing runs",
+    )
+    p.add_argument(
+        "--budget-margin",
+        type=float,
+        default=BUDGET_MARGIN,
+        help=f"an arm fits when margin x its estimate is within the budget (default {BUDGET_MARGIN:g})",
+    )
+    p.add_argument(
+        "--budget-device",
+        default="H100",
+        help="whose benchmark records price the arms for --budget-minutes (default H100)",
+    )
+    p.add_argument(
+        "--from-checkpoint",
+        default=None,
+        metavar="DIR",
+        help="continue the arm or part from an export of its checkpoint brought from another machine "
+        "(rdrl checkpoint export; experiments.checkpoint): refused when it is another run's; with "
+        "--next, the arm or part it was exported from",
+    )
     p.add_argument("--dry-run", action="store_true", help="print the rdrl train (or sweep) command and exit")
     return p
 
@@ -115,25 +149,36 @@ def choose(study: Study, args, ledger: pathlib.Path) -> Arm | None:
     if args.next:
         todo = stale + missing
         queue = [a for a in study.arms() if a in todo]
-        return pick_next(queue, study, pathlib.Path(args.runs), ledger, args.budget_minutes, args.budget_device,
-                         args.budget_margin)
+        return pick_next(
+            queue, study, pathlib.Path(args.runs), ledger, args.budget_minutes, args.budget_device, args.budget_margin
+        )
     arms = [a for a in study.arms() if a.variant == args.variant]
     if args.setting is not None:
         arms = [a for a in arms if a.setting == args.setting]
     if not arms:
-        raise CliError(f"study {study.name} has no arm {args.variant} in {args.setting or 'its settings'}; "
-                       f"arms: {', '.join(a.label for a in study.arms())}")
+        raise CliError(
+            f"study {study.name} has no arm {args.variant} in {args.setting or 'its settings'}; "
+            f"arms: {', '.join(a.label for a in study.arms())}"
+        )
     if len(arms) > 1:
         raise CliError(f"{args.variant} runs in several settings of {study.name}: pass --setting")
     return arms[0] if args.seed_index is None else arms[0].part(args.seed_index)
 
 
-def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None,
-            from_checkpoint=None) -> int:
+def run_arm(
+    arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, time_limit=None, from_checkpoint=None
+) -> int:
     out, store = run_dir(arm, runs), pretrain_store_of(runs)
     config = arm_config(arm, study)
-    wall = run_stretch("train", train_argv(arm, study, out, store), config, arm_options(config, study, out, store),
-                       out, time_limit, from_checkpoint)
+    wall = run_stretch(
+        "train",
+        train_argv(arm, study, out, store),
+        config,
+        arm_options(config, study, out, store),
+        out,
+        time_limit,
+        from_checkpoint,
+    )
     command = ["rdrl", "arm", "--study", study_ref(study), "--variant", arm.variant, "--setting", arm.setting]
     if arm.lane is not None:
         command += ["--seed-index", str(arm.lane)]
@@ -142,23 +187,27 @@ def run_arm(arm: Arm, study: Study, runs: pathlib.Path, ledger: pathlib.Path, ti
     if arm.lane is not None:
         merged = seed_parts.merge_parts(arm, ledger)
         left = arm.seeds - len(seed_parts.filed_parts(arm.whole, ledger)) if merged is None else 0
-        print(f"filed {arm.whole.label} from its {arm.seeds} seed parts: {_shown(merged[0], ledger)}" if merged
-              else f"{arm.whole.label}: {left} of its {arm.seeds} seed parts still to run")
+        print(
+            f"filed {arm.whole.label} from its {arm.seeds} seed parts: {_shown(merged[0], ledger)}"
+            if merged
+            else f"{arm.whole.label}: {left} of its {arm.seeds} seed parts still to run"
+        )
     return 0
 
 
 def exported_unit(study: Study, todo: list[Arm], source) -> Arm:
     """``--next --from-checkpoint``: the arm or part of ``todo`` whose run directory the export came from (its
     last three components: study, setting, arm or part name)."""
-    from experiments.checkpoint import exported_from
+    from experiments.run_transfer import exported_from
 
     tail = pathlib.Path(exported_from(source)).parts[-3:]
     for arm in todo:
         for unit in [arm] + [arm.part(k) for k in range(arm.seeds)]:
             if run_dir(unit, pathlib.Path()).parts[-3:] == tail:
                 return unit
-    raise CliError(f"--from-checkpoint: {source} was exported from {'/'.join(tail)}, not a missing arm or part "
-                   f"of {study.name}")
+    raise CliError(
+        f"--from-checkpoint: {source} was exported from {'/'.join(tail)}, not a missing arm or part of {study.name}"
+    )
 
 
 def _shown(path: pathlib.Path, ledger: pathlib.Path) -> pathlib.Path:
@@ -169,8 +218,15 @@ class NothingFits(CliError):
     """``--budget-minutes``: every queued arm is estimated over the budget (exit status 0: not an error)."""
 
 
-def pick_next(queue: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib.Path, budget=None,
-              device: str = "H100", margin: float = BUDGET_MARGIN) -> Arm | None:
+def pick_next(
+    queue: list[Arm],
+    study: Study,
+    runs: pathlib.Path,
+    ledger: pathlib.Path,
+    budget=None,
+    device: str = "H100",
+    margin: float = BUDGET_MARGIN,
+) -> Arm | None:
     """What ``--next`` runs: an arm or part already started under ``runs`` first (its checkpoint is on this
     machine, so leaving it would waste that work); else, in queue order, the next part of an arm that has parts
     filed, or the whole arm, or (when the whole does not fit) its first part, whichever first has an ``rdrl plan``
@@ -183,8 +239,9 @@ def pick_next(queue: list[Arm], study: Study, runs: pathlib.Path, ledger: pathli
             if (run_dir(unit, runs) / CKPT_DIR / "index.json").is_file() and read_record(unit, ledger) is None:
                 return unit
     # an arm with parts filed goes on part by part: running it whole would discard them
-    options = [[seed_parts.next_part(a, ledger)] if seed_parts.filed_parts(a, ledger) else [a, a.part(0)]
-               for a in queue]
+    options = [
+        [seed_parts.next_part(a, ledger)] if seed_parts.filed_parts(a, ledger) else [a, a.part(0)] for a in queue
+    ]
     if budget is None:
         return options[0][0]
     records = costs.load_records(device, study.matmul_precision)
@@ -195,12 +252,17 @@ def pick_next(queue: list[Arm], study: Study, runs: pathlib.Path, ledger: pathli
             minutes = costs.estimate(unit, study, records, factor, prepare)["minutes"]
             priced.append((minutes, unit))
             if minutes * margin <= budget:
-                print(f"{unit.label}: estimated {minutes:.1f} {device} minutes (x {margin:g}), within the budget "
-                      f"of {budget:g}", flush=True)
+                print(
+                    f"{unit.label}: estimated {minutes:.1f} {device} minutes (x {margin:g}), within the budget "
+                    f"of {budget:g}",
+                    flush=True,
+                )
                 return unit
     cheapest = min(priced, key=lambda c: c[0])
-    raise NothingFits(f"no missing arm or seed part of {study.name} fits {budget:g} minutes (cheapest: "
-                      f"{cheapest[1].label}, estimated {cheapest[0]:.1f} on {device}, x {margin:g})")
+    raise NothingFits(
+        f"no missing arm or seed part of {study.name} fits {budget:g} minutes (cheapest: "
+        f"{cheapest[1].label}, estimated {cheapest[0]:.1f} on {device}, x {margin:g})"
+    )
 
 
 def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
@@ -216,8 +278,14 @@ def _run_group(args, study: Study, arm: Arm, ledger: pathlib.Path) -> int:
         group = arm_group.group_of(arm, todo, study)
         root, _ = arm_group.group_dirs(group, runs)
         lanes = len(group) * arm.seeds
-        print("rdrl sweep " + " ".join(arm_group.sweep_argv(
-            group, study, root, usable_devices(lanes, len(jax.devices())), pretrain_store_of(runs))))
+        print(
+            "rdrl sweep "
+            + " ".join(
+                arm_group.sweep_argv(
+                    group, study, root, usable_devices(lanes, len(jax.devices())), pretrain_store_of(runs)
+                )
+            )
+        )
         return 0
     if args.next:
         group = arm_group.next_unclaimed(study, [a for a in study.arms() if a in todo], todo, runs)
@@ -246,8 +314,10 @@ def main(argv=None) -> int:
     if args.seed_index is not None and (args.next or args.group):
         raise CliError("--seed-index names one seed of one arm: use it with --variant and without --group")
     if args.from_checkpoint is not None and args.group:
-        raise CliError("--from-checkpoint continues one arm or part; for a group: rdrl checkpoint import DIR, "
-                       "then rdrl arm --next --group")
+        raise CliError(
+            "--from-checkpoint continues one arm or part; for a group: rdrl checkpoint import DIR, "
+            "then rdrl arm --next --group"
+        )
     try:
         arm = choose(study, args, ledger)
     except NothingFits as e:
@@ -261,8 +331,10 @@ def main(argv=None) -> int:
         return 0
     parts = seed_parts.filed_parts(arm.whole, ledger)
     if arm.lane is None and parts and not args.group:
-        raise CliError(f"{arm.label}: seeds {', '.join(map(str, parts))} are filed as parts; run the rest with "
-                       "--seed-index (or --next), or remove their files to run the arm whole")
+        raise CliError(
+            f"{arm.label}: seeds {', '.join(map(str, parts))} are filed as parts; run the rest with "
+            "--seed-index (or --next), or remove their files to run the arm whole"
+        )
     check_demos(study, arm)
     import jax
 

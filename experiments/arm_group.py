@@ -33,7 +33,7 @@ from experiments.arm_run import (
     stretches_of,
     study_ref,
 )
-from experiments.common import CliError
+from experiments.errors import CliError
 from experiments.study import REPO, Arm, Study, file_arm
 from rdrl_jax import claims
 from rdrl_jax.sharding import usable_devices
@@ -87,13 +87,28 @@ def group_dirs(arms: list[Arm], runs: pathlib.Path) -> tuple[pathlib.Path, pathl
     return root, root / arms[0].setting / name
 
 
-def sweep_argv(arms: list[Arm], study: Study, root: pathlib.Path, devices: int,
-               store: pathlib.Path | None = None) -> list[str]:
+def sweep_argv(
+    arms: list[Arm], study: Study, root: pathlib.Path, devices: int, store: pathlib.Path | None = None
+) -> list[str]:
     """The ``rdrl sweep`` command line of a group, as it is shown (it parses to ``arm_run.arm_config(arms)``);
     ``store``: the pretraining store (``arm_run.pretrain_store_of``)."""
     a = arms[0]
-    argv = ["--variants", *[x.variant for x in arms], "--settings", a.setting, "--seeds", str(a.seeds),
-            "--seed", str(a.seed), "--steps", str(a.steps), "--out", str(root), "--devices", str(devices)]
+    argv = [
+        "--variants",
+        *[x.variant for x in arms],
+        "--settings",
+        a.setting,
+        "--seeds",
+        str(a.seeds),
+        "--seed",
+        str(a.seed),
+        "--steps",
+        str(a.steps),
+        "--out",
+        str(root),
+        "--devices",
+        str(devices),
+    ]
     if any(x.uses_demos for x in arms):
         argv += ["--demos", str(REPO / a.demos)]
         if store is not None:
@@ -108,14 +123,26 @@ def run_group(arms: list[Arm], study: Study, runs: pathlib.Path, ledger: pathlib
     devices = usable_devices(lanes, len(jax.devices()))
     root, out = group_dirs(arms, runs)
     store = pretrain_store_of(runs)
-    print(f"group of {len(arms)} arms, {lanes} lanes over {devices} of {len(jax.devices())} device(s): "
-          + ", ".join(a.label for a in arms), flush=True)
+    print(
+        f"group of {len(arms)} arms, {lanes} lanes over {devices} of {len(jax.devices())} device(s): "
+        + ", ".join(a.label for a in arms),
+        flush=True,
+    )
     config = arm_config(arms, study)
     options = arm_options(config, study, root, store, devices=devices)
     wall = run_stretch("sweep", sweep_argv(arms, study, root, devices, store), config, options, out, time_limit)
     for arm, sub in zip(arms, split_arms(out, arms)):
-        command = ["rdrl", "arm", "--study", study_ref(study), "--group", "--variant", arm.variant,
-                   "--setting", arm.setting]
+        command = [
+            "rdrl",
+            "arm",
+            "--study",
+            study_ref(study),
+            "--group",
+            "--variant",
+            arm.variant,
+            "--setting",
+            arm.setting,
+        ]
         extra = arm_extra(sub, wall, arms, lanes, devices)
         table, _ = file_arm(arm, sub, command, ledger, extra=extra, config=arm_config(arm, study))
         print(f"filed {arm.label} (group of {len(arms)}): {table}")
@@ -142,8 +169,9 @@ def split_arms(out: pathlib.Path, arms: list[Arm]) -> list[pathlib.Path]:
             w.writerow(header)
             w.writerows(mine)
         own = {k: v for k, v in summary.items() if k not in ("per_variant", "variants")}
-        own.update(summary.get("per_variant", {}).get(arm.variant, {}), variants=[arm.variant],
-                   group=[a.variant for a in arms])
+        own.update(
+            summary.get("per_variant", {}).get(arm.variant, {}), variants=[arm.variant], group=[a.variant for a in arms]
+        )
         (sub / "summary.json").write_text(json.dumps(own, indent=2, default=str))
         dirs.append(sub)
     return dirs
@@ -153,7 +181,11 @@ def arm_extra(sub: pathlib.Path, wall: float, arms: list[Arm], lanes: int, devic
     """The arm's record fields (``arm_run.record_extra``) with the group's stretches, lanes and devices."""
 
     extra = record_extra(sub, wall)
-    extra.update(stretches=len(stretches_of(sub.parent.parent)), group=[a.variant for a in arms],
-                 group_lanes=lanes, group_devices=devices,
-                 rates_basis="env-steps/s and updates/s of the whole group (all its lanes); wall_s the group's")
+    extra.update(
+        stretches=len(stretches_of(sub.parent.parent)),
+        group=[a.variant for a in arms],
+        group_lanes=lanes,
+        group_devices=devices,
+        rates_basis="env-steps/s and updates/s of the whole group (all its lanes); wall_s the group's",
+    )
     return extra

@@ -18,8 +18,9 @@ import json
 import pathlib
 import time
 
-from experiments.common import CKPT_DIR, RunStopped
+from experiments.errors import RunStopped
 from experiments.execute import RunOptions
+from experiments.run_dir import CKPT_DIR
 from experiments.study import REPO, Arm, Study
 from rdrl_jax.config import RunConfig
 
@@ -43,15 +44,23 @@ def arm_config(arm: Arm | list[Arm], study: Study) -> RunConfig:
     ``rdrl train`` (a group: ``rdrl sweep``) builds from the arm's flags, built directly."""
     arms = arm if isinstance(arm, list) else [arm]
     a = arms[0]
-    own = {"task": a.task, "robot": a.robot, "variants": tuple(x.variant for x in arms), "seeds": a.seeds,
-           "seed": a.seed, "steps": a.steps, "seed_index": a.lane,
-           "demos": str(REPO / a.demos) if any(x.uses_demos for x in arms) else None}
+    own = {
+        "task": a.task,
+        "robot": a.robot,
+        "variants": tuple(x.variant for x in arms),
+        "seeds": a.seeds,
+        "seed": a.seed,
+        "steps": a.steps,
+        "seed_index": a.lane,
+        "demos": str(REPO / a.demos) if any(x.uses_demos for x in arms) else None,
+    }
     fields, _ = study_flags(study)
     return RunConfig(**{**own, **fields})  # the study's flags come last, as on the command line
 
 
-def arm_options(config: RunConfig, study: Study, out: pathlib.Path, store: pathlib.Path | None = None,
-                **options) -> RunOptions:
+def arm_options(
+    config: RunConfig, study: Study, out: pathlib.Path, store: pathlib.Path | None = None, **options
+) -> RunOptions:
     """How the job of an arm's ``config`` runs: in ``out``, with the pretraining ``store`` when it reads demos (the
     others pretrain nothing), the study's run flags and ``options``."""
     _, flags = study_flags(study)
@@ -63,8 +72,22 @@ def train_argv(arm: Arm, study: Study, out: pathlib.Path, store: pathlib.Path | 
     """The ``rdrl train`` command line of an arm, as it is shown (``--dry-run``, each stretch's log line); it
     parses to :func:`arm_config`. ``store``: the pretraining store its pretrainings are shared through
     (``pretrain_store_of``)."""
-    argv = ["--variant", arm.variant, "--task", arm.task, "--robot", arm.robot, "--seeds", str(arm.seeds),
-            "--seed", str(arm.seed), "--steps", str(arm.steps), "--out", str(out)]
+    argv = [
+        "--variant",
+        arm.variant,
+        "--task",
+        arm.task,
+        "--robot",
+        arm.robot,
+        "--seeds",
+        str(arm.seeds),
+        "--seed",
+        str(arm.seed),
+        "--steps",
+        str(arm.steps),
+        "--out",
+        str(out),
+    ]
     if arm.lane is not None:
         argv += ["--seed-index", str(arm.lane)]
     if arm.uses_demos:
@@ -80,8 +103,15 @@ def pretrain_store_of(runs: pathlib.Path) -> pathlib.Path:
     return runs / "pretrained"
 
 
-def run_stretch(command: str, argv: list[str], config: RunConfig, options: RunOptions, out: pathlib.Path,
-                time_limit=None, from_checkpoint=None) -> float:
+def run_stretch(
+    command: str,
+    argv: list[str],
+    config: RunConfig,
+    options: RunOptions,
+    out: pathlib.Path,
+    time_limit=None,
+    from_checkpoint=None,
+) -> float:
     """One stretch of the job of ``config`` under ``options`` (``rdrl <command> argv``, the line printed) whose run
     directory is ``out``: resumed from its checkpoint if it has one (or from the export ``from_checkpoint``,
     imported first unless ``out`` holds the run at that step or a later one), logged in ``stretches.jsonl``;
@@ -106,7 +136,7 @@ def run_stretch(command: str, argv: list[str], config: RunConfig, options: RunOp
     options = dataclasses.replace(options, **stretch)
     start, t0, stopped = step_of(out), time.time(), None
     if from_checkpoint is not None:  # the stretch starts where the export (imported when newer) left off
-        from experiments.checkpoint import export_step
+        from experiments.run_transfer import export_step
 
         start = max(start, export_step(from_checkpoint))
     try:
@@ -134,9 +164,12 @@ def record_extra(out: pathlib.Path, wall: float) -> dict:
 
     aucs = metrics.auc_table(pd.read_csv(out / "curves.csv"))
     stretches = stretches_of(out)
-    return {"wall_s": round(wall, 1), "stretches": len(stretches),
-            "auc_success_per_seed": [round(float(a), 1) for a in aucs.sort_values("seed")["auc"]],
-            "auc_basis": "trapezoid of eval success over env steps (rdrl_jax.metrics.auc_table), per seed"}
+    return {
+        "wall_s": round(wall, 1),
+        "stretches": len(stretches),
+        "auc_success_per_seed": [round(float(a), 1) for a in aucs.sort_values("seed")["auc"]],
+        "auc_basis": "trapezoid of eval success over env steps (rdrl_jax.metrics.auc_table), per seed",
+    }
 
 
 def step_of(out: pathlib.Path) -> int:
@@ -157,7 +190,12 @@ def log_stretch(out: pathlib.Path, start_step: int, wall: float, how: str) -> No
     import jax
 
     out.mkdir(parents=True, exist_ok=True)
-    entry = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_s": round(wall, 1),
-             "from_step": start_step, "status": how, "device": str(jax.devices()[0].device_kind)}
+    entry = {
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "wall_s": round(wall, 1),
+        "from_step": start_step,
+        "status": how,
+        "device": str(jax.devices()[0].device_kind),
+    }
     with open(out / "stretches.jsonl", "a") as f:
         f.write(json.dumps(entry) + "\n")

@@ -12,7 +12,7 @@ import os
 import sys
 import warnings
 
-from experiments.common import CliError, RunStopped, fail, pipe_safe
+from experiments.errors import CliError, OneLineParser, RunStopped, fail, pipe_safe
 
 # name -> (module with main(argv), one-line help)
 DELEGATED = {
@@ -26,21 +26,16 @@ DELEGATED = {
 }
 
 
-class OneLineParser(argparse.ArgumentParser):
-    """argparse that reports bad input as a single line (the valid choices included) and exits 2."""
-
-    def error(self, message):  # overrides argparse.ArgumentParser.error
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        sys.exit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
     from experiments import train
 
     epilog = "\n".join(f"  {name:<12} {help_}" for name, (_, help_) in DELEGATED.items())
-    parser = OneLineParser(prog="rdrl", description="Rainbow-DemoRL in JAX on MJX cube tasks.",
-                           epilog="more subcommands (each takes --help):\n" + epilog,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(
+        prog="rdrl",
+        description="Rainbow-DemoRL in JAX on MJX cube tasks.",
+        epilog="more subcommands (each takes --help):\n" + epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     train.build_parser(sub)
     from experiments import demos, expert, sweep

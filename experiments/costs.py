@@ -9,7 +9,7 @@ The estimate of an arm, on one device (``--device``, matched against the records
 * R(seeds): seed-updates/s of the bare update of the arm's shape (critics, batch slices, horizon, hidden
   widths) measured by ``benchmarks.update_throughput`` on that device (``benchmarks/results/``), interpolated
   in log(seeds) between the measured seed counts;
-* updates per seed: the loop's own count over the scheduled env steps (``rdrl_jax.run.updates_until``: a burst of
+* updates per seed: the loop's own count over the scheduled env steps (``rdrl_jax.driver.updates_until``: a burst of
   64 x UTD after every 64 env steps from learning starts on);
 * loop_factor: the training loop's update rate over the bare update's (env steps, replay, evaluation),
   calibrated from the ledger's finished arms on that device when there are any, else ``LOOP_FACTOR``;
@@ -49,7 +49,7 @@ import math
 import pathlib
 
 from experiments.arm_run import arm_config
-from experiments.common import CliError
+from experiments.errors import CliError
 from experiments.study import REPO, Arm, Study, read_record
 from rdrl_jax import defaults
 from rdrl_jax.sharding import usable_devices
@@ -71,8 +71,8 @@ def variant_of(arm: Arm, study: Study):
 
 def arm_shape(arm: Arm, study: Study, config=None) -> dict:
     """The numbers the estimate needs, read off the variant's config (``config``, else :func:`variant_of`)."""
+    from rdrl_jax.driver import updates_until
     from rdrl_jax.jobs import scheduled_steps_of
-    from rdrl_jax.run import updates_until
 
     c = variant_of(arm, study) if config is None else config
     v = c.variant
@@ -83,11 +83,18 @@ def arm_shape(arm: Arm, study: Study, config=None) -> dict:
     if v.mixer != "none":
         pretrain += c.prior_steps
     steps = scheduled_steps_of(c.train, arm.steps)
-    return {"interval": c.train.iterations_per_eval * c.train.steps_per_iteration,
-            "critics": c.agent.num_critics, "utd": c.train.utd, "batch_slices": slices, "horizon": c.agent.horizon,
-            "hidden": list(c.agent.hidden), "steps": steps,
-            "updates_per_seed": updates_until(c.train, steps),
-            "pretrain_updates": pretrain, "pretrain_kind": f"{v.pretrain}+{v.mixer}"}
+    return {
+        "interval": c.train.iterations_per_eval * c.train.steps_per_iteration,
+        "critics": c.agent.num_critics,
+        "utd": c.train.utd,
+        "batch_slices": slices,
+        "horizon": c.agent.horizon,
+        "hidden": list(c.agent.hidden),
+        "steps": steps,
+        "updates_per_seed": updates_until(c.train, steps),
+        "pretrain_updates": pretrain,
+        "pretrain_kind": f"{v.pretrain}+{v.mixer}",
+    }
 
 
 def load_records(device: str, precision: str, path: pathlib.Path = RECORDS) -> list[dict]:
@@ -95,9 +102,15 @@ def load_records(device: str, precision: str, path: pathlib.Path = RECORDS) -> l
     if not path.is_file():
         return []
     records = json.loads(path.read_text())
-    return [r for r in records if device.lower() in str(r.get("device", "")).lower()
-            and r.get("part") in (None, "update") and r.get("body") in (None, "mish")
-            and r.get("matmul_precision") == precision and r.get("seed_updates_per_s")]
+    return [
+        r
+        for r in records
+        if device.lower() in str(r.get("device", "")).lower()
+        and r.get("part") in (None, "update")
+        and r.get("body") in (None, "mish")
+        and r.get("matmul_precision") == precision
+        and r.get("seed_updates_per_s")
+    ]
 
 
 def update_rate(records: list[dict], shape: dict, seeds: int) -> tuple[float, str]:
@@ -106,17 +119,26 @@ def update_rate(records: list[dict], shape: dict, seeds: int) -> tuple[float, st
     Records of the exact shape are preferred; otherwise the closest in critics x batch slices, scaled by the
     ratio of that product (matmul work grows with both).
     """
+
     def work(r):
         return r["critics"] * r["batch_slices"]
 
-    exact = [r for r in records if r["critics"] == shape["critics"] and r["batch_slices"] == shape["batch_slices"]
-             and r["horizon"] == shape["horizon"] and list(r["hidden"]) == shape["hidden"]]
+    exact = [
+        r
+        for r in records
+        if r["critics"] == shape["critics"]
+        and r["batch_slices"] == shape["batch_slices"]
+        and r["horizon"] == shape["horizon"]
+        and list(r["hidden"]) == shape["hidden"]
+    ]
     basis = "measured shape"
     pool = exact
     if not pool:
         if not records:
-            raise CliError("no update_throughput records for this device in benchmarks/results/update_throughput.json"
-                           "; run python -m benchmarks.update_throughput there first, or pass --device")
+            raise CliError(
+                "no update_throughput records for this device in benchmarks/results/update_throughput.json"
+                "; run python -m benchmarks.update_throughput there first, or pass --device"
+            )
         target = shape["critics"] * shape["batch_slices"]
         nearest = min(records, key=lambda r: abs(math.log(work(r) / target)))
         pool = [r for r in records if work(r) == work(nearest) and r["hidden"] == nearest["hidden"]]
@@ -161,8 +183,11 @@ def calibration(study: Study, device: str, records: list[dict], ledger: pathlib.
             prepare[shape["pretrain_kind"]] = float(rec["prepare_s"])
     if ratios:
         return sum(ratios) / len(ratios), f"measured on {len(ratios)} filed arm(s)", prepare
-    return LOOP_FACTOR, ("the measured 0.70 of an 8-seed SAC loop (no filed arm here with a bare-update record "
-                         "of its shape)"), prepare
+    return (
+        LOOP_FACTOR,
+        ("the measured 0.70 of an 8-seed SAC loop (no filed arm here with a bare-update record of its shape)"),
+        prepare,
+    )
 
 
 def estimate(arm: Arm, study: Study, records, loop_factor: float, prepare: dict) -> dict:
@@ -175,8 +200,14 @@ def estimate(arm: Arm, study: Study, records, loop_factor: float, prepare: dict)
     else:
         sac_rate, _ = update_rate(records, {**shape, **SAC_SHAPE}, n)
         pre_s = shape["pretrain_updates"] * n / sac_rate
-    return {**shape, "rate": rate, "rate_basis": basis, "loop_s": loop_s, "pretrain_s": pre_s,
-            "minutes": (COMPILE_S + pre_s + loop_s) / 60.0}
+    return {
+        **shape,
+        "rate": rate,
+        "rate_basis": basis,
+        "loop_s": loop_s,
+        "pretrain_s": pre_s,
+        "minutes": (COMPILE_S + pre_s + loop_s) / 60.0,
+    }
 
 
 def fit_steps(study: Study, minutes: float, records, loop_factor, prepare) -> tuple[int, Arm]:
@@ -193,8 +224,10 @@ def fit_steps(study: Study, minutes: float, records, loop_factor, prepare) -> tu
     while worst(step + unit)[0] <= minutes and step < 10_000_000:
         step += unit
     if step == 0:
-        raise CliError(f"no step budget fits {minutes} minutes: even {unit} env steps cost "
-                       f"{worst(unit)[0]:.1f} min for {worst(unit)[1].label}")
+        raise CliError(
+            f"no step budget fits {minutes} minutes: even {unit} env steps cost "
+            f"{worst(unit)[0]:.1f} min for {worst(unit)[1].label}"
+        )
     return step, worst(step)[1]
 
 
@@ -207,9 +240,14 @@ def load_scaling(device: str, precision: str, path: pathlib.Path = SCALING) -> l
     """``benchmarks.scaling`` group records on ``device`` at ``precision`` that carry a same-load efficiency."""
     if not path.is_file():
         return []
-    return [r for r in json.loads(path.read_text()) if device.lower() in str(r.get("device", "")).lower()
-            and r.get("matmul_precision") == precision and r.get("role") == "group"
-            and r.get("efficiency_same_load") is not None]
+    return [
+        r
+        for r in json.loads(path.read_text())
+        if device.lower() in str(r.get("device", "")).lower()
+        and r.get("matmul_precision") == precision
+        and r.get("role") == "group"
+        and r.get("efficiency_same_load") is not None
+    ]
 
 
 def efficiency(records: list[dict], devices: int, shape: dict) -> tuple[float, str]:
@@ -223,8 +261,10 @@ def efficiency(records: list[dict], devices: int, shape: dict) -> tuple[float, s
     pool = [r for r in records if r["devices"] == larger[0]]
     work = shape["critics"] * shape["batch_slices"]
     best = min(pool, key=lambda r: (abs(math.log(r["critics"] * r["batch_slices"] / work)), r["date"]))
-    return float(best["efficiency_same_load"]), (f"measured at {best['devices']} devices ({best['variant']}, "
-                                                 f"{best['lanes_per_device']} lanes/device, {best['date'][:10]})")
+    return float(best["efficiency_same_load"]), (
+        f"measured at {best['devices']} devices ({best['variant']}, "
+        f"{best['lanes_per_device']} lanes/device, {best['date'][:10]})"
+    )
 
 
 def groups(study: Study, arms: list[Arm]) -> list[list[Arm]]:
@@ -244,8 +284,9 @@ def grouped_configs(study: Study, arms: list[Arm]) -> list[tuple[list[Arm], list
     return out
 
 
-def pretrain_seconds(group: list[Arm], study: Study, records, configs=None, seen: set | None = None
-                     ) -> tuple[float, int]:
+def pretrain_seconds(
+    group: list[Arm], study: Study, records, configs=None, seen: set | None = None
+) -> tuple[float, int]:
     """(seconds, count) of the group's distinct pretrainings: ``variants.prepare`` runs each (method, critics,
     steps) once per job and shares it between the entries (its cache), at the SAC shape's rate like
     ``costs.estimate`` (CQL-style methods twice that; not calibrated by filed arms: those were pretrained arm by
@@ -272,8 +313,9 @@ def pretrain_seconds(group: list[Arm], study: Study, records, configs=None, seen
     return sum(runs.values()) * group[0].seeds / sac_rate, len(runs)
 
 
-def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_factor, configs=None,
-          seen: set | None = None) -> dict:
+def price(
+    group: list[Arm], study: Study, devices: int, records, scaling, loop_factor, configs=None, seen: set | None = None
+) -> dict:
     """One group's minutes sharded over ``devices`` and on one device, with their bases (``configs``: the arms'
     variant configs if already built; ``seen``: the pretrainings earlier groups pay, see ``pretrain_seconds``)."""
     configs = configs or [variant_of(a, study) for a in group]
@@ -288,11 +330,23 @@ def price(group: list[Arm], study: Study, devices: int, records, scaling, loop_f
     ups = shape["updates_per_seed"]
     sharded_s = COMPILE_S + pre_s + ups * per / (r_shard * eff * loop_factor)
     one_s = COMPILE_S + pre_s + ups * lanes / (r_one * loop_factor)
-    return {"setting": group[0].setting, "variants": [a.variant for a in group], "lanes": lanes,
-            "devices_used": used, "lanes_per_device": per, "critics": shape["critics"],
-            "utd": shape["utd"], "updates_per_seed": ups, "pretrainings": pretrainings, "pretrain_min": pre_s / 60.0,
-            "sharded_min": sharded_s / 60.0, "one_device_min": one_s / 60.0, "efficiency": eff,
-            "efficiency_basis": eff_basis, "rate_basis": basis}
+    return {
+        "setting": group[0].setting,
+        "variants": [a.variant for a in group],
+        "lanes": lanes,
+        "devices_used": used,
+        "lanes_per_device": per,
+        "critics": shape["critics"],
+        "utd": shape["utd"],
+        "updates_per_seed": ups,
+        "pretrainings": pretrainings,
+        "pretrain_min": pre_s / 60.0,
+        "sharded_min": sharded_s / 60.0,
+        "one_device_min": one_s / 60.0,
+        "efficiency": eff,
+        "efficiency_basis": eff_basis,
+        "rate_basis": basis,
+    }
 
 
 def makespan(minutes: list[float], devices: int) -> tuple[float, list[list[int]]]:
@@ -311,8 +365,14 @@ def project(study: Study, arms: list[Arm], devices: int, records, scaling, loop_
     rows = [price(g, study, devices, records, scaling, loop_factor, cs, seen) for g, cs in grouped_configs(study, arms)]
     sharded = sum(r["sharded_min"] for r in rows)
     queued, assignment = makespan([r["one_device_min"] for r in rows], devices)
-    return {"devices": devices, "groups": rows, "arms": len(arms), "sharded_hours": sharded / 60.0,
-            "queued_hours": queued / 60.0, "queued_assignment": assignment,
-            "best": "sharded" if sharded <= queued * (1 + 1e-9) else "queued",
-            "hours": min(sharded, queued) / 60.0,
-            "efficiency_measured": any(not r["efficiency_basis"].startswith("unmeasured") for r in rows)}
+    return {
+        "devices": devices,
+        "groups": rows,
+        "arms": len(arms),
+        "sharded_hours": sharded / 60.0,
+        "queued_hours": queued / 60.0,
+        "queued_assignment": assignment,
+        "best": "sharded" if sharded <= queued * (1 + 1e-9) else "queued",
+        "hours": min(sharded, queued) / 60.0,
+        "efficiency_measured": any(not r["efficiency_basis"].startswith("unmeasured") for r in rows),
+    }

@@ -32,29 +32,45 @@ import pathlib
 
 from envs import ROBOTS as MP_ROBOTS  # ManiSkill has a motion-planning solution for every task on both robots
 from envs import TASKS as MP_TASKS
-from experiments.common import CliError
+from experiments.errors import CliError
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 WORKER = REPO / "envs" / "validation" / "plan_demos.py"
-MS_VENV_HELP = ("python3 -m venv .venv-ms && WITH_MPLIB_NUMPY1=1 bash ../shared/tools/install-maniskill-cpu.sh "
-                ".venv-ms/bin/python")
+MS_VENV_HELP = (
+    "python3 -m venv .venv-ms && WITH_MPLIB_NUMPY1=1 bash ../shared/tools/install-maniskill-cpu.sh .venv-ms/bin/python"
+)
 # --motion-planning's options and their defaults (None in the parser, so that --from can refuse them)
-MP_DEFAULTS = {"task": None, "robot": "panda", "episodes": None, "seed": 0, "max_tries": None, "max_steps": 50,
-               "planner_vel": 0.9, "planner_acc": 2.0, "maniskill_python": None}
+MP_DEFAULTS = {
+    "task": None,
+    "robot": "panda",
+    "episodes": None,
+    "seed": 0,
+    "max_tries": None,
+    "max_steps": 50,
+    "planner_vel": 0.9,
+    "planner_acc": 2.0,
+    "maniskill_python": None,
+}
 
 
 def build_parser(sub=None) -> argparse.ArgumentParser:
-    desc = ("A ManiSkill .h5 of demonstrations: filter a replay buffer (rdrl expert's buffer.h5) by return "
-            "(--from), or run ManiSkill's motion planner (--motion-planning).")
+    desc = (
+        "A ManiSkill .h5 of demonstrations: filter a replay buffer (rdrl expert's buffer.h5) by return "
+        "(--from), or run ManiSkill's motion planner (--motion-planning)."
+    )
     p = sub.add_parser("demos", help=desc, description=desc) if sub else argparse.ArgumentParser("rdrl demos")
-    p.add_argument("--out", default=None, help="output .h5 (default: <source dir>/demos_top<TOP>.h5, or "
-                                               "demos/<task>-<robot>-mp<episodes>.h5)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output .h5 (default: <source dir>/demos_top<TOP>.h5, or demos/<task>-<robot>-mp<episodes>.h5)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
     g = p.add_argument_group("from a replay buffer (the paper's protocol: rdrl expert, then rdrl demos --from)")
     g.add_argument("--from", dest="source", default=None, help="a trajectory .h5, or an rdrl expert run directory")
     g.add_argument("--top", type=int, default=None, help="keep return >= (1 - TOP/100) x best (default 15)")
-    g.add_argument("--limit", type=int, default=None,
-                   help="then keep at most this many, highest return first (default: no limit)")
+    g.add_argument(
+        "--limit", type=int, default=None, help="then keep at most this many, highest return first (default: no limit)"
+    )
     g = p.add_argument_group("from ManiSkill's motion planner (no expert run; needs the ManiSkill venv)")
     g.add_argument("--motion-planning", action="store_true", help="plan demonstrations with ManiSkill's solutions")
     g.add_argument("--task", choices=MP_TASKS, default=None, help="the task to plan (required with --motion-planning)")
@@ -62,14 +78,25 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     g.add_argument("--episodes", type=int, default=None, help="successful episodes to keep")
     g.add_argument("--seed", type=int, default=None, help="first reset seed (default 0); seeds go up by one")
     g.add_argument("--max-tries", type=int, default=None, help="seeds to try at most (default 5 x episodes + 20)")
-    g.add_argument("--max-steps", type=int, default=None,
-                   help="keep episodes that succeed within this many steps (default 50 = rdrl train's episode "
-                        "length; 0: no limit)")
+    g.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="keep episodes that succeed within this many steps (default 50 = rdrl train's episode "
+        "length; 0: no limit)",
+    )
     g.add_argument("--planner-vel", type=float, default=None, help="planner joint velocity limit, rad/s (0.9)")
-    g.add_argument("--planner-acc", type=float, default=None,
-                   help="planner joint acceleration limit, rad/s^2 (default 2; ManiSkill's own is 0.9)")
-    g.add_argument("--maniskill-python", default=None,
-                   help="ManiSkill's interpreter (default $RDRL_MANISKILL_PYTHON, else .venv-ms/bin/python)")
+    g.add_argument(
+        "--planner-acc",
+        type=float,
+        default=None,
+        help="planner joint acceleration limit, rad/s^2 (default 2; ManiSkill's own is 0.9)",
+    )
+    g.add_argument(
+        "--maniskill-python",
+        default=None,
+        help="ManiSkill's interpreter (default $RDRL_MANISKILL_PYTHON, else .venv-ms/bin/python)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -79,8 +106,10 @@ def resolve_source(source: str) -> pathlib.Path:
     if p.is_dir():
         p = p / "buffer.h5"
     if not p.is_file():
-        raise CliError(f"--from {source}: no such trajectory file" + (" (no buffer.h5 in that directory)"
-                                                                     if pathlib.Path(source).is_dir() else ""))
+        raise CliError(
+            f"--from {source}: no such trajectory file"
+            + (" (no buffer.h5 in that directory)" if pathlib.Path(source).is_dir() else "")
+        )
     return p
 
 
@@ -93,8 +122,10 @@ def run(args) -> int:
             raise CliError("--top/--limit filter a buffer (--from); they do not apply to --motion-planning")
         return run_motion_planning(args)
     if args.source is None:
-        raise CliError("pass --from BUFFER_OR_RUN_DIR (filter an expert's buffer) or --motion-planning "
-                       "(ManiSkill's planner; see rdrl demos --help)")
+        raise CliError(
+            "pass --from BUFFER_OR_RUN_DIR (filter an expert's buffer) or --motion-planning "
+            "(ManiSkill's planner; see rdrl demos --help)"
+        )
     if mp_given:
         flags = ", ".join("--" + k.replace("_", "-") for k in mp_given)
         raise CliError(f"{flags}: only with --motion-planning (--from filters an existing buffer)")
@@ -130,8 +161,10 @@ def run_from(args) -> int:
     kept.env_info = {**kept.env_info, "filter": f"top{args.top}", "source_file": str(src)}
     data.write_h5(out, kept)
     before, after = data.counts(traj), data.counts(kept)
-    print(f"kept {after['episodes']} of {before['episodes']} episodes ({after['transitions']} transitions; returns "
-          f"{after['return_min']:.2f}..{after['return_max']:.2f}, best {before['return_max']:.2f}) -> {out}")
+    print(
+        f"kept {after['episodes']} of {before['episodes']} episodes ({after['transitions']} transitions; returns "
+        f"{after['return_min']:.2f}..{after['return_max']:.2f}, best {before['return_max']:.2f}) -> {out}"
+    )
     return 0
 
 
@@ -147,8 +180,10 @@ def maniskill_python(flag) -> str:
     else:
         origin, path = "the default", str(REPO / ".venv-ms" / "bin" / "python")
     if not (os.path.isfile(path) and os.access(path, os.X_OK)):
-        raise CliError(f"--motion-planning runs ManiSkill in its own Python, and {origin} {path} is not an "
-                       f"executable: create it in {REPO} with `{MS_VENV_HELP}`, or pass --maniskill-python PATH")
+        raise CliError(
+            f"--motion-planning runs ManiSkill in its own Python, and {origin} {path} is not an "
+            f"executable: create it in {REPO} with `{MS_VENV_HELP}`, or pass --maniskill-python PATH"
+        )
     return path
 
 
@@ -179,10 +214,31 @@ def mp_command(o, out) -> str:
     """The command with every option spelled out: it regenerates the file."""
     import shlex
 
-    return shlex.join(["rdrl", "demos", "--motion-planning", "--task", o["task"], "--robot", o["robot"],
-                       "--episodes", str(o["episodes"]), "--seed", str(o["seed"]), "--max-tries", str(o["max_tries"]),
-                       "--max-steps", str(o["max_steps"]), "--planner-vel", f"{o['planner_vel']:g}",
-                       "--planner-acc", f"{o['planner_acc']:g}", "--out", str(out)])
+    return shlex.join(
+        [
+            "rdrl",
+            "demos",
+            "--motion-planning",
+            "--task",
+            o["task"],
+            "--robot",
+            o["robot"],
+            "--episodes",
+            str(o["episodes"]),
+            "--seed",
+            str(o["seed"]),
+            "--max-tries",
+            str(o["max_tries"]),
+            "--max-steps",
+            str(o["max_steps"]),
+            "--planner-vel",
+            f"{o['planner_vel']:g}",
+            "--planner-acc",
+            f"{o['planner_acc']:g}",
+            "--out",
+            str(out),
+        ]
+    )
 
 
 def run_worker(py: str, o: dict, raw: str) -> None:
@@ -190,22 +246,49 @@ def run_worker(py: str, o: dict, raw: str) -> None:
     import subprocess
     import sys
 
-    cmd = [py, str(WORKER), "--task", o["task"], "--robot", o["robot"], "--episodes", str(o["episodes"]),
-           "--seed", str(o["seed"]), "--max-tries", str(o["max_tries"]), "--max-steps", str(o["max_steps"]),
-           "--planner-vel", repr(o["planner_vel"]), "--planner-acc", repr(o["planner_acc"]), "--out", raw]
-    print(f"rdrl demos: planning {o['episodes']} {o['task']}-{o['robot']} episodes with ManiSkill ({py})",
-          file=sys.stderr, flush=True)
+    cmd = [
+        py,
+        str(WORKER),
+        "--task",
+        o["task"],
+        "--robot",
+        o["robot"],
+        "--episodes",
+        str(o["episodes"]),
+        "--seed",
+        str(o["seed"]),
+        "--max-tries",
+        str(o["max_tries"]),
+        "--max-steps",
+        str(o["max_steps"]),
+        "--planner-vel",
+        repr(o["planner_vel"]),
+        "--planner-acc",
+        repr(o["planner_acc"]),
+        "--out",
+        raw,
+    ]
+    print(
+        f"rdrl demos: planning {o['episodes']} {o['task']}-{o['robot']} episodes with ManiSkill ({py})",
+        file=sys.stderr,
+        flush=True,
+    )
     # the planner prints its own chatter ("screw plan failed") on stdout: the worker's status lines say it all
     rc = subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode
     if rc == 3:
-        raise CliError(f"{py} cannot import ManiSkill and mplib (see above): create the ManiSkill venv with "
-                       f"`{MS_VENV_HELP}`, or pass --maniskill-python PATH")
+        raise CliError(
+            f"{py} cannot import ManiSkill and mplib (see above): create the ManiSkill venv with "
+            f"`{MS_VENV_HELP}`, or pass --maniskill-python PATH"
+        )
     if rc < 0:
-        raise CliError(f"the motion-planning worker was killed by signal {-rc} (mplib 0.1.1 segfaults with "
-                       f"numpy 2: {py} needs numpy < 2); nothing written")
+        raise CliError(
+            f"the motion-planning worker was killed by signal {-rc} (mplib 0.1.1 segfaults with "
+            f"numpy 2: {py} needs numpy < 2); nothing written"
+        )
     if rc != 0:
-        raise CliError(f"the motion-planning worker failed with exit status {rc} (its messages are above); "
-                       "nothing written")
+        raise CliError(
+            f"the motion-planning worker failed with exit status {rc} (its messages are above); nothing written"
+        )
 
 
 def mp_trajectories(raw: dict, meta: dict, o: dict, command: str):
@@ -230,9 +313,17 @@ def mp_trajectories(raw: dict, meta: dict, o: dict, command: str):
             states[group][name] = raw[k][c:d]
         cols["env_states"].append(states)
         seed = int(raw["seed"][i])
-        episodes.append({"episode_id": i, "episode_seed": seed, "reset_kwargs": {"seed": seed},
-                         "control_mode": "pd_joint_vel", "elapsed_steps": int(t),
-                         "success": bool(raw["success"][b - 1]), "planner_steps": int(raw["planner_T"][i])})
+        episodes.append(
+            {
+                "episode_id": i,
+                "episode_seed": seed,
+                "reset_kwargs": {"seed": seed},
+                "control_mode": "pd_joint_vel",
+                "elapsed_steps": int(t),
+                "success": bool(raw["success"][b - 1]),
+                "planner_steps": int(raw["planner_T"][i]),
+            }
+        )
     statuses = [str(s) for s in raw["tried_status"]]
     tried_seeds = [int(s) for s in raw["tried_seed"]]
     not_kept = {}
@@ -242,23 +333,40 @@ def mp_trajectories(raw: dict, meta: dict, o: dict, command: str):
     import h5py
 
     generation = {
-        "source": "motion_planning", "command": command, "planner": meta["planner"],
+        "source": "motion_planning",
+        "command": command,
+        "planner": meta["planner"],
         "planner_joint_vel_limit": meta["planner_joint_vel_limit"],
         "planner_joint_acc_limit": meta["planner_joint_acc_limit"],
         "converter": "mani_skill.trajectory.utils.actions.conversion.from_pd_joint_pos (pd_joint_pos -> pd_joint_vel)",
-        "max_steps": o["max_steps"], "episode_end": "the last successful step within max_steps",
+        "max_steps": o["max_steps"],
+        "episode_end": "the last successful step within max_steps",
         "reset_seeds_tried": [tried_seeds[0], tried_seeds[-1]] if tried_seeds else [],
-        "episodes_kept": len(T), "seeds_tried": len(tried_seeds),
-        "status_counts": {st: statuses.count(st) for st in sorted(set(statuses))}, "seeds_not_kept": not_kept,
+        "episodes_kept": len(T),
+        "seeds_tried": len(tried_seeds),
+        "status_counts": {st: statuses.count(st) for st in sorted(set(statuses))},
+        "seeds_not_kept": not_kept,
         "worker_wall_s": round(float(meta["wall_s"]), 1),
         "kept_per_minute": round(len(T) / max(float(meta["wall_s"]), 1e-9) * 60, 2),
         "versions": {**meta["versions"], "writer_numpy": np.__version__, "writer_h5py": h5py.__version__},
     }
-    env_info = {"env_id": meta["env_id"], "env_kwargs": meta["env_kwargs"],
-                "max_episode_steps": meta["max_episode_steps"], "generation": generation}
-    return data.Trajectories(obs=cols["obs"], actions=cols["actions"], rewards=cols["rewards"],
-                             terminated=cols["terminated"], truncated=cols["truncated"], success=cols["success"],
-                             env_states=cols["env_states"], episodes=episodes, env_info=env_info)
+    env_info = {
+        "env_id": meta["env_id"],
+        "env_kwargs": meta["env_kwargs"],
+        "max_episode_steps": meta["max_episode_steps"],
+        "generation": generation,
+    }
+    return data.Trajectories(
+        obs=cols["obs"],
+        actions=cols["actions"],
+        rewards=cols["rewards"],
+        terminated=cols["terminated"],
+        truncated=cols["truncated"],
+        success=cols["success"],
+        env_states=cols["env_states"],
+        episodes=episodes,
+        env_info=env_info,
+    )
 
 
 def write_checked(out: pathlib.Path, traj, obs_size: int, action_size: int) -> str:
@@ -280,8 +388,9 @@ def write_checked(out: pathlib.Path, traj, obs_size: int, action_size: int) -> s
         try:
             data.read_h5(h5, obs_size=obs_size, action_size=action_size)
         except data.DatasetError as e:
-            raise CliError(f"the planned episodes do not make a valid file ({str(e).splitlines()[0]}); "
-                           "nothing written") from None
+            raise CliError(
+                f"the planned episodes do not make a valid file ({str(e).splitlines()[0]}); nothing written"
+            ) from None
         with open(h5, "rb") as f:
             sha = hashlib.sha256(f.read()).hexdigest()
         side = data.sidecar_path(h5)
@@ -325,14 +434,18 @@ def run_motion_planning(args) -> int:
     kept, tried = int(meta["kept"]), int(meta["tried"])
     if kept < o["episodes"]:
         within = f"within {o['max_steps']} steps " if o["max_steps"] else ""
-        raise CliError(f"only {kept} of {o['episodes']} episodes succeeded {within}in {tried} seeds; nothing written "
-                       "(raise --max-tries)")
+        raise CliError(
+            f"only {kept} of {o['episodes']} episodes succeeded {within}in {tried} seeds; nothing written "
+            "(raise --max-tries)"
+        )
     traj = mp_trajectories(raw, meta, o, command)
     sha = write_checked(out, traj, int(meta["obs_dim"]), int(meta["action_dim"]))
     c = data.counts(traj)
     wall = float(meta["wall_s"])
-    print(f"kept {kept} of {tried} planned episodes ({c['transitions']} transitions, {c['min_length']}-"
-          f"{c['max_length']} steps, returns {c['return_min']:.2f}..{c['return_max']:.2f}) in {wall / 60:.1f} min "
-          f"({kept / max(wall, 1e-9) * 60:.1f} kept/min) -> {out} ({out.stat().st_size / 1e6:.2f} MB, sha256 "
-          f"{sha[:12]})")
+    print(
+        f"kept {kept} of {tried} planned episodes ({c['transitions']} transitions, {c['min_length']}-"
+        f"{c['max_length']} steps, returns {c['return_min']:.2f}..{c['return_max']:.2f}) in {wall / 60:.1f} min "
+        f"({kept / max(wall, 1e-9) * 60:.1f} kept/min) -> {out} ({out.stat().st_size / 1e6:.2f} MB, sha256 "
+        f"{sha[:12]})"
+    )
     return 0

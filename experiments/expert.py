@@ -35,10 +35,17 @@ def save_buffer(out: pathlib.Path, state, summary: dict, task: str, robot: str) 
     succ = np.where(div, -np.inf, succ)
     best = int(np.argmax(succ))
     buffer = sharding.to_host(jax.tree.map(lambda x: x[best], state.seeds.buffer))
-    env_info = {"env_id": f"{task}-v1", "max_episode_steps": int(buffer.action.shape[1]),
-                "env_kwargs": {"obs_mode": "state", "control_mode": "pd_joint_vel", "robot_uids": robot,
-                               "reward_mode": "normalized_dense"},
-                "source": {"command": "rdrl expert", "seed": best}}
+    env_info = {
+        "env_id": f"{task}-v1",
+        "max_episode_steps": int(buffer.action.shape[1]),
+        "env_kwargs": {
+            "obs_mode": "state",
+            "control_mode": "pd_joint_vel",
+            "robot_uids": robot,
+            "reward_mode": "normalized_dense",
+        },
+        "source": {"command": "rdrl expert", "seed": best},
+    }
     if int(buffer.count) == 0:
         print(f"warning: seed {best}'s replay buffer holds no finished episode; no buffer.h5 written")
         summary["buffer"] = None
@@ -46,8 +53,9 @@ def save_buffer(out: pathlib.Path, state, summary: dict, task: str, robot: str) 
     traj = data.from_buffer(buffer, env_info=env_info)
     data.write_h5(out / "buffer.h5", traj)
     summary["buffer"] = {"path": str(out / "buffer.h5"), "seed": best, **data.counts(traj)}
-    print(f"wrote {traj.num_episodes} episodes ({traj.num_transitions} transitions) of seed {best} to "
-          f"{out / 'buffer.h5'}")
+    print(
+        f"wrote {traj.num_episodes} episodes ({traj.num_transitions} transitions) of seed {best} to {out / 'buffer.h5'}"
+    )
 
 
 def run(args) -> int:

@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 
-from experiments.common import fail
+from experiments.errors import fail
 from rdrl_jax import defaults
 
 METHODS = ("bc", "bc_gauss", "cql_h", "cql_rho", "calql", "mcq")
@@ -37,26 +37,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", required=True, help="PickCube | PushCube | StackCube | PointReach")
     p.add_argument("--robot", default="panda", help="panda | xarm6, ignored by PointReach (default %(default)s)")
     p.add_argument("--dataset", required=True, help="ManiSkill trajectory .h5 (its .json sidecar next to it)")
-    p.add_argument("--filter", default=None,
-                   help="keep episodes by return: all | topX, e.g. top15 (default: the method's reference dataset: "
-                        "top15 for bc, top10 for bc_gauss, all for cql_h, cql_rho, calql, mcq)")
-    p.add_argument("--max-transitions", type=int, default=defaults.OFFLINE_CAPACITY,
-                   help="read at most this many transitions, the file's newest episodes after the filter "
-                        "(default %(default)s: the reference's offline_buffer_size)")
+    p.add_argument(
+        "--filter",
+        default=None,
+        help="keep episodes by return: all | topX, e.g. top15 (default: the method's reference dataset: "
+        "top15 for bc, top10 for bc_gauss, all for cql_h, cql_rho, calql, mcq)",
+    )
+    p.add_argument(
+        "--max-transitions",
+        type=int,
+        default=defaults.OFFLINE_CAPACITY,
+        help="read at most this many transitions, the file's newest episodes after the filter "
+        "(default %(default)s: the reference's offline_buffer_size)",
+    )
     p.add_argument("--seeds", type=int, default=1, help="number of seeds, vmapped in one program (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="base PRNG seed (default %(default)s)")
-    p.add_argument("--steps", type=int, default=defaults.PRETRAIN_STEPS,
-                   help="gradient steps, rounded up to whole eval chunks (default %(default)s)")
-    p.add_argument("--eval-every", type=int, default=defaults.PRETRAIN_EVAL_EVERY,
-                   help="gradient steps between evaluations (default %(default)s)")
-    p.add_argument("--eval-envs", type=int, default=defaults.EVAL_ENVS,
-                   help="evaluation envs per seed (default %(default)s)")
-    p.add_argument("--batch-size", type=int, default=None,
-                   help=f"slices per gradient step (default {defaults.BATCH_SIZE})")
-    p.add_argument("--hidden", type=int, nargs="+", default=None,
-                   help=f"hidden widths (default {' '.join(map(str, defaults.HIDDEN))})")
-    p.add_argument("--num-critics", type=int, default=None,
-                   help=f"critic ensemble size (default {defaults.NUM_CRITICS})")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=defaults.PRETRAIN_STEPS,
+        help="gradient steps, rounded up to whole eval chunks (default %(default)s)",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=defaults.PRETRAIN_EVAL_EVERY,
+        help="gradient steps between evaluations (default %(default)s)",
+    )
+    p.add_argument(
+        "--eval-envs", type=int, default=defaults.EVAL_ENVS, help="evaluation envs per seed (default %(default)s)"
+    )
+    p.add_argument(
+        "--batch-size", type=int, default=None, help=f"slices per gradient step (default {defaults.BATCH_SIZE})"
+    )
+    p.add_argument(
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=None,
+        help=f"hidden widths (default {' '.join(map(str, defaults.HIDDEN))})",
+    )
+    p.add_argument(
+        "--num-critics", type=int, default=None, help=f"critic ensemble size (default {defaults.NUM_CRITICS})"
+    )
     p.add_argument("--out", required=True, help="output directory (must not exist or be empty)")
     return p
 
@@ -97,8 +120,15 @@ def main(argv=None) -> int:
     from rdrl_jax import pretrain as P
     from rdrl_jax.agents.offline import offline_config
 
-    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("num_critics", args.num_critics),
-                                   ("hidden", tuple(args.hidden) if args.hidden else None)) if v is not None}
+    overrides = {
+        k: v
+        for k, v in (
+            ("batch_size", args.batch_size),
+            ("num_critics", args.num_critics),
+            ("hidden", tuple(args.hidden) if args.hidden else None),
+        )
+        if v is not None
+    }
     config = offline_config(args.method, **overrides)
     try:
         traj = data.read_h5(args.dataset, obs_size=env.observation_size, action_size=env.action_size)
@@ -110,23 +140,48 @@ def main(argv=None) -> int:
     except (data.DatasetError, ValueError) as e:
         return fail(str(e).splitlines()[0])
     counts = {**data.counts(used), **selection}
-    print(f"dataset {args.dataset}: {counts['episodes']} episodes ({counts['file_episodes']} in the file, "
-          f"filter {counts['filter']}), {counts['transitions']} transitions, return "
-          f"{counts['return_min']:.2f}..{counts['return_max']:.2f}", flush=True)
+    print(
+        f"dataset {args.dataset}: {counts['episodes']} episodes ({counts['file_episodes']} in the file, "
+        f"filter {counts['filter']}), {counts['transitions']} transitions, return "
+        f"{counts['return_min']:.2f}..{counts['return_max']:.2f}",
+        flush=True,
+    )
 
     start = time.time()
 
     def progress(step, total, returns):
-        print(f"[{args.method}] step {step:>7}/{total}  eval return per seed "
-              f"{' '.join(f'{r:.2f}' for r in returns)}  ({time.time() - start:.0f}s)", flush=True)
+        print(
+            f"[{args.method}] step {step:>7}/{total}  eval return per seed "
+            f"{' '.join(f'{r:.2f}' for r in returns)}  ({time.time() - start:.0f}s)",
+            flush=True,
+        )
 
     keys = jax.random.split(jax.random.key(args.seed), args.seeds)
-    result = P.pretrain(args.method, env, buffer, keys, args.steps, config=config, eval_every=args.eval_every,
-                        eval_envs=args.eval_envs, progress=progress)
-    meta = {"task": args.task, "robot": args.robot, "dataset": os.path.abspath(args.dataset), "filter": args.filter,
-            "dataset_counts": counts, "seeds": args.seeds, "seed": args.seed, "steps": args.steps,
-            "obs_size": env.observation_size, "action_size": env.action_size, "config": P.config_dict(config),
-            "seconds": time.time() - start}
+    result = P.pretrain(
+        args.method,
+        env,
+        buffer,
+        keys,
+        args.steps,
+        config=config,
+        eval_every=args.eval_every,
+        eval_envs=args.eval_envs,
+        progress=progress,
+    )
+    meta = {
+        "task": args.task,
+        "robot": args.robot,
+        "dataset": os.path.abspath(args.dataset),
+        "filter": args.filter,
+        "dataset_counts": counts,
+        "seeds": args.seeds,
+        "seed": args.seed,
+        "steps": args.steps,
+        "obs_size": env.observation_size,
+        "action_size": env.action_size,
+        "config": P.config_dict(config),
+        "seconds": time.time() - start,
+    }
     out = os.path.abspath(args.out)
     parent = os.path.dirname(out)
     os.makedirs(parent, exist_ok=True)
@@ -145,6 +200,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from experiments.common import pipe_safe
+    from experiments.errors import pipe_safe
 
     sys.exit(pipe_safe(main))

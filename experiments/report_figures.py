@@ -16,8 +16,7 @@ from matplotlib.patches import Patch
 from rdrl_jax import metrics as M
 
 COMBOS = ("SAC", "A", "B", "C", "A+B", "A+C", "B+C", "A+B+C")
-COLOURS = dict(zip(COMBOS, ("#444444", "#1f77b4", "#2ca02c", "#d62728", "#17becf", "#9467bd", "#bcbd22",
-                            "#ff7f0e")))
+COLOURS = dict(zip(COMBOS, ("#444444", "#1f77b4", "#2ca02c", "#d62728", "#17becf", "#9467bd", "#bcbd22", "#ff7f0e")))
 DPI = 100
 
 
@@ -45,15 +44,27 @@ def sei_bars(table: pd.DataFrame, path: pathlib.Path, title: str) -> None:
         t = table.iloc[::-1]
         ax.barh(t.variant, t.sei, color=[COLOURS.get(c, "#999999") for c in t.combination])
         for y, r in enumerate(t.itertuples()):
-            ax.annotate(f" {count(r.n_settings, 'setting')}, {count(r.n_seeds, 'run')}", (max(r.sei, 0), y),
-                        va="center", fontsize=8)
+            ax.annotate(
+                f" {count(r.n_settings, 'setting')}, {count(r.n_seeds, 'run')}",
+                (max(r.sei, 0), y),
+                va="center",
+                fontsize=8,
+            )
         ax.axvline(0, color="k", lw=0.8)
         present = [c for c in COMBOS if c in set(t.combination)]
-        ax.legend([Patch(color=COLOURS[c]) for c in present], present, fontsize=9, loc="lower right",
-                  title="strategy combination", title_fontsize=9)
+        ax.legend(
+            [Patch(color=COLOURS[c]) for c in present],
+            present,
+            fontsize=9,
+            loc="lower right",
+            title="strategy combination",
+            title_fontsize=9,
+        )
         ax.set_xlim(min(-0.05, t.sei.min() - 0.05), 1.6)
-        ax.set_xlabel("SEI (normalised improvement over SAC, mean over settings)\n"
-                      "label at each bar: the settings and runs (seeds, summed over settings) behind it")
+        ax.set_xlabel(
+            "SEI (normalised improvement over SAC, mean over settings)\n"
+            "label at each bar: the settings and runs (seeds, summed over settings) behind it"
+        )
         ax.tick_params(axis="y", labelsize=7 if len(t) > 30 else 9)
     ax.set_title(title)
     _save(fig, path)
@@ -103,7 +114,7 @@ def curves_plot(lc: pd.DataFrame, path: pathlib.Path) -> None:
     variants = list(dict.fromkeys(lc.variant))
     colour = {v: f"C{i % 10}" for i, v in enumerate(variants)}
     fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, (3.8 + 0.3 * len(variants)) * rows), squeeze=False)
-    for ax in axes.flat[len(settings):]:
+    for ax in axes.flat[len(settings) :]:
         ax.set_visible(False)
     if not settings:
         axes.flat[0].set_visible(True)

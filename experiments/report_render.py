@@ -46,6 +46,7 @@ def md_table(df: pd.DataFrame) -> str:
         if isinstance(x, (float, np.floating)):
             return f"{x:.0f}" if abs(x) >= 1000 or np.isinf(x) else f"{x:.3f}"
         return str(x)
+
     rows = [[fmt(x) for x in r] for r in df.itertuples(index=False)]
     head = "| " + " | ".join(map(str, df.columns)) + " |\n|" + "---|" * len(df.columns) + "\n"
     return head + "".join("| " + " | ".join(r) + " |\n" for r in rows)
@@ -61,8 +62,11 @@ def render_md(sections: list[Section], figures: dict) -> str:
                 md.append(md_table(b))
             elif isinstance(b, str) and b in figures:
                 f = figures[b]
-                md.append(f"\n![{f.title}]({f.file})\n\n" if f.written
-                          else f"\n_Figure `{f.file}` not drawn: it needs {f.needs}._\n\n")
+                md.append(
+                    f"\n![{f.title}]({f.file})\n\n"
+                    if f.written
+                    else f"\n_Figure `{f.file}` not drawn: it needs {f.needs}._\n\n"
+                )
             else:
                 md.append(b)
     return "".join(md)
@@ -91,9 +95,12 @@ def _text_html(text: str) -> str:
         if table:
             rows = [[c.strip() for c in r.strip().strip("|").split("|")] for r in table if not r.startswith("|---")]
             head, body = rows[0], rows[1:]
-            out.append("<table><thead><tr>" + "".join(f"<th>{_inline_html(c)}</th>" for c in head) + "</tr></thead>"
-                       "<tbody>" + "".join("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in r) + "</tr>"
-                                           for r in body) + "</tbody></table>")
+            out.append(
+                "<table><thead><tr>" + "".join(f"<th>{_inline_html(c)}</th>" for c in head) + "</tr></thead>"
+                "<tbody>"
+                + "".join("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in r) + "</tr>" for r in body)
+                + "</tbody></table>"
+            )
             table.clear()
 
     for para in re.split(r"\n\s*\n", text.strip("\n")):
@@ -137,13 +144,19 @@ def render_html(sections: list[Section], figures: dict, out: pathlib.Path) -> st
                 f = figures[b]
                 if f.written:
                     data = base64.b64encode((out / f.file).read_bytes()).decode("ascii")
-                    body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{html.escape(f.title)}">'
-                                f"<figcaption>{html.escape(f.title)} (<code>{f.file}</code>)</figcaption></figure>")
+                    body.append(
+                        f'<figure><img src="data:image/png;base64,{data}" alt="{html.escape(f.title)}">'
+                        f"<figcaption>{html.escape(f.title)} (<code>{f.file}</code>)</figcaption></figure>"
+                    )
                 else:
-                    body.append(f'<p class="skipped">Figure <code>{f.file}</code> not drawn: it needs '
-                                f"{_inline_html(f.needs)}.</p>")
+                    body.append(
+                        f'<p class="skipped">Figure <code>{f.file}</code> not drawn: it needs '
+                        f"{_inline_html(f.needs)}.</p>"
+                    )
             else:
                 body.append(_text_html(b))
-    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            "<title>Rainbow-DemoRL report</title>"
-            f"<style>{HTML_STYLE}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        "<title>Rainbow-DemoRL report</title>"
+        f"<style>{HTML_STYLE}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
+    )

@@ -31,13 +31,24 @@ import re
 import subprocess
 import tomllib
 
-from experiments.common import CliError
+from experiments.errors import CliError
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 STUDIES = REPO / "experiments" / "studies"
 LEDGER = REPO / "results"
-STUDY_KEYS = {"name", "description", "variants", "settings", "seeds", "seed", "steps", "demos", "demos_sha256",
-              "train_args", "matmul_precision"}
+STUDY_KEYS = {
+    "name",
+    "description",
+    "variants",
+    "settings",
+    "seeds",
+    "seed",
+    "steps",
+    "demos",
+    "demos_sha256",
+    "train_args",
+    "matmul_precision",
+}
 PRECISIONS = ("float32", "tensorfloat32", "bfloat16", "default")
 PART_TAG = ".seed"  # a part's files and run directory: <variant>.seed<k>
 
@@ -94,9 +105,17 @@ class Arm:
 
     def identity(self) -> dict:
         """What must match for a ledger record to count as this arm (or part)."""
-        ident = {"study": self.study, "variant": self.variant, "task": self.task, "robot": self.robot,
-                 "seeds": self.seeds, "seed": self.seed, "steps": self.steps,
-                 "demos_sha256": self.demos_sha256 if self.uses_demos else None, "train_args": list(self.train_args)}
+        ident = {
+            "study": self.study,
+            "variant": self.variant,
+            "task": self.task,
+            "robot": self.robot,
+            "seeds": self.seeds,
+            "seed": self.seed,
+            "steps": self.steps,
+            "demos_sha256": self.demos_sha256 if self.uses_demos else None,
+            "train_args": list(self.train_args),
+        }
         return ident if self.lane is None else {**ident, "seed_index": self.lane}
 
 
@@ -117,8 +136,11 @@ class Study:
 
     def arms(self) -> list[Arm]:
         """Every arm, in the study's order: settings outer, variants inner (the queue order)."""
-        return [Arm(self.name, v, t, r, self.seeds, self.steps, self.seed, self.demos, self.demos_sha256,
-                    self.train_args) for t, r in self.settings for v in self.variants]
+        return [
+            Arm(self.name, v, t, r, self.seeds, self.steps, self.seed, self.demos, self.demos_sha256, self.train_args)
+            for t, r in self.settings
+            for v in self.variants
+        ]
 
 
 def sha256(path: pathlib.Path | str, chunk: int = 1 << 20) -> str:
@@ -155,7 +177,7 @@ def load_study(path: str | pathlib.Path) -> Study:
 
         raw["variants"] = list_variants()
     if not isinstance(raw["variants"], list):
-        raise CliError(f"{p}: variants must be a list of variant names or \"all\"")
+        raise CliError(f'{p}: variants must be a list of variant names or "all"')
     for v in raw["variants"]:
         try:
             parse(v)
@@ -172,10 +194,20 @@ def load_study(path: str | pathlib.Path) -> Study:
     precision = raw.get("matmul_precision", "tensorfloat32")
     if precision not in PRECISIONS:
         raise CliError(f"{p}: matmul_precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    return Study(name=raw["name"], matmul_precision=precision, variants=tuple(raw["variants"]),
-                 settings=tuple(parse_setting(s) for s in raw["settings"]), seeds=raw["seeds"], steps=raw["steps"],
-                 seed=raw.get("seed", 0), demos=raw.get("demos"), demos_sha256=raw.get("demos_sha256"),
-                 description=raw.get("description", ""), train_args=tuple(extra), path=p)
+    return Study(
+        name=raw["name"],
+        matmul_precision=precision,
+        variants=tuple(raw["variants"]),
+        settings=tuple(parse_setting(s) for s in raw["settings"]),
+        seeds=raw["seeds"],
+        steps=raw["steps"],
+        seed=raw.get("seed", 0),
+        demos=raw.get("demos"),
+        demos_sha256=raw.get("demos_sha256"),
+        description=raw.get("description", ""),
+        train_args=tuple(extra),
+        path=p,
+    )
 
 
 def check_demos(study: Study, arm: Arm | None = None) -> pathlib.Path | None:
@@ -184,11 +216,15 @@ def check_demos(study: Study, arm: Arm | None = None) -> pathlib.Path | None:
         return None
     path = REPO / study.demos
     if not path.is_file():
-        raise CliError(f"study {study.name}: demo file {study.demos} is missing (the study file's comments and "
-                       "docs/usage.md say how to make it)")
+        raise CliError(
+            f"study {study.name}: demo file {study.demos} is missing (the study file's comments and "
+            "docs/usage.md say how to make it)"
+        )
     if study.demos_sha256 and sha256(path) != study.demos_sha256:
-        raise CliError(f"study {study.name}: {study.demos} does not have the pinned sha256 {study.demos_sha256[:12]}"
-                       "...; regenerate it with the recorded command or start a new study")
+        raise CliError(
+            f"study {study.name}: {study.demos} does not have the pinned sha256 {study.demos_sha256[:12]}"
+            "...; regenerate it with the recorded command or start a new study"
+        )
     return path
 
 
@@ -263,16 +299,24 @@ def git_state() -> dict:
     return {"git_commit": commit, "git_dirty": bool(dirty) if dirty is not None else None}
 
 
-def file_arm(arm: Arm, run_dir: pathlib.Path, command: list[str], ledger: pathlib.Path = LEDGER,
-             extra: dict | None = None, config=None) -> tuple[pathlib.Path, pathlib.Path]:
+def file_arm(
+    arm: Arm,
+    run_dir: pathlib.Path,
+    command: list[str],
+    ledger: pathlib.Path = LEDGER,
+    extra: dict | None = None,
+    config=None,
+) -> tuple[pathlib.Path, pathlib.Path]:
     """Copies a finished run's table into the ledger with its sidecar (atomically: table, then record); ``config``:
     the arm's run config (``rdrl_jax.config.RunConfig``, ``arm_run.arm_config``), kept whole in the record."""
     import jax
 
     summary = json.loads((run_dir / "summary.json").read_text())
     if summary.get("env_steps", 0) < arm.steps:
-        raise CliError(f"{run_dir}: the run reached {summary.get('env_steps')} of {arm.steps} env steps; "
-                       "finish it (--resume) before filing it")
+        raise CliError(
+            f"{run_dir}: the run reached {summary.get('env_steps')} of {arm.steps} env steps; "
+            "finish it (--resume) before filing it"
+        )
     table, meta = arm_paths(arm, ledger)
     table.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(table, (run_dir / "curves.csv").read_bytes())
@@ -282,8 +326,9 @@ def file_arm(arm: Arm, run_dir: pathlib.Path, command: list[str], ledger: pathli
         "command": command,
         **({} if config is None else {"config": config.as_dict()}),
         **git_state(),
-        "demos": None if not arm.uses_demos else {"path": arm.demos, "sha256": arm.demos_sha256,
-                                                 **(summary.get("config", {}).get("demos") or {})},
+        "demos": None
+        if not arm.uses_demos
+        else {"path": arm.demos, "sha256": arm.demos_sha256, **(summary.get("config", {}).get("demos") or {})},
         "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
         "devices": summary.get("devices"),
         "matmul_precision": str(jax.config.jax_default_matmul_precision or "default"),
@@ -314,17 +359,24 @@ def arms_table(study: Study, ledger: pathlib.Path = LEDGER):
         auc = np.asarray(rec.get("auc_success_per_seed") or [], float)
         parts = filed_parts(arm, ledger) if not rec else []
         state = "filed" if arm in done else "stale" if arm in stale else "missing"
-        rows.append({"arm": arm.label, "state": f"{len(parts)}/{arm.seeds} seeds" if parts else state,
-                     "seeds": len(auc) or None,
-                     "auc_mean": round(float(auc.mean()), 1) if auc.size else None,
-                     "auc_std": round(float(auc.std()), 1) if auc.size else None,
-                     # the AUC as a fraction of the span's (success 1 from step 0): comparable across budgets
-                     "auc_frac": round(float(auc.mean()) / arm.steps, 3) if auc.size else None,
-                     "final_success": None if not rec.get("final_success") else
-                     round(float(np.mean(rec["final_success"])), 3),
-                     "wall_min": None if rec.get("wall_s") is None else round(rec["wall_s"] / 60.0, 1),
-                     "env_steps_per_s": rec.get("env_steps_per_s"), "updates_per_s": rec.get("updates_per_s"),
-                     "device": rec.get("device")})
+        rows.append(
+            {
+                "arm": arm.label,
+                "state": f"{len(parts)}/{arm.seeds} seeds" if parts else state,
+                "seeds": len(auc) or None,
+                "auc_mean": round(float(auc.mean()), 1) if auc.size else None,
+                "auc_std": round(float(auc.std()), 1) if auc.size else None,
+                # the AUC as a fraction of the span's (success 1 from step 0): comparable across budgets
+                "auc_frac": round(float(auc.mean()) / arm.steps, 3) if auc.size else None,
+                "final_success": None
+                if not rec.get("final_success")
+                else round(float(np.mean(rec["final_success"])), 3),
+                "wall_min": None if rec.get("wall_s") is None else round(rec["wall_s"] / 60.0, 1),
+                "env_steps_per_s": rec.get("env_steps_per_s"),
+                "updates_per_s": rec.get("updates_per_s"),
+                "device": rec.get("device"),
+            }
+        )
     table = pd.DataFrame(rows)
     table["seeds"] = table["seeds"].astype("Int64")
     return table
@@ -344,8 +396,11 @@ def ranking_text(table) -> str:
     claims = []
     if SAC in names and len(names) > 1:
         rank = names.index(SAC) + 1
-        claims.append(f"SAC is last of {len(names)}, as the paper has it" if rank == len(names)
-                      else f"SAC ranks {rank} of {len(names)}: the paper has it last")
+        claims.append(
+            f"SAC is last of {len(names)}, as the paper has it"
+            if rank == len(names)
+            else f"SAC ranks {rank} of {len(names)}: the paper has it last"
+        )
     if PREFILL_BC in names and len(names) > 2:
         rank = names.index(PREFILL_BC) + 1
         claims.append(f"`{PREFILL_BC}` ranks {rank} of {len(names)} (the paper: among the best)")
@@ -363,15 +418,20 @@ def report_section(study_name: str, ledger: pathlib.Path | None):
     missing = table[table.state != "filed"].arm.tolist()
 
     def section(a) -> Section:  # a: the report's Analysis (unused: the ledger is the source)
-        text = (f"Study `{s.name}`: {s.seeds} seeds x {s.steps:,} env steps per arm"
-                + (f", demos `{s.demos}`" if s.demos else "") + f". {len(table) - len(missing)} of {len(table)} "
-                "arms filed; AUC is the trapezoid of evaluation success over env steps, per seed, then mean and "
-                "std over seeds; auc_frac is the mean AUC over the span's, the area success 1 from step 0 would "
-                "give.")
-        todo = (f"Missing: {', '.join(missing)} (`rdrl plan --study {s.name}` estimates them)." if missing
-                else "Every arm is filed.")
+        text = (
+            f"Study `{s.name}`: {s.seeds} seeds x {s.steps:,} env steps per arm"
+            + (f", demos `{s.demos}`" if s.demos else "")
+            + f". {len(table) - len(missing)} of {len(table)} "
+            "arms filed; AUC is the trapezoid of evaluation success over env steps, per seed, then mean and "
+            "std over seeds; auc_frac is the mean AUC over the span's, the area success 1 from step 0 would "
+            "give."
+        )
+        todo = (
+            f"Missing: {', '.join(missing)} (`rdrl plan --study {s.name}` estimates them)."
+            if missing
+            else "Every arm is filed."
+        )
         shown = table.astype(object).where(table.notna(), "-")
-        return Section(f"Study {s.name}", [text + "\n", shown, "\n" + ranking_text(table) + "\n",
-                                           "\n" + todo + "\n"])
+        return Section(f"Study {s.name}", [text + "\n", shown, "\n" + ranking_text(table) + "\n", "\n" + todo + "\n"])
 
     return section

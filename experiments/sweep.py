@@ -25,7 +25,8 @@ import dataclasses
 import json
 import pathlib
 
-from experiments.common import CKPT_DIR, CliError
+from experiments.errors import CliError
+from experiments.run_dir import CKPT_DIR
 
 
 def build_parser(sub=None) -> argparse.ArgumentParser:
@@ -75,19 +76,26 @@ def run(args) -> int:
     check_args(args)
     settings = [parse_setting(s) for s in dict.fromkeys(args.settings)]
     if args.demos is not None and len(settings) > 1 and "{task}" not in args.demos:
-        raise CliError("--demos: with several --settings use a pattern with {task} and {robot} "
-                       "(e.g. 'demos/{task}-{robot}.h5')")
-    configs = [run_config(args, task=task, robot=robot,
-                          demos=None if args.demos is None else args.demos.format(task=task, robot=robot))
-               for task, robot in settings]
+        raise CliError(
+            "--demos: with several --settings use a pattern with {task} and {robot} (e.g. 'demos/{task}-{robot}.h5')"
+        )
+    configs = [
+        run_config(
+            args,
+            task=task,
+            robot=robot,
+            demos=None if args.demos is None else args.demos.format(task=task, robot=robot),
+        )
+        for task, robot in settings
+    ]
     return sweep(configs, RunOptions.from_args(args))
 
 
 def sweep(configs: list, options) -> int:
     """Runs every setting's config (a ``RunConfig`` per setting, the same variants) as groups of one program each,
     under ``options.out``; what ``rdrl sweep`` and a study's stacked group (``experiments.arm_group``) run."""
-    from experiments.common import check_run_dir, device_mesh
-    from experiments.execute import execute
+    from experiments.execute import device_mesh, execute
+    from experiments.run_dir import check_run_dir
     from experiments.train import entry_configs, load_demos, make_env, variants_job
 
     for config in configs:
@@ -103,8 +111,15 @@ def sweep(configs: list, options) -> int:
         demos = load_demos(config, env, c0.agent.gamma, c0.train.episode_length, max_transitions=c0.offline_capacity)
         cache: dict = {}
         for g in grouped:
-            job = variants_job(config, options, out / f"{config.task}-{config.robot}" / group_dir(g), env=env,
-                               demos=demos, cache=cache, entries=g)
+            job = variants_job(
+                config,
+                options,
+                out / f"{config.task}-{config.robot}" / group_dir(g),
+                env=env,
+                demos=demos,
+                cache=cache,
+                entries=g,
+            )
             device_mesh(job.lanes, options.devices)
             done = (job.out / "summary.json").is_file()
             resume = options.resume and (job.out / CKPT_DIR / "index.json").is_file()
@@ -123,12 +138,20 @@ def sweep(configs: list, options) -> int:
         tables.append(job.out / "curves.csv")
     rows = concat_tables(tables, out / "results.csv")
     c = configs[0]
-    (out / "sweep.json").write_text(json.dumps(
-        {"variants": list(c.variants), "settings": [f"{x.task}-{x.robot}" for x in configs], "seeds": c.seeds,
-         "hparams": [f"{k}={','.join(f'{v:g}' for v in vs)}" for k, vs in c.hparams],
-         "groups": [{"dir": str(j.out), "variants": j.entries, "lanes": j.lanes} for j, _, _ in plan],
-         "stacking": "same-program entries (variant x hyperparameter point) concatenated on the seed axis; "
-                     "other groups in sequence"}, indent=2))
+    (out / "sweep.json").write_text(
+        json.dumps(
+            {
+                "variants": list(c.variants),
+                "settings": [f"{x.task}-{x.robot}" for x in configs],
+                "seeds": c.seeds,
+                "hparams": [f"{k}={','.join(f'{v:g}' for v in vs)}" for k, vs in c.hparams],
+                "groups": [{"dir": str(j.out), "variants": j.entries, "lanes": j.lanes} for j, _, _ in plan],
+                "stacking": "same-program entries (variant x hyperparameter point) concatenated on the seed axis; "
+                "other groups in sequence",
+            },
+            indent=2,
+        )
+    )
     print(f"wrote {rows} rows to {out / 'results.csv'}")
     return 0
 

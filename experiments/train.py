@@ -22,7 +22,7 @@ import argparse
 import dataclasses
 import pathlib
 
-from experiments.common import CliError
+from experiments.errors import CliError
 from experiments.execute import RunOptions, add_run_args, execute
 from rdrl_jax import defaults
 from rdrl_jax.config import RunConfig
@@ -31,84 +31,172 @@ from rdrl_jax.defaults import preset_help
 
 def add_config_args(p, *, variant=True) -> None:
     """The flags of a run's config (``rdrl_jax.config.RunConfig``); every default named is ``rdrl_jax.defaults``'."""
-    p.add_argument("--task", default=RunConfig.task,
-                   help="PickCube | PushCube | StackCube | PointReach (default %(default)s)")
-    p.add_argument("--robot", default=RunConfig.robot,
-                   help="panda | xarm6, ignored by PointReach (default %(default)s)")
-    p.add_argument("--seeds", type=int, default=RunConfig.seeds,
-                   help="number of seeds, vmapped in one program (default %(default)s)")
+    p.add_argument(
+        "--task", default=RunConfig.task, help="PickCube | PushCube | StackCube | PointReach (default %(default)s)"
+    )
+    p.add_argument(
+        "--robot", default=RunConfig.robot, help="panda | xarm6, ignored by PointReach (default %(default)s)"
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=RunConfig.seeds,
+        help="number of seeds, vmapped in one program (default %(default)s)",
+    )
     p.add_argument("--seed", type=int, default=RunConfig.seed, help="base PRNG seed (default %(default)s)")
-    p.add_argument("--steps", type=int, default=None,
-                   help=f"online env steps per seed, rounded up to whole evaluation intervals ({preset_help('steps')})")
-    p.add_argument("--num-envs", type=int, default=None,
-                   help=f"training envs per seed, stepped in parallel; must divide the {defaults.STEPS_PER_ITERATION} "
-                        f"transitions collected between update bursts (default {defaults.NUM_ENVS})")
-    p.add_argument("--hidden", type=int, nargs="+", default=None,
-                   help=f"hidden layer widths of actor and critics ({preset_help('hidden')})")
-    p.add_argument("--compute-dtype", choices=["float32", "bfloat16"], default=None,
-                   help="hidden layers' compute dtype for the online learner (bfloat16: mixed precision; "
-                        "parameters, LayerNorm statistics and outputs stay float32; default "
-                        f"{defaults.COMPUTE_DTYPE})")
-    p.add_argument("--mlp-kernel", choices=["xla", "pallas"], default=None,
-                   help="how actor and critic MLPs run: xla (flax layers) or pallas (fused Pallas kernels, float32 "
-                        f"Mish + LayerNorm bodies only; interpret mode without a GPU; default {defaults.MLP_KERNEL})")
-    p.add_argument("--batch-size", type=int, default=None,
-                   help=f"replay slices per gradient step ({preset_help('batch_size')})")
-    p.add_argument("--learning-starts", type=int, default=None,
-                   help=f"env steps collected before the first update ({preset_help('learning_starts')})")
-    p.add_argument("--eval-every", type=int, default=None,
-                   help=f"env steps between evaluations, rounded to whole {defaults.STEPS_PER_ITERATION}-step "
-                        f"iterations ({preset_help('eval_every')})")
-    p.add_argument("--buffer-capacity", type=int, default=None,
-                   help=f"replay capacity in transitions ({preset_help('buffer_capacity')})")
-    p.add_argument("--eval-envs", type=int, default=None,
-                   help=f"evaluation envs per seed (default {defaults.EVAL_ENVS})")
-    p.add_argument("--eval-steps", type=int, default=None,
-                   help=f"steps of an evaluation rollout (default {defaults.EVAL_STEPS})")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help=f"online env steps per seed, rounded up to whole evaluation intervals ({preset_help('steps')})",
+    )
+    p.add_argument(
+        "--num-envs",
+        type=int,
+        default=None,
+        help=f"training envs per seed, stepped in parallel; must divide the {defaults.STEPS_PER_ITERATION} "
+        f"transitions collected between update bursts (default {defaults.NUM_ENVS})",
+    )
+    p.add_argument(
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=None,
+        help=f"hidden layer widths of actor and critics ({preset_help('hidden')})",
+    )
+    p.add_argument(
+        "--compute-dtype",
+        choices=["float32", "bfloat16"],
+        default=None,
+        help="hidden layers' compute dtype for the online learner (bfloat16: mixed precision; "
+        "parameters, LayerNorm statistics and outputs stay float32; default "
+        f"{defaults.COMPUTE_DTYPE})",
+    )
+    p.add_argument(
+        "--mlp-kernel",
+        choices=["xla", "pallas"],
+        default=None,
+        help="how actor and critic MLPs run: xla (flax layers) or pallas (fused Pallas kernels, float32 "
+        f"Mish + LayerNorm bodies only; interpret mode without a GPU; default {defaults.MLP_KERNEL})",
+    )
+    p.add_argument(
+        "--batch-size", type=int, default=None, help=f"replay slices per gradient step ({preset_help('batch_size')})"
+    )
+    p.add_argument(
+        "--learning-starts",
+        type=int,
+        default=None,
+        help=f"env steps collected before the first update ({preset_help('learning_starts')})",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        help=f"env steps between evaluations, rounded to whole {defaults.STEPS_PER_ITERATION}-step "
+        f"iterations ({preset_help('eval_every')})",
+    )
+    p.add_argument(
+        "--buffer-capacity",
+        type=int,
+        default=None,
+        help=f"replay capacity in transitions ({preset_help('buffer_capacity')})",
+    )
+    p.add_argument(
+        "--eval-envs", type=int, default=None, help=f"evaluation envs per seed (default {defaults.EVAL_ENVS})"
+    )
+    p.add_argument(
+        "--eval-steps", type=int, default=None, help=f"steps of an evaluation rollout (default {defaults.EVAL_STEPS})"
+    )
     if variant:
-        p.add_argument("--variant", default=None,
-                       help="a variant name <source>-<usage>-<pretrain>-<mixer> (rdrl variants lists them); "
-                            "default: plain --algo")
-        p.add_argument("--demos", default=None,
-                       help="ManiSkill .h5 demonstrations, needed by every variant but SAC (default: none)")
-        p.add_argument("--demo-filter", default=None,
-                       help="one filter by return for every use of the demos: all | topX, e.g. top15 (default: "
-                            "per use, as the reference: top15 for the BC prior, top10 for Gaussian BC, all for "
-                            "CQL / Cal-QL / MCQ and the demos ring; each capped at the file's newest "
-                            f"{defaults.OFFLINE_CAPACITY:,} transitions)")
-        p.add_argument("--pretrain-store", default=None, metavar="DIR",
-                       help="reuse pretrainings stored in DIR by earlier runs and store the new ones there (same "
-                            "method, data, seeds, env, code and device -> the same bits; rdrl_jax.pretrain_store); "
-                            "default: pretrain in this run only")
-        p.add_argument("--pretrain-steps", type=int, default=None,
-                       help=f"offline pretraining gradient steps ({preset_help('pretrain_steps')})")
-        p.add_argument("--prior-steps", type=int, default=None,
-                       help=f"BC prior gradient steps of the mixers ({preset_help('pretrain_steps')})")
-        p.add_argument("--hparams", nargs="+", default=None, metavar="NAME=V1,V2",
-                       help="a grid of traced hyperparameters run as extra lanes of the same program, e.g. "
-                            "critic_lr=3e-4,1e-3 gamma=0.8,0.9 (the product: 4 points x seeds lanes per variant); "
-                            "names: gamma tau actor_lr critic_lr alpha_lr bc_alpha bc_weight (td3: no alpha_lr) "
-                            "(default: none, the variant's own values)")
-        p.add_argument("--mcq-policy", choices=["bc", "mcq"], default=None,
-                       help="the policy an mcq variant starts from: the BC policy (Gaussian BC for sac, BC_DET for "
-                            f"td3), as the reference code and the paper (default {defaults.MCQ_POLICY}), or MCQ's own "
-                            "Q-maximising actor")
-    p.add_argument("--algo", default=None,
-                   help="sac | td3: the online agent, alone or under --variant's strategies (TD3 versions of IBRL, "
-                        f"CHEQ, residual RL, prefill, aux-BC) (default {defaults.ALGO})")
-    p.add_argument("--warmup", choices=["policy", "uniform"], default=None,
-                   help="who acts before --learning-starts: the variant's own (pretrained, mixed or fresh) policy "
-                        f"from step 0, as the reference code (default {defaults.WARMUP}), or uniform actions, as the "
-                        "paper's text")
-    p.add_argument("--utd", type=float, default=None,
-                   help=f"gradient steps per env step (default {defaults.UTD:g}; prefill {defaults.PREFILL_UTD:g})")
-    p.add_argument("--num-critics", type=int, default=None,
-                   help=f"critic ensemble (default {defaults.NUM_CRITICS}; prefill {defaults.PREFILL_CRITICS})")
-    p.add_argument("--horizon", type=int, default=None,
-                   help=f"h of the h-step slice targets (default {defaults.HORIZON})")
+        p.add_argument(
+            "--variant",
+            default=None,
+            help="a variant name <source>-<usage>-<pretrain>-<mixer> (rdrl variants lists them); default: plain --algo",
+        )
+        p.add_argument(
+            "--demos",
+            default=None,
+            help="ManiSkill .h5 demonstrations, needed by every variant but SAC (default: none)",
+        )
+        p.add_argument(
+            "--demo-filter",
+            default=None,
+            help="one filter by return for every use of the demos: all | topX, e.g. top15 (default: "
+            "per use, as the reference: top15 for the BC prior, top10 for Gaussian BC, all for "
+            "CQL / Cal-QL / MCQ and the demos ring; each capped at the file's newest "
+            f"{defaults.OFFLINE_CAPACITY:,} transitions)",
+        )
+        p.add_argument(
+            "--pretrain-store",
+            default=None,
+            metavar="DIR",
+            help="reuse pretrainings stored in DIR by earlier runs and store the new ones there (same "
+            "method, data, seeds, env, code and device -> the same bits; rdrl_jax.pretrain_store); "
+            "default: pretrain in this run only",
+        )
+        p.add_argument(
+            "--pretrain-steps",
+            type=int,
+            default=None,
+            help=f"offline pretraining gradient steps ({preset_help('pretrain_steps')})",
+        )
+        p.add_argument(
+            "--prior-steps",
+            type=int,
+            default=None,
+            help=f"BC prior gradient steps of the mixers ({preset_help('pretrain_steps')})",
+        )
+        p.add_argument(
+            "--hparams",
+            nargs="+",
+            default=None,
+            metavar="NAME=V1,V2",
+            help="a grid of traced hyperparameters run as extra lanes of the same program, e.g. "
+            "critic_lr=3e-4,1e-3 gamma=0.8,0.9 (the product: 4 points x seeds lanes per variant); "
+            "names: gamma tau actor_lr critic_lr alpha_lr bc_alpha bc_weight (td3: no alpha_lr) "
+            "(default: none, the variant's own values)",
+        )
+        p.add_argument(
+            "--mcq-policy",
+            choices=["bc", "mcq"],
+            default=None,
+            help="the policy an mcq variant starts from: the BC policy (Gaussian BC for sac, BC_DET for "
+            f"td3), as the reference code and the paper (default {defaults.MCQ_POLICY}), or MCQ's own "
+            "Q-maximising actor",
+        )
+    p.add_argument(
+        "--algo",
+        default=None,
+        help="sac | td3: the online agent, alone or under --variant's strategies (TD3 versions of IBRL, "
+        f"CHEQ, residual RL, prefill, aux-BC) (default {defaults.ALGO})",
+    )
+    p.add_argument(
+        "--warmup",
+        choices=["policy", "uniform"],
+        default=None,
+        help="who acts before --learning-starts: the variant's own (pretrained, mixed or fresh) policy "
+        f"from step 0, as the reference code (default {defaults.WARMUP}), or uniform actions, as the "
+        "paper's text",
+    )
+    p.add_argument(
+        "--utd",
+        type=float,
+        default=None,
+        help=f"gradient steps per env step (default {defaults.UTD:g}; prefill {defaults.PREFILL_UTD:g})",
+    )
+    p.add_argument(
+        "--num-critics",
+        type=int,
+        default=None,
+        help=f"critic ensemble (default {defaults.NUM_CRITICS}; prefill {defaults.PREFILL_CRITICS})",
+    )
+    p.add_argument(
+        "--horizon", type=int, default=None, help=f"h of the h-step slice targets (default {defaults.HORIZON})"
+    )
     p.add_argument("--gamma", type=float, default=None, help=f"discount factor (default {defaults.GAMMA}, the paper's)")
-    p.add_argument("--lr", type=float, default=None,
-                   help=f"learning rate of actor, critics and temperature ({preset_help('lr')})")
+    p.add_argument(
+        "--lr", type=float, default=None, help=f"learning rate of actor, critics and temperature ({preset_help('lr')})"
+    )
 
 
 def add_train_args(p, *, variant=True) -> None:
@@ -121,13 +209,22 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     desc = "One variant (or --algo sac|td3) on one task; seeds vmapped and sharded over all devices; restartable."
     p = sub.add_parser("train", help=desc, description=desc) if sub else argparse.ArgumentParser("rdrl train")
     add_train_args(p)
-    p.add_argument("--seed-index", type=int, default=None, metavar="K",
-                   help="run only seed K of the --seeds seeds, with the key it has in the whole run (a long study "
-                        "arm runs seed by seed: rdrl arm); default: all of them")
-    p.add_argument("--from-checkpoint", default=None, metavar="DIR",
-                   help="continue the run from an export of its checkpoint (rdrl checkpoint export), e.g. one "
-                        "brought from another machine: written into --out, then resumed; refused when it is "
-                        "another run's (default: none)")
+    p.add_argument(
+        "--seed-index",
+        type=int,
+        default=None,
+        metavar="K",
+        help="run only seed K of the --seeds seeds, with the key it has in the whole run (a long study "
+        "arm runs seed by seed: rdrl arm); default: all of them",
+    )
+    p.add_argument(
+        "--from-checkpoint",
+        default=None,
+        metavar="DIR",
+        help="continue the run from an export of its checkpoint (rdrl checkpoint export), e.g. one "
+        "brought from another machine: written into --out, then resumed; refused when it is "
+        "another run's (default: none)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -162,8 +259,19 @@ def given_flags(argv: list[str]) -> tuple[dict, dict]:
 
 def check_args(args) -> None:
     """Bad values of the flags, named by their flags, before anything is built."""
-    for name in ("seeds", "steps", "num_envs", "batch_size", "eval_every", "eval_envs", "eval_steps",
-                 "buffer_capacity", "num_critics", "pretrain_steps", "prior_steps"):
+    for name in (
+        "seeds",
+        "steps",
+        "num_envs",
+        "batch_size",
+        "eval_every",
+        "eval_envs",
+        "eval_steps",
+        "buffer_capacity",
+        "num_critics",
+        "pretrain_steps",
+        "prior_steps",
+    ):
         v = getattr(args, name, None)
         if v is not None and v < 1:
             raise CliError(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
@@ -176,6 +284,7 @@ def check_args(args) -> None:
         raise CliError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
     if getattr(args, "wandb", False):
         import importlib.util
+
         if importlib.util.find_spec("wandb") is None:
             raise CliError("--wandb: wandb is not installed (pip install wandb), or leave --wandb off")
 
@@ -260,19 +369,25 @@ def load_demos(config: RunConfig, env, gamma: float, episode_length: int, max_tr
     try:
         data.parse_filter(config.demo_filter)  # a bad filter is named before the file is read
         traj = data.read_h5(config.demos, obs_size=env.observation_size, action_size=env.action_size)
-        sets = variants.demo_sets(traj, gamma=gamma, episode_length=episode_length, filter=config.demo_filter,
-                                  max_transitions=cap)
+        sets = variants.demo_sets(
+            traj, gamma=gamma, episode_length=episode_length, filter=config.demo_filter, max_transitions=cap
+        )
     except (data.DatasetError, ValueError) as e:
         raise CliError(f"--demos: {str(e).splitlines()[0]}") from None
-    info = {"path": os.path.abspath(config.demos), "file_episodes": traj.num_episodes,
-            "file_transitions": traj.num_transitions, "filter_override": config.demo_filter,
-            "max_transitions": cap, "selection": "the file's newest episodes after the filter (rdrl_jax.data."
-                                                 "newest_episodes)"}
+    info = {
+        "path": os.path.abspath(config.demos),
+        "file_episodes": traj.num_episodes,
+        "file_transitions": traj.num_transitions,
+        "filter_override": config.demo_filter,
+        "max_transitions": cap,
+        "selection": "the file's newest episodes after the filter (rdrl_jax.data.newest_episodes)",
+    }
     return sets, info
 
 
-def variants_job(config: RunConfig, options: RunOptions, out: pathlib.Path, env=None, demos=None, cache=None,
-                 entries=None):
+def variants_job(
+    config: RunConfig, options: RunOptions, out: pathlib.Path, env=None, demos=None, cache=None, entries=None
+):
     """``rdrl_jax.jobs.variants_job`` of the config's variants (x hyperparameter points), sharing one program.
 
     ``entries``: (variant, point) pairs (what ``rdrl sweep`` passes for its groups); default: every variant x the
@@ -285,8 +400,9 @@ def variants_job(config: RunConfig, options: RunOptions, out: pathlib.Path, env=
     if demos is None:
         demos = load_demos(config, env, c0.agent.gamma, c0.train.episode_length, max_transitions=c0.offline_capacity)
     try:
-        return jobs.variants_job(config, env, out, demos, entries, cache, progress=pretrain_progress(),
-                                 store=pretrain_store(options))
+        return jobs.variants_job(
+            config, env, out, demos, entries, cache, progress=pretrain_progress(), store=pretrain_store(options)
+        )
     except ValueError as e:
         raise CliError(str(e)) from None
 
@@ -307,8 +423,11 @@ def pretrain_progress():
     t0 = time.time()
 
     def show(method: str, step: int, steps: int, returns) -> None:
-        print(f"pretraining {method}: {step:,} of {steps:,} gradient steps, eval return {float(returns.mean()):.2f} "
-              f"(mean of {len(returns)} seeds), {time.time() - t0:.0f} s", flush=True)
+        print(
+            f"pretraining {method}: {step:,} of {steps:,} gradient steps, eval return {float(returns.mean()):.2f} "
+            f"(mean of {len(returns)} seeds), {time.time() - t0:.0f} s",
+            flush=True,
+        )
 
     return show
 

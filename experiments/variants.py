@@ -33,12 +33,14 @@ def main(argv=None) -> int:
             status = 2
             continue
         v = c.variant
-        print(f"{v.name}: strategies {''.join(sorted(v.strategies)) or '-'}; critics {c.agent.num_critics}, "
-              f"utd {c.train.utd:g}, prefill {v.prefill}, auxbc {v.auxbc}, pretrain {v.pretrain}, mixer {v.mixer}")
+        print(
+            f"{v.name}: strategies {''.join(sorted(v.strategies)) or '-'}; critics {c.agent.num_critics}, "
+            f"utd {c.train.utd:g}, prefill {v.prefill}, auxbc {v.auxbc}, pretrain {v.pretrain}, mixer {v.mixer}"
+        )
     return status
 
 
 if __name__ == "__main__":
-    from experiments.common import pipe_safe
+    from experiments.errors import pipe_safe
 
     sys.exit(pipe_safe(main))

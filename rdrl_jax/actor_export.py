@@ -72,8 +72,10 @@ def _read_run(run: pathlib.Path) -> dict:
         raise ValueError(f"{run}: the run stacks {len(fp.get('variants', []))} entries; export needs one variant")
     algo, fields = agent_config(str(fp.get("config", "")))
     if fields.get("mixer", "none") != "none":
-        raise ValueError(f"{run}: its policy mixes the actor with a prior (mixer {fields['mixer']!r}); only plain "
-                         "tanh-Gaussian (SAC) and deterministic (TD3) actors can be exported")
+        raise ValueError(
+            f"{run}: its policy mixes the actor with a prior (mixer {fields['mixer']!r}); only plain "
+            "tanh-Gaussian (SAC) and deterministic (TD3) actors can be exported"
+        )
     if not fields.get("hidden"):
         raise ValueError(f"{run}: run.json's agent config gives no hidden widths")
     return {"fp": fp, "algo": algo, "fields": fields}
@@ -84,20 +86,27 @@ def build_agent(meta: dict):
     agent_cls, config_cls = ALGORITHMS[meta["algo"]]
     body = {k: meta[k] for k in BODY if k in meta} | {"mlp_kernel": "xla"}
     cfg = config_cls(hidden=tuple(meta["hidden"]), **body)
-    return agent_cls.build(cfg, meta["obs_size"], meta["action_size"], np.asarray(meta["action_low"], np.float32),
-                           np.asarray(meta["action_high"], np.float32))
+    return agent_cls.build(
+        cfg,
+        meta["obs_size"],
+        meta["action_size"],
+        np.asarray(meta["action_low"], np.float32),
+        np.asarray(meta["action_high"], np.float32),
+    )
 
 
 def _restore(path: str) -> dict:
     """The actor parameters, divergence flags and curves of a checkpoint, nothing else (orbax partial restore)."""
     import orbax.checkpoint as ocp
 
-    from rdrl_jax.run import _saved_shapes
+    from rdrl_jax.driver import _saved_shapes
 
     meta = _saved_shapes(path)
     seeds = meta["seeds"]
-    want = {"seeds": {"agent": {"actor_params": seeds["agent"]["actor_params"]}, "diverged": seeds["diverged"]},
-            **{k: meta[k] for k in ("evals", "env_step", "success")}}
+    want = {
+        "seeds": {"agent": {"actor_params": seeds["agent"]["actor_params"]}, "diverged": seeds["diverged"]},
+        **{k: meta[k] for k in ("evals", "env_step", "success")},
+    }
     item = jax.tree.map(lambda m: np.zeros(m.shape, m.dtype), want)
     args = jax.tree.map(lambda m: ocp.RestoreArgs(restore_type=np.ndarray), want)
     ckpt = ocp.PyTreeCheckpointer()
@@ -111,8 +120,17 @@ def _git_commit() -> str | None:
     if os.environ.get("RDRL_GIT_COMMIT"):
         return os.environ["RDRL_GIT_COMMIT"]
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=pathlib.Path(__file__).parent, capture_output=True,
-                              text=True, check=True, timeout=10).stdout.strip() or None
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"],
+                cwd=pathlib.Path(__file__).parent,
+                capture_output=True,
+                text=True,
+                check=True,
+                timeout=10,
+            ).stdout.strip()
+            or None
+        )
     except (OSError, subprocess.SubprocessError):
         return None
 
@@ -143,14 +161,20 @@ def _nest(flat: dict) -> dict:
 def _check_fits(agent, params: dict, meta: dict, where) -> None:
     fresh = jax.eval_shape(agent.nets.actor.init, jax.random.key(0), jnp.zeros((1, meta["obs_size"])))
     if jax.tree.structure(fresh) != jax.tree.structure(params) or any(
-            a.shape != np.shape(b) for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves(params))):
-        raise ValueError(f"{where}: the parameters are not those of the {meta['actor']} actor {meta['hidden']} "
-                         f"that this module rebuilds")
+        a.shape != np.shape(b) for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves(params))
+    ):
+        raise ValueError(
+            f"{where}: the parameters are not those of the {meta['actor']} actor {meta['hidden']} "
+            f"that this module rebuilds"
+        )
 
 
-def export_actor(run_dir, out_path, seed: int | None = None) -> dict:
+def export_actor(run_dir, out_path, seed: int | None = None, *, make_env) -> dict:
     """Writes seed ``seed`` (default: ``best_seed``) of ``run_dir``'s latest checkpoint as ``out_path`` (.npz) plus
-    its .json sidecar; returns the sidecar's dict. Bad input raises ValueError with a one-line message."""
+    its .json sidecar; returns the sidecar's dict. Bad input raises ValueError with a one-line message.
+
+    ``make_env(task, robot)`` builds the run's env (``envs.make``), whose action box the sidecar records; the
+    learner does not import the envs itself."""
     run, out = pathlib.Path(run_dir), pathlib.Path(out_path)
     if out.suffix != ".npz":
         raise ValueError(f"{out}: the output must be a .npz file")
@@ -179,21 +203,35 @@ def export_actor(run_dir, out_path, seed: int | None = None) -> dict:
     flat = jax.tree_util.tree_flatten_with_path(tree["seeds"]["agent"]["actor_params"])[0]
     params = {"/".join(_key_name(p) for p in path): np.asarray(x[lane], np.float32) for path, x in flat}
     kernel = params.get("params/MLP_0/Dense_0/kernel")
-    head = params.get("params/mean/kernel" if info["algo"] == "sac" else
-                      f"params/MLP_0/Dense_{len(fields['hidden'])}/kernel")
+    head = params.get(
+        "params/mean/kernel" if info["algo"] == "sac" else f"params/MLP_0/Dense_{len(fields['hidden'])}/kernel"
+    )
     if kernel is None or head is None:
         raise ValueError(f"{run}: the checkpoint's actor is not a {ACTORS[info['algo']]} actor this module rebuilds")
-    import envs
-    from rdrl_jax.train import action_bounds
+    from rdrl_jax.loop import action_bounds
 
-    low, high = action_bounds(envs.make(fp["task"], fp["robot"]))
-    meta = {"format": FORMAT, "task": fp["task"], "robot": fp["robot"], "algo": info["algo"],
-            "actor": ACTORS[info["algo"]], "variant": fp["variants"][0], "obs_size": int(kernel.shape[0]),
-            "action_size": int(head.shape[-1]), "action_low": np.asarray(low).tolist(),
-            "action_high": np.asarray(high).tolist(), "hidden": list(fields["hidden"]),
-            **{b: fields[b] for b in BODY if b in fields}, "seed": numbers[lane], "final_success": float(success[lane]),
-            "diverged": bool(diverged[lane]), "env_step": int(tree["env_step"][k]),
-            "checkpoint": os.path.basename(ckpt_path), "run_dir": str(run.resolve()), "git_commit": _git_commit()}
+    low, high = action_bounds(make_env(fp["task"], fp["robot"]))
+    meta = {
+        "format": FORMAT,
+        "task": fp["task"],
+        "robot": fp["robot"],
+        "algo": info["algo"],
+        "actor": ACTORS[info["algo"]],
+        "variant": fp["variants"][0],
+        "obs_size": int(kernel.shape[0]),
+        "action_size": int(head.shape[-1]),
+        "action_low": np.asarray(low).tolist(),
+        "action_high": np.asarray(high).tolist(),
+        "hidden": list(fields["hidden"]),
+        **{b: fields[b] for b in BODY if b in fields},
+        "seed": numbers[lane],
+        "final_success": float(success[lane]),
+        "diverged": bool(diverged[lane]),
+        "env_step": int(tree["env_step"][k]),
+        "checkpoint": os.path.basename(ckpt_path),
+        "run_dir": str(run.resolve()),
+        "git_commit": _git_commit(),
+    }
     _check_fits(build_agent(meta), _nest(params), meta, run)  # before anything is written
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(buf := io.BytesIO(), **params)

@@ -58,8 +58,9 @@ def _unkey(tree):
 
 
 def _rekey(restored, target):
-    return jax.tree.map(lambda r, t: jax.random.wrap_key_data(r, impl=jax.random.key_impl(t)) if _is_key(t) else r,
-                        restored, target)
+    return jax.tree.map(
+        lambda r, t: jax.random.wrap_key_data(r, impl=jax.random.key_impl(t)) if _is_key(t) else r, restored, target
+    )
 
 
 def _abstract(target):
@@ -68,6 +69,7 @@ def _abstract(target):
             return x
         x = jax.random.key_data(x) if _is_key(x) else x
         return jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype if not isinstance(x, jax.Array) else x.dtype)
+
     return jax.tree.map(leaf, target)
 
 
@@ -158,8 +160,11 @@ class CheckpointDir:
             shutil.rmtree(path)
         save_tree(path, tree)
         index = self.index()
-        index["checkpoints"][name] = {"step": int(step), "metric": None if metric is None else float(metric),
-                                      **(meta or {})}
+        index["checkpoints"][name] = {
+            "step": int(step),
+            "metric": None if metric is None else float(metric),
+            **(meta or {}),
+        }
         index["latest"] = name
         best = index.get("best")
         best_metric = None if best is None else index["checkpoints"].get(best, {}).get("metric")
@@ -265,8 +270,10 @@ def transplant(fresh, loaded, *, ensemble: bool = False, insert_inputs_at: int |
                 m = min(n_old, n_new)
                 src[ax], dst[ax] = slice(0, m), slice(0, m)
             else:
-                raise ValueError(f"cannot load {where}: shape {old.shape} in the checkpoint, {new.shape} now "
-                                 f"(only the ensemble size, extra inputs and output units may differ)")
+                raise ValueError(
+                    f"cannot load {where}: shape {old.shape} in the checkpoint, {new.shape} now "
+                    f"(only the ensemble size, extra inputs and output units may differ)"
+                )
         out = new
         if pieces is None:
             return out.at[tuple(dst)].set(old[tuple(src)])

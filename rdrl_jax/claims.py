@@ -28,9 +28,15 @@ def try_claim(path: pathlib.Path) -> bool:
             path.unlink(missing_ok=True)  # the holder is gone: take it over (once)
             continue
         with os.fdopen(fd, "w") as f:
-            json.dump({"host": socket.gethostname(), "pid": os.getpid(),
-                       "devices": os.environ.get("CUDA_VISIBLE_DEVICES"),
-                       "since": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}, f)
+            json.dump(
+                {
+                    "host": socket.gethostname(),
+                    "pid": os.getpid(),
+                    "devices": os.environ.get("CUDA_VISIBLE_DEVICES"),
+                    "since": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+                },
+                f,
+            )
         return True
     return False
 

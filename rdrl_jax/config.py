@@ -62,22 +62,30 @@ class RunConfig:
     def __post_init__(self):
         pr = defaults.preset(self.task)
         fill = {
-            "algo": self.algo or defaults.ALGO, "steps": self.steps or pr.steps,
-            "hidden": tuple(self.hidden) if self.hidden else pr.hidden, "batch_size": self.batch_size or pr.batch_size,
-            "lr": self.lr or pr.lr, "gamma": defaults.GAMMA if self.gamma is None else self.gamma,
+            "algo": self.algo or defaults.ALGO,
+            "steps": self.steps or pr.steps,
+            "hidden": tuple(self.hidden) if self.hidden else pr.hidden,
+            "batch_size": self.batch_size or pr.batch_size,
+            "lr": self.lr or pr.lr,
+            "gamma": defaults.GAMMA if self.gamma is None else self.gamma,
             "horizon": defaults.HORIZON if self.horizon is None else self.horizon,
             "compute_dtype": self.compute_dtype or defaults.COMPUTE_DTYPE,
             "mlp_kernel": self.mlp_kernel or defaults.MLP_KERNEL,
             "num_envs": defaults.NUM_ENVS if self.num_envs is None else self.num_envs,
             "learning_starts": pr.learning_starts if self.learning_starts is None else self.learning_starts,
-            "eval_every": self.eval_every or pr.eval_every, "eval_envs": self.eval_envs or defaults.EVAL_ENVS,
+            "eval_every": self.eval_every or pr.eval_every,
+            "eval_envs": self.eval_envs or defaults.EVAL_ENVS,
             "eval_steps": self.eval_steps or defaults.EVAL_STEPS,
-            "buffer_capacity": self.buffer_capacity or pr.buffer_capacity, "warmup": self.warmup or defaults.WARMUP,
+            "buffer_capacity": self.buffer_capacity or pr.buffer_capacity,
+            "warmup": self.warmup or defaults.WARMUP,
             "pretrain_steps": self.pretrain_steps or pr.pretrain_steps,
             "prior_steps": self.prior_steps or pr.pretrain_steps,
             "mcq_policy": self.mcq_policy or defaults.MCQ_POLICY,
-            "num_critics": self.num_critics or None, "utd": self.utd or None,
-            "variants": tuple(self.variants), "hparams": tuple((k, tuple(v)) for k, v in self.hparams)}
+            "num_critics": self.num_critics or None,
+            "utd": self.utd or None,
+            "variants": tuple(self.variants),
+            "hparams": tuple((k, tuple(v)) for k, v in self.hparams),
+        }
         for name, value in fill.items():
             object.__setattr__(self, name, value)
 
@@ -112,16 +120,30 @@ class RunConfig:
 
         lr = self.lr
         config = variants.make_config(
-            name, algo=self.algo, num_critics=self.num_critics, utd=self.utd, mcq_policy=self.mcq_policy,
-            hidden=self.hidden, batch_size=self.batch_size, gamma=self.gamma, horizon=self.horizon,
-            actor_lr=lr, critic_lr=lr, alpha_lr=lr, compute_dtype=self.compute_dtype, mlp_kernel=self.mlp_kernel,
-            **self._loop(), pretrain_steps=self.pretrain_steps, prior_steps=self.prior_steps,
-            pretrain_eval_every=self.pretrain_eval_every)
+            name,
+            algo=self.algo,
+            num_critics=self.num_critics,
+            utd=self.utd,
+            mcq_policy=self.mcq_policy,
+            hidden=self.hidden,
+            batch_size=self.batch_size,
+            gamma=self.gamma,
+            horizon=self.horizon,
+            actor_lr=lr,
+            critic_lr=lr,
+            alpha_lr=lr,
+            compute_dtype=self.compute_dtype,
+            mlp_kernel=self.mlp_kernel,
+            **self._loop(),
+            pretrain_steps=self.pretrain_steps,
+            prior_steps=self.prior_steps,
+            pretrain_eval_every=self.pretrain_eval_every,
+        )
         return variants.with_hparams(config, **point) if point else config
 
     def train_config(self):
-        """``train.TrainConfig`` of the plain agent (``variants`` empty; a variant's is in its VariantConfig)."""
-        from rdrl_jax.train import TrainConfig
+        """``loop.TrainConfig`` of the plain agent (``variants`` empty; a variant's is in its VariantConfig)."""
+        from rdrl_jax.loop import TrainConfig
 
         return TrainConfig(utd=defaults.utd(False, self.utd), **self._loop())
 
@@ -133,14 +155,27 @@ class RunConfig:
             raise ValueError(f"unknown algorithm {self.algo!r}; valid: {', '.join(ALGORITHMS)}")
         agent_cls, config_cls = ALGORITHMS[self.algo]
         lr = {"actor_lr": self.lr, "critic_lr": self.lr, **({"alpha_lr": self.lr} if self.algo == "sac" else {})}
-        return agent_cls, config_cls(hidden=self.hidden, num_critics=defaults.num_critics(False, self.num_critics),
-                                     gamma=self.gamma, batch_size=self.batch_size, horizon=self.horizon,
-                                     compute_dtype=self.compute_dtype, mlp_kernel=self.mlp_kernel, **lr)
+        return agent_cls, config_cls(
+            hidden=self.hidden,
+            num_critics=defaults.num_critics(False, self.num_critics),
+            gamma=self.gamma,
+            batch_size=self.batch_size,
+            horizon=self.horizon,
+            compute_dtype=self.compute_dtype,
+            mlp_kernel=self.mlp_kernel,
+            **lr,
+        )
 
     def _loop(self) -> dict:
-        return {"num_envs": self.num_envs, "warmup": self.warmup, "learning_starts": self.learning_starts,
-                "eval_every": self.eval_every, "buffer_capacity": self.buffer_capacity, "eval_envs": self.eval_envs,
-                "eval_steps": self.eval_steps}
+        return {
+            "num_envs": self.num_envs,
+            "warmup": self.warmup,
+            "learning_starts": self.learning_starts,
+            "eval_every": self.eval_every,
+            "buffer_capacity": self.buffer_capacity,
+            "eval_envs": self.eval_envs,
+            "eval_steps": self.eval_steps,
+        }
 
     def as_dict(self) -> dict:
         """Every field, resolved, as plain JSON values (what a ledger record keeps)."""

@@ -40,12 +40,15 @@ from rdrl_jax.trajectories import DatasetError, Trajectories
 def counts(traj: Trajectories) -> dict:
     """Episode and transition counts plus return and success statistics (for logs and reports)."""
     rets = traj.returns()
-    out = {"episodes": traj.num_episodes, "transitions": traj.num_transitions,
-           "min_length": int(traj.lengths.min()) if traj.num_episodes else 0,
-           "max_length": int(traj.lengths.max()) if traj.num_episodes else 0,
-           "return_min": float(rets.min()) if rets.size else float("nan"),
-           "return_max": float(rets.max()) if rets.size else float("nan"),
-           "return_mean": float(rets.mean()) if rets.size else float("nan")}
+    out = {
+        "episodes": traj.num_episodes,
+        "transitions": traj.num_transitions,
+        "min_length": int(traj.lengths.min()) if traj.num_episodes else 0,
+        "max_length": int(traj.lengths.max()) if traj.num_episodes else 0,
+        "return_min": float(rets.min()) if rets.size else float("nan"),
+        "return_max": float(rets.max()) if rets.size else float("nan"),
+        "return_mean": float(rets.mean()) if rets.size else float("nan"),
+    }
     if traj.success is not None and traj.num_episodes:
         out["success_at_end"] = float(np.mean([bool(s[-1]) for s in traj.success]))
     return out
@@ -89,8 +92,7 @@ def filter_by_return(traj: Trajectories, fraction: float | None) -> Trajectories
 OFFLINE_BUFFER_SIZE = defaults.OFFLINE_CAPACITY  # reference ``offline_buffer_size``: transitions of every dataset
 # The reference's dataset per pretraining method (``utils/defaults.py``: BC_DET reads ``rlexpert-det``, the
 # top-15 % file; BC_GAUSS ``rlexpert-gauss``, the top-10 % file; CQL, Cal-QL and MCQ ``rlbuffer``, unfiltered).
-METHOD_FILTERS = {"bc": "top15", "bc_gauss": "top10", "cql_h": "all", "cql_rho": "all", "calql": "all",
-                  "mcq": "all"}
+METHOD_FILTERS = {"bc": "top15", "bc_gauss": "top10", "cql_h": "all", "cql_rho": "all", "calql": "all", "mcq": "all"}
 SELECTION = "newest"  # which episodes fill a capped dataset: the last ones of the file (see newest_episodes)
 
 
@@ -122,13 +124,15 @@ def newest_episodes(traj: Trajectories, max_transitions: int | None) -> Trajecto
     total = np.cumsum(traj.lengths[::-1])  # transitions of the last 1, 2, ... episodes
     keep = int(np.searchsorted(total, max_transitions, side="right"))
     if keep == 0 and traj.num_episodes:
-        raise ValueError(f"the newest episode has {int(traj.lengths[-1])} transitions, more than "
-                         f"max_transitions={max_transitions}")
+        raise ValueError(
+            f"the newest episode has {int(traj.lengths[-1])} transitions, more than max_transitions={max_transitions}"
+        )
     return traj.select(range(traj.num_episodes - keep, traj.num_episodes))
 
 
-def select_dataset(traj: Trajectories, filter: str | None = None,
-                   max_transitions: int | None = OFFLINE_BUFFER_SIZE) -> tuple[Trajectories, dict]:
+def select_dataset(
+    traj: Trajectories, filter: str | None = None, max_transitions: int | None = OFFLINE_BUFFER_SIZE
+) -> tuple[Trajectories, dict]:
     """``filter_by_return`` over the whole file, then :func:`newest_episodes`; returns (episodes, what was used).
 
     The filter sees every episode of the file (as the reference's ``filter_dataset_by_return.py`` writes its
@@ -136,9 +140,15 @@ def select_dataset(traj: Trajectories, filter: str | None = None,
     """
     kept = filter_by_return(traj, parse_filter(filter))
     used = newest_episodes(kept, max_transitions)
-    info = {"filter": filter or "all", "episodes": used.num_episodes, "transitions": used.num_transitions,
-            "file_episodes": traj.num_episodes, "filtered_episodes": kept.num_episodes,
-            "max_transitions": max_transitions, "selection": SELECTION}
+    info = {
+        "filter": filter or "all",
+        "episodes": used.num_episodes,
+        "transitions": used.num_transitions,
+        "file_episodes": traj.num_episodes,
+        "filtered_episodes": kept.num_episodes,
+        "max_transitions": max_transitions,
+        "selection": SELECTION,
+    }
     return used, info
 
 
@@ -163,12 +173,13 @@ def to_buffer(traj: Trajectories, gamma: float, episode_length: int | None = Non
     rew = np.zeros((e, t), np.float32)
     for i, n in enumerate(lengths):
         obs[i, : n + 1] = traj.obs[i]
-        obs[i, n + 1:] = traj.obs[i][-1]
+        obs[i, n + 1 :] = traj.obs[i][-1]
         act[i, :n] = traj.actions[i]
         rew[i, :n] = traj.rewards[i]
     buf = replay.init_buffer(e * t, t, d, a)
-    return replay.add_episodes(buf, jnp.asarray(obs), jnp.asarray(act), jnp.asarray(rew), gamma,
-                               length=jnp.asarray(lengths, jnp.int32))
+    return replay.add_episodes(
+        buf, jnp.asarray(obs), jnp.asarray(act), jnp.asarray(rew), gamma, length=jnp.asarray(lengths, jnp.int32)
+    )
 
 
 def from_buffer(buf: replay.EpisodeBuffer, env_info: dict | None = None) -> Trajectories:
@@ -179,8 +190,9 @@ def from_buffer(buf: replay.EpisodeBuffer, env_info: dict | None = None) -> Traj
     return Trajectories.from_padded(obs[order], act[order], rew[order], length[order], env_info=env_info)
 
 
-def load_dataset(path, *, obs_size: int, action_size: int, gamma: float, filter: str | None = None,
-                 episode_length: int | None = None) -> tuple[replay.EpisodeBuffer, dict]:
+def load_dataset(
+    path, *, obs_size: int, action_size: int, gamma: float, filter: str | None = None, episode_length: int | None = None
+) -> tuple[replay.EpisodeBuffer, dict]:
     """read_h5 -> filter_by_return (``filter`` like ``"top15"``) -> to_buffer; returns (buffer, counts).
 
     ``counts`` has the kept episodes and transitions, plus ``file_episodes`` before filtering.
@@ -192,6 +204,21 @@ def load_dataset(path, *, obs_size: int, action_size: int, gamma: float, filter:
     return to_buffer(kept, gamma, episode_length), info
 
 
-__all__ = ["DatasetError", "Trajectories", "counts", "mc_returns", "parse_filter", "filter_by_return", "to_buffer",
-           "OFFLINE_BUFFER_SIZE", "METHOD_FILTERS", "newest_episodes", "select_dataset",
-           "from_buffer", "sidecar_path", "write_h5", "read_h5", "load_dataset"]
+__all__ = [
+    "DatasetError",
+    "Trajectories",
+    "counts",
+    "mc_returns",
+    "parse_filter",
+    "filter_by_return",
+    "to_buffer",
+    "OFFLINE_BUFFER_SIZE",
+    "METHOD_FILTERS",
+    "newest_episodes",
+    "select_dataset",
+    "from_buffer",
+    "sidecar_path",
+    "write_h5",
+    "read_h5",
+    "load_dataset",
+]

@@ -1,6 +1,6 @@
 """Every default of a run, in one place: the paper's constants, the prefill rule and the task presets.
 
-The configs (``agents.config.ActorCriticConfig``, ``train.TrainConfig``, ``agents.offline.OfflineConfig``,
+The configs (``agents.config.ActorCriticConfig``, ``loop.TrainConfig``, ``agents.offline.OfflineConfig``,
 ``variants.VariantConfig``), the run config the CLI parses (``rdrl_jax.config.RunConfig``) and the CLI's help
 texts all read their defaults from here; nothing else restates them. The numbers are the paper's appendix and the
 reference code's ``utils/common.py`` unless a comment says otherwise.
@@ -83,14 +83,31 @@ class Preset:
     pretrain_eval_every: int
 
 
-CUBE = Preset(hidden=HIDDEN, batch_size=BATCH_SIZE, learning_starts=LEARNING_STARTS, eval_every=EVAL_EVERY,
-              steps=STEPS, buffer_capacity=BUFFER_CAPACITY, lr=LR, pretrain_steps=PRETRAIN_STEPS,
-              pretrain_eval_every=PRETRAIN_EVAL_EVERY)
+CUBE = Preset(
+    hidden=HIDDEN,
+    batch_size=BATCH_SIZE,
+    learning_starts=LEARNING_STARTS,
+    eval_every=EVAL_EVERY,
+    steps=STEPS,
+    buffer_capacity=BUFFER_CAPACITY,
+    lr=LR,
+    pretrain_steps=PRETRAIN_STEPS,
+    pretrain_eval_every=PRETRAIN_EVAL_EVERY,
+)
 # lr 1e-3 (not the paper's 3e-4) so that the toy task visibly learns within the CPU main job. Batch 64 and 9,920
 # steps (5 evaluation intervals of 1,984) reach the same final success as batch 128 and 12,000 steps (13,888
 # scheduled): 1.00 on all 4 seeds of the quick start, with about a third of the compute.
-POINTREACH = Preset(hidden=(64, 64), batch_size=64, learning_starts=1_000, eval_every=2_000, steps=9_920,
-                    buffer_capacity=100_000, lr=1e-3, pretrain_steps=2_000, pretrain_eval_every=1_000)
+POINTREACH = Preset(
+    hidden=(64, 64),
+    batch_size=64,
+    learning_starts=1_000,
+    eval_every=2_000,
+    steps=9_920,
+    buffer_capacity=100_000,
+    lr=1e-3,
+    pretrain_steps=2_000,
+    pretrain_eval_every=1_000,
+)
 PRESETS = {"PointReach": POINTREACH}  # every other task: CUBE
 
 

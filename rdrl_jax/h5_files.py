@@ -107,8 +107,10 @@ def _read_file(path: str, obs_size, action_size):
                     if k not in g:
                         raise DatasetError(f"{name} has no '{k}'")
                 if isinstance(g["obs"], h5py.Group):
-                    raise DatasetError(f"{name}/obs is a group of {sorted(g['obs'].keys())}: only obs_mode='state' "
-                                       "(one flat array) is supported")
+                    raise DatasetError(
+                        f"{name}/obs is a group of {sorted(g['obs'].keys())}: only obs_mode='state' "
+                        "(one flat array) is supported"
+                    )
                 for k in REQUIRED_KEYS:
                     data[k].append(g[k][()])
                 data["success"].append(g["success"][()] if "success" in g else None)
@@ -172,8 +174,14 @@ def read_h5(path, *, obs_size: int | None = None, action_size: int | None = None
         raise DatasetError(f"{path}: {e}") from None
     has_success = all(s is not None for s in data["success"])
     has_states = any(s is not None for s in data["env_states"])
-    return Trajectories(obs=data["obs"], actions=data["actions"], rewards=data["rewards"],
-                        terminated=data["terminated"], truncated=data["truncated"],
-                        success=data["success"] if has_success else None,
-                        env_states=data["env_states"] if has_states else None,
-                        episodes=episodes, env_info=index.get("env_info", {}))
+    return Trajectories(
+        obs=data["obs"],
+        actions=data["actions"],
+        rewards=data["rewards"],
+        terminated=data["terminated"],
+        truncated=data["truncated"],
+        success=data["success"] if has_success else None,
+        env_states=data["env_states"] if has_states else None,
+        episodes=episodes,
+        env_info=index.get("env_info", {}),
+    )

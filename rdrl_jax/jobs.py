@@ -22,10 +22,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from rdrl_jax import replay, strategies, variants
+from rdrl_jax import offline_data, replay, variants
 from rdrl_jax.config import RunConfig
-from rdrl_jax.run import abstract_seeds, schedule, schedule_of
-from rdrl_jax.train import Curves, TrainConfig, Trainer, action_bounds
+from rdrl_jax.driver import abstract_seeds, schedule, schedule_of
+from rdrl_jax.loop import Curves, TrainConfig, Trainer, action_bounds
 
 
 @dataclasses.dataclass
@@ -96,7 +96,7 @@ def seed_keys(seed: int, seeds: int, repeat: int = 1, index: int | None = None):
     if index is not None:
         if not 0 <= index < seeds:
             raise ValueError(f"seed index {index} is not one of the {seeds} seeds (0 .. {seeds - 1})")
-        keys = keys[index:index + 1]
+        keys = keys[index : index + 1]
     return jnp.concatenate([keys] * repeat) if repeat > 1 else keys
 
 
@@ -109,7 +109,7 @@ def seed_part(fp: dict, seeds: int, seed_index: int | None) -> tuple[dict, int]:
 
 
 def scheduled_steps(trainer: Trainer, steps: int) -> int:
-    """The env steps a run of ``steps`` really takes: whole evaluation intervals (``run.schedule``)."""
+    """The env steps a run of ``steps`` really takes: whole evaluation intervals (``driver.schedule``)."""
     return schedule(trainer, steps)[2]
 
 
@@ -136,12 +136,33 @@ def algo_job(config: RunConfig, env, out: pathlib.Path) -> Job:
     variant = "none-none-none-none" if algo == "sac" else f"{algo}-baseline"
     keys = seed_keys(seed, seeds, index=config.seed_index)
     summary = {"algo": algo, "agent": dataclasses.asdict(agent_cfg), "train": dataclasses.asdict(train_cfg)}
-    fp = {"kind": "algo", "variants": [variant], "task": config.task, "robot": config.robot, "seeds": seeds,
-          "seed": seed, "steps": scheduled_steps(trainer, config.steps), "warmup": train_cfg.warmup,
-          "config": repr((agent_cfg, train_cfg))}
+    fp = {
+        "kind": "algo",
+        "variants": [variant],
+        "task": config.task,
+        "robot": config.robot,
+        "seeds": seeds,
+        "seed": seed,
+        "steps": scheduled_steps(trainer, config.steps),
+        "warmup": train_cfg.warmup,
+        "config": repr((agent_cfg, train_cfg)),
+    }
     fp, n = seed_part(fp, seeds, config.seed_index)
-    return Job(out, config.task, config.robot, [variant], n, seed, config.steps, trainer, keys, fp, summary,
-               abstract=lambda: abstract_seeds(trainer, keys), seed_index=config.seed_index)
+    return Job(
+        out,
+        config.task,
+        config.robot,
+        [variant],
+        n,
+        seed,
+        config.steps,
+        trainer,
+        keys,
+        fp,
+        summary,
+        abstract=lambda: abstract_seeds(trainer, keys),
+        seed_index=config.seed_index,
+    )
 
 
 def demos_used(sets, info, configs) -> dict | None:
@@ -151,19 +172,30 @@ def demos_used(sets, info, configs) -> dict | None:
     if sets is None:
         return None
     uses = list(dict.fromkeys(u for c in configs for u in variants.demo_uses(c)))
-    return {**info, "uses": {u: {k: v[k] for k in ("filter", "episodes", "transitions")}
-                             for u, v in sets.used(uses).items()}}
+    return {
+        **info,
+        "uses": {u: {k: v[k] for k in ("filter", "episodes", "transitions")} for u, v in sets.used(uses).items()},
+    }
 
 
 def offline_abstract(config, trainer, env, dataset, n: int):
     """The shapes of a variant's offline ring (stacked over ``n`` seeds), as ``variants.prepare`` builds it."""
     source = config.variant.source
     if source == "demos":
-        return jax.eval_shape(lambda: strategies.stack_seeds(
-            strategies.demo_buffer(variants.dataset_for(dataset, "online"), config.offline_capacity), n))
+        return jax.eval_shape(
+            lambda: offline_data.stack_seeds(
+                offline_data.demo_buffer(variants.dataset_for(dataset, "online"), config.offline_capacity), n
+            )
+        )
     if source == "rollout":
-        return jax.eval_shape(lambda: strategies.stack_seeds(replay.init_buffer(
-            config.offline_capacity, config.train.episode_length, trainer.obs_size, env.action_size), n))
+        return jax.eval_shape(
+            lambda: offline_data.stack_seeds(
+                replay.init_buffer(
+                    config.offline_capacity, config.train.episode_length, trainer.obs_size, env.action_size
+                ),
+                n,
+            )
+        )
     return None
 
 
@@ -193,8 +225,16 @@ def entry_configs(config: RunConfig, entries: list | None = None) -> tuple[list,
     return [n for n, _ in entries], [point_label(p) for _, p in entries], variants.harmonise(configs)
 
 
-def variants_job(config: RunConfig, env, out: pathlib.Path, demos, entries: list | None = None,
-                 cache: dict | None = None, progress=None, store=None) -> Job:
+def variants_job(
+    config: RunConfig,
+    env,
+    out: pathlib.Path,
+    demos,
+    entries: list | None = None,
+    cache: dict | None = None,
+    progress=None,
+    store=None,
+) -> Job:
     """The variant entries of ``config`` (harmonised, one program: ``variants.harmonise``) stacked on the seed axis.
 
     ``entries``: (variant, hyperparameter point) pairs (default: every variant x every point, ``config.entries``);
@@ -215,9 +255,10 @@ def variants_job(config: RunConfig, env, out: pathlib.Path, demos, entries: list
     cache = {} if cache is None else cache
 
     def make_initial():
-        states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache, progress=progress,
-                                   store=store)[1]
-                  for c in configs]
+        states = [
+            variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache, progress=progress, store=store)[1]
+            for c in configs
+        ]
         return states[0] if len(states) == 1 else variants.concat_seeds(states)
 
     def abstract():
@@ -226,10 +267,34 @@ def variants_job(config: RunConfig, env, out: pathlib.Path, demos, entries: list
 
     demo_fp = demos_used(dataset, demo_info, configs)
     labels = [entry_label(n, h) for n, h in zip(names, points)]
-    fp = {"kind": "variants", "variants": labels, "task": config.task, "robot": config.robot, "seeds": seeds,
-          "seed": seed, "steps": scheduled_steps(trainer, config.steps), "warmup": c0.train.warmup,
-          "config": repr(list(configs)), "demos": demo_fp}
+    fp = {
+        "kind": "variants",
+        "variants": labels,
+        "task": config.task,
+        "robot": config.robot,
+        "seeds": seeds,
+        "seed": seed,
+        "steps": scheduled_steps(trainer, config.steps),
+        "warmup": c0.train.warmup,
+        "config": repr(list(configs)),
+        "demos": demo_fp,
+    }
     summary = {"variants": {e: config_dict(c) for e, c in zip(labels, configs)}, "demos": demo_fp}
     fp, n = seed_part(fp, seeds, seed_index)
-    return Job(out, config.task, config.robot, names, n, seed, config.steps, trainer, all_keys, fp, summary,
-               make_initial=make_initial, abstract=abstract, hparams=points, seed_index=seed_index)
+    return Job(
+        out,
+        config.task,
+        config.robot,
+        names,
+        n,
+        seed,
+        config.steps,
+        trainer,
+        all_keys,
+        fp,
+        summary,
+        make_initial=make_initial,
+        abstract=abstract,
+        hparams=points,
+        seed_index=seed_index,
+    )

@@ -82,8 +82,7 @@ def _backward(act, residuals, g):
     g_z = act_vjp(g.astype(jnp.float32))[0]
     rows = tuple(range(g_z.ndim - 1))
     g_x = g_z * scale
-    g_y = rstd * (g_x - jnp.mean(g_x, axis=-1, keepdims=True)
-                  - x_hat * jnp.mean(g_x * x_hat, axis=-1, keepdims=True))
+    g_y = rstd * (g_x - jnp.mean(g_x, axis=-1, keepdims=True) - x_hat * jnp.mean(g_x * x_hat, axis=-1, keepdims=True))
     return g_y.astype(y.dtype), jnp.sum(g_z * x_hat, axis=rows), jnp.sum(g_z, axis=rows)
 
 

@@ -140,8 +140,15 @@ def sei(aucs: pd.DataFrame, pairing: Literal["seed", "mean"] = "seed") -> tuple[
     per = improvement_over_sac(aucs, pairing)
     per["normalised"] = per.groupby(SETTING)["improvement"].transform(sign_normalise) if len(per) else []
     g = per.groupby("variant")
-    summary = pd.DataFrame({"sei": g.normalised.mean(), "sei_std": g.normalised.std(ddof=0),
-                            "n_settings": g.size(), "n_seeds": g.n_seeds.sum(), "min_seeds": g.n_seeds.min()})
+    summary = pd.DataFrame(
+        {
+            "sei": g.normalised.mean(),
+            "sei_std": g.normalised.std(ddof=0),
+            "n_settings": g.size(),
+            "n_seeds": g.n_seeds.sum(),
+            "min_seeds": g.n_seeds.min(),
+        }
+    )
     summary = summary.reset_index().sort_values(["sei", "variant"], ascending=[False, True], ignore_index=True)
     return per, summary
 
@@ -197,8 +204,18 @@ def impact_pairs(aucs: pd.DataFrame) -> pd.DataFrame:
                 w = without(v, comp)
                 if w is not None and w.name in by_name.index:
                     a, b = by_name.loc[name], by_name.loc[w.name]
-                    rows.append((task, robot, comp, name, w.name, a.auc - b.auc,
-                                 min(a.n_seeds, b.n_seeds), a.n_seeds + b.n_seeds))
+                    rows.append(
+                        (
+                            task,
+                            robot,
+                            comp,
+                            name,
+                            w.name,
+                            a.auc - b.auc,
+                            min(a.n_seeds, b.n_seeds),
+                            a.n_seeds + b.n_seeds,
+                        )
+                    )
     cols = [*SETTING, "component", "with", "without", "delta", "min_seeds", "n_runs"]
     return pd.DataFrame(rows, columns=cols)
 
@@ -210,8 +227,9 @@ def component_impact(aucs: pd.DataFrame) -> pd.DataFrame:
     """
     pairs = impact_pairs(aucs)
     g = pairs.groupby([*SETTING, "component"], sort=True)
-    out = pd.DataFrame({"impact": g.delta.mean(), "n_pairs": g.size(), "min_seeds": g.min_seeds.min(),
-                        "n_runs": g.n_runs.sum()}).reset_index()
+    out = pd.DataFrame(
+        {"impact": g.delta.mean(), "n_pairs": g.size(), "min_seeds": g.min_seeds.min(), "n_runs": g.n_runs.sum()}
+    ).reset_index()
     out["normalised"] = out.groupby(SETTING)["impact"].transform(sign_normalise) if len(out) else []
     return out[[*SETTING, "component", "impact", "normalised", "n_pairs", "min_seeds", "n_runs"]]
 
@@ -234,8 +252,9 @@ def difficulty(df: pd.DataFrame, min_peak: float = 0.1) -> pd.DataFrame:
         steps = float(first) if peak > 0 and peak >= min_peak else np.inf
         rows.append((task, robot, steps, peak, s.seed.nunique()))
     out = pd.DataFrame(rows, columns=[*SETTING, "steps_to_peak", "peak_success", "n_seeds"])
-    out = out.sort_values(["steps_to_peak", "peak_success", "task", "robot"], ascending=[True, False, True, True],
-                          ignore_index=True)
+    out = out.sort_values(
+        ["steps_to_peak", "peak_success", "task", "robot"], ascending=[True, False, True, True], ignore_index=True
+    )
     out["rank"] = np.arange(1, len(out) + 1)
     return out
 
@@ -263,5 +282,6 @@ def learning_curves(df: pd.DataFrame, variants: list[str]) -> pd.DataFrame:
     df = df[df.variant.isin(variants)]
     per_seed = df.groupby([*RUN, "env_step"])["eval_success"].mean().reset_index()
     g = per_seed.groupby(["variant", *SETTING, "env_step"], sort=True)["eval_success"]
-    return pd.DataFrame({"mean": g.mean(), "std": g.std(ddof=0), "min": g.min(), "max": g.max(),
-                         "n_seeds": g.size()}).reset_index()
+    return pd.DataFrame(
+        {"mean": g.mean(), "std": g.std(ddof=0), "min": g.min(), "max": g.max(), "n_seeds": g.size()}
+    ).reset_index()

@@ -128,8 +128,9 @@ def identity(policy: Policy, eval_policy: Policy | None = None, low=-1.0, high=1
 # --- IBRL -------------------------------------------------------------------------------------
 
 
-def ibrl(policy: Policy, eval_policy: Policy, prior: PriorFn, q: QFn, low=-1.0, high=1.0,
-         subset: int = IBRL_SUBSET) -> Mixer:
+def ibrl(
+    policy: Policy, eval_policy: Policy, prior: PriorFn, q: QFn, low=-1.0, high=1.0, subset: int = IBRL_SUBSET
+) -> Mixer:
     """Imitation Bootstrapped RL (Hu et al. 2023, Alg. 1): act with the higher-valued of a_il and a_rl.
 
     a = a_il if Q_sub1(s, a_il) > Q_sub2(s, a_rl) else a_rl, where Q_sub is the min over a random ``subset``
@@ -191,9 +192,19 @@ def augment(obs: chex.Array, lam) -> chex.Array:
     return jnp.concatenate([obs, lam], axis=-1)
 
 
-def cheq(policy: Policy, eval_policy: Policy, prior: PriorFn, q: QFn, low=-1.0, high=1.0,
-         u_low=CHEQ_U_LOW, u_high=CHEQ_U_HIGH, lam_low=CHEQ_LAM_LOW, lam_high=CHEQ_LAM_HIGH,
-         lam_start=CHEQ_LAM_START) -> Mixer:
+def cheq(
+    policy: Policy,
+    eval_policy: Policy,
+    prior: PriorFn,
+    q: QFn,
+    low=-1.0,
+    high=1.0,
+    u_low=CHEQ_U_LOW,
+    u_high=CHEQ_U_HIGH,
+    lam_low=CHEQ_LAM_LOW,
+    lam_high=CHEQ_LAM_HIGH,
+    lam_start=CHEQ_LAM_START,
+) -> Mixer:
     """Contextualized Hybrid Ensemble Q-learning (Dodeja et al. 2024).
 
     The state is lambda (one per env, starting at ``lam_start``). At each step, with the lambda of the
@@ -268,15 +279,14 @@ def residual(policy: Policy, eval_policy: Policy, prior: PriorFn, low=-1.0, high
 
     def evaluate(params, obs, key, state):
         a_il = prior(params.prior, obs)
-        return residual_compose(a_il, eval_policy(params.actor, residual_input(obs, a_il, low, high), key),
-                                low, high)
+        return residual_compose(a_il, eval_policy(params.actor, residual_input(obs, a_il, low, high), key), low, high)
 
     return Mixer(_stateless_init, act, evaluate)
 
 
 # --- the learning side of each mixer ---------------------------------------------------------------------
 #
-# What the hybrid agents (strategies.HybridSAC, hybrid_td3.HybridTD3) and strategies.HybridTrainer ask of a mixer,
+# What the hybrid agents (hybrid.sac.HybridSAC, hybrid.td3.HybridTD3) and hybrid.sac.HybridTrainer ask of a mixer,
 # as one optax-style bundle per mixer, so that a new mixer is one factory above plus one entry in LEARNING below.
 # ``config`` is the agent's config (it carries the mixer constants: ibrl_subset, cheq_*, target_subset, ...).
 
@@ -343,23 +353,46 @@ def _cheq_end_episode(final_obs, lam, learning, config):
 
 
 LEARNING = {
-    "none": Learning(False, 0, False, lambda p, prior, q, low, high, c: identity(p.explore, p.evaluate, low, high),
-                     _min_bootstrap),
-    "ibrl": Learning(True, 0, False, lambda p, prior, q, low, high, c: ibrl(p.explore, p.evaluate, prior, q, low,
-                                                                            high, subset=c.ibrl_subset),
-                     _ibrl_bootstrap),
-    "cheq": Learning(True, 1, False,
-                     lambda p, prior, q, low, high, c: cheq(p.explore, p.evaluate, prior, q, low, high, c.cheq_u_low,
-                                                            c.cheq_u_high, c.cheq_lam_low, c.cheq_lam_high,
-                                                            c.cheq_lam_start),
-                     _cheq_bootstrap,
-                     init_extras=lambda c, n: jnp.full((n,), c.cheq_lam_start, jnp.float32),
-                     end_episode=_cheq_end_episode,
-                     offline_obs=lambda s, c: s._replace(obs=augment(s.obs, c.cheq_lam_offline)),  # lam_buffer
-                     eval_state=jnp.mean),  # the mean training lambda (reference ``get_eval_action``)
-    "resrl": Learning(True, 0, True, lambda p, prior, q, low, high, c: residual(p.unit_explore, p.unit_evaluate,
-                                                                                prior, low, high),
-                      _min_bootstrap),
+    "none": Learning(
+        False, 0, False, lambda p, prior, q, low, high, c: identity(p.explore, p.evaluate, low, high), _min_bootstrap
+    ),
+    "ibrl": Learning(
+        True,
+        0,
+        False,
+        lambda p, prior, q, low, high, c: ibrl(p.explore, p.evaluate, prior, q, low, high, subset=c.ibrl_subset),
+        _ibrl_bootstrap,
+    ),
+    "cheq": Learning(
+        True,
+        1,
+        False,
+        lambda p, prior, q, low, high, c: cheq(
+            p.explore,
+            p.evaluate,
+            prior,
+            q,
+            low,
+            high,
+            c.cheq_u_low,
+            c.cheq_u_high,
+            c.cheq_lam_low,
+            c.cheq_lam_high,
+            c.cheq_lam_start,
+        ),
+        _cheq_bootstrap,
+        init_extras=lambda c, n: jnp.full((n,), c.cheq_lam_start, jnp.float32),
+        end_episode=_cheq_end_episode,
+        offline_obs=lambda s, c: s._replace(obs=augment(s.obs, c.cheq_lam_offline)),  # lam_buffer
+        eval_state=jnp.mean,
+    ),  # the mean training lambda (reference ``get_eval_action``)
+    "resrl": Learning(
+        True,
+        0,
+        True,
+        lambda p, prior, q, low, high, c: residual(p.unit_explore, p.unit_evaluate, prior, low, high),
+        _min_bootstrap,
+    ),
 }
 
 

@@ -61,18 +61,22 @@ class Body(NamedTuple):
         if self.kernel not in KERNELS:
             raise ValueError(f"unknown MLP kernel {self.kernel!r}; valid: {', '.join(KERNELS)}")
         if self.kernel == "pallas" and (self.activation, self.layer_norm, self.dtype, self.fused) != Body()[:4]:
-            raise ValueError(f"the pallas MLP kernel implements Linear -> LayerNorm -> Mish in float32 only; "
-                             f"got {self}")
+            raise ValueError(
+                f"the pallas MLP kernel implements Linear -> LayerNorm -> Mish in float32 only; got {self}"
+            )
         return self
 
 
 def body_of(config) -> Body:
     """The ``Body`` an agent config asks for (configs without the fields get the paper's)."""
     default = Body()
-    return Body(getattr(config, "activation", default.activation), getattr(config, "layer_norm", default.layer_norm),
-                getattr(config, "compute_dtype", default.dtype),
-                getattr(config, "fused_layer_norm", default.fused),
-                getattr(config, "mlp_kernel", default.kernel)).check()
+    return Body(
+        getattr(config, "activation", default.activation),
+        getattr(config, "layer_norm", default.layer_norm),
+        getattr(config, "compute_dtype", default.dtype),
+        getattr(config, "fused_layer_norm", default.fused),
+        getattr(config, "mlp_kernel", default.kernel),
+    ).check()
 
 
 class MLP(nn.Module):
@@ -88,8 +92,15 @@ class MLP(nn.Module):
         if self.body.kernel == "pallas" and self.hidden and not self.is_initializing():
             # init runs the flax layers below, so both kernels share parameter names, shapes and initial values
             p, n = self.variables["params"], len(self.hidden)
-            hidden = [(p[f"Dense_{i}"]["kernel"], p[f"Dense_{i}"]["bias"], p[f"LayerNorm_{i}"]["scale"],
-                       p[f"LayerNorm_{i}"]["bias"]) for i in range(n)]
+            hidden = [
+                (
+                    p[f"Dense_{i}"]["kernel"],
+                    p[f"Dense_{i}"]["bias"],
+                    p[f"LayerNorm_{i}"]["scale"],
+                    p[f"LayerNorm_{i}"]["bias"],
+                )
+                for i in range(n)
+            ]
             return fused_mlp(x.astype(jnp.float32), hidden, (p[f"Dense_{n}"]["kernel"], p[f"Dense_{n}"]["bias"]))
         dtype = jnp.dtype(self.body.dtype)
         act = ACTIVATIONS[self.body.activation]
@@ -104,8 +115,9 @@ class MLP(nn.Module):
             else:
                 x = (jax.nn.mish if self.body.activation == "mish" else act)(nn.LayerNorm(dtype=dtype)(x))
         # The output layer is tiny; float32 there keeps Q targets and log-densities at full resolution.
-        return nn.Dense(self.out, kernel_init=self.out_kernel_init, bias_init=nn.initializers.zeros,
-                        dtype=jnp.float32)(x.astype(jnp.float32))
+        return nn.Dense(self.out, kernel_init=self.out_kernel_init, bias_init=nn.initializers.zeros, dtype=jnp.float32)(
+            x.astype(jnp.float32)
+        )
 
 
 class Critic(nn.Module):
@@ -173,8 +185,9 @@ class TanhGaussianActor(ActorFields):
         x = MLP(hidden[:-1], hidden[-1], body=self.body)(obs)
         mean_init = nn.initializers.zeros if self.zero_init_output else kernel_init
         mean = nn.Dense(self.action_size, kernel_init=mean_init, bias_init=nn.initializers.zeros, name="mean")(x)
-        raw_log_std = nn.Dense(self.action_size, kernel_init=kernel_init, bias_init=nn.initializers.zeros,
-                               name="log_std")(x)
+        raw_log_std = nn.Dense(
+            self.action_size, kernel_init=kernel_init, bias_init=nn.initializers.zeros, name="log_std"
+        )(x)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw_log_std) + 1.0)
         return mean, log_std
 

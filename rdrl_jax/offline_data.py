@@ -1,5 +1,5 @@
 """Offline data for strategy A and the mixers: the demos ring, rollouts of the pretrained policy, seed stacking,
-and a deterministic BC prior (``rdrl_jax.strategies`` re-exports them).
+and a deterministic BC prior (``rdrl_jax.hybrid.sac`` re-exports them).
 
 * ``demo_buffer``: the dataset's episodes in an offline ring of ``offline_capacity`` = 10,000 transitions (the
   reference's ``offline_buffer_size``); the newest episodes stay when it overflows;
@@ -23,7 +23,7 @@ import numpy as np
 import optax
 
 from rdrl_jax import data, defaults, replay
-from rdrl_jax.train import SeedState, Trainer
+from rdrl_jax.loop import SeedState, Trainer
 
 OFFLINE_CAPACITY = defaults.OFFLINE_CAPACITY  # reference offline_buffer_size
 ROLLOUT_STEPS = defaults.ROLLOUT_STEPS  # reference offline_rollout_steps
@@ -47,11 +47,14 @@ def demo_buffer(dataset: replay.EpisodeBuffer, capacity: int = OFFLINE_CAPACITY)
     order = (np.arange(rows) + (int(dataset.insert) if rows == dataset.rows else 0)) % dataset.rows
     idx = jnp.asarray(order[-keep:])
     return buf.replace(
-        obs=buf.obs.at[:keep].set(dataset.obs[idx]), action=buf.action.at[:keep].set(dataset.action[idx]),
+        obs=buf.obs.at[:keep].set(dataset.obs[idx]),
+        action=buf.action.at[:keep].set(dataset.action[idx]),
         reward=buf.reward.at[:keep].set(dataset.reward[idx]),
         mc_return=buf.mc_return.at[:keep].set(dataset.mc_return[idx]),
-        length=buf.length.at[:keep].set(dataset.length[idx]), insert=jnp.asarray(keep % buf.rows, jnp.int32),
-        count=jnp.asarray(keep, jnp.int32))
+        length=buf.length.at[:keep].set(dataset.length[idx]),
+        insert=jnp.asarray(keep % buf.rows, jnp.int32),
+        count=jnp.asarray(keep, jnp.int32),
+    )
 
 
 def stack_seeds(tree, num_seeds: int):
@@ -59,8 +62,9 @@ def stack_seeds(tree, num_seeds: int):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (num_seeds,) + jnp.shape(x)), tree)
 
 
-def collect_rollouts(trainer: Trainer, seed: SeedState, num_steps: int = ROLLOUT_STEPS,
-                     capacity: int = OFFLINE_CAPACITY) -> SeedState:
+def collect_rollouts(
+    trainer: Trainer, seed: SeedState, num_steps: int = ROLLOUT_STEPS, capacity: int = OFFLINE_CAPACITY
+) -> SeedState:
     """The ``rollout`` source: ``num_steps`` env steps (all envs together) of the current stochastic policy.
 
     Runs the trainer's own acting (``Trainer.act``, learning on: the pretrained policy, mixed if the variant
@@ -70,8 +74,9 @@ def collect_rollouts(trainer: Trainer, seed: SeedState, num_steps: int = ROLLOUT
     """
     cfg = trainer.config
     n = num_steps // cfg.num_envs
-    tmp = seed.replace(buffer=replay.init_buffer(capacity, cfg.episode_length, trainer.obs_size,
-                                                 trainer.env.action_size))
+    tmp = seed.replace(
+        buffer=replay.init_buffer(capacity, cfg.episode_length, trainer.obs_size, trainer.env.action_size)
+    )
     always_learning = jnp.asarray(cfg.learning_starts, jnp.int32)
 
     def step(s, k):
@@ -84,8 +89,9 @@ def collect_rollouts(trainer: Trainer, seed: SeedState, num_steps: int = ROLLOUT
 # --- a deterministic BC prior (the reference's BC_DET control prior) ------------------------------------
 
 
-def train_bc_prior(agent, key, offline: replay.EpisodeBuffer, steps: int, batch_size: int = 256,
-                   lr: float = defaults.LR):
+def train_bc_prior(
+    agent, key, offline: replay.EpisodeBuffer, steps: int, batch_size: int = 256, lr: float = defaults.LR
+):
     """Parameters of ``agent.prior_net`` (a hybrid agent's) fitted by MSE to the offline (s, a) pairs (reference
     ``BCDeterministicAgent``).
 
@@ -137,9 +143,15 @@ class DemoSets:
 DEMO_USES = ("online",) + tuple(data.METHOD_FILTERS)
 
 
-def demo_sets(traj: data.Trajectories, *, gamma: float, episode_length: int | None = None,
-              filter: str | None = None, online_filter: str | None = None,
-              max_transitions: int | None = OFFLINE_CAPACITY) -> DemoSets:
+def demo_sets(
+    traj: data.Trajectories,
+    *,
+    gamma: float,
+    episode_length: int | None = None,
+    filter: str | None = None,
+    online_filter: str | None = None,
+    max_transitions: int | None = OFFLINE_CAPACITY,
+) -> DemoSets:
     """Every use's dataset from one file's episodes (host-side).
 
     By default each pretraining method reads ``data.METHOD_FILTERS[method]`` (the reference's top 15 % for the
@@ -149,8 +161,10 @@ def demo_sets(traj: data.Trajectories, *, gamma: float, episode_length: int | No
     ``max_transitions`` by ``data.newest_episodes`` (the file's last episodes).
     """
     by_return = data.return_measures_quality(traj)  # False for motion-planned files: then every use reads all
-    filters = {u: filter or ((online_filter or "all") if u == "online" or not by_return else data.METHOD_FILTERS[u])
-               for u in DEMO_USES}
+    filters = {
+        u: filter or ((online_filter or "all") if u == "online" or not by_return else data.METHOD_FILTERS[u])
+        for u in DEMO_USES
+    }
     buffers, info = {}, {}
     for f in dict.fromkeys(filters.values()):
         used, info[f] = data.select_dataset(traj, f, max_transitions)

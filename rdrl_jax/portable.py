@@ -101,8 +101,9 @@ def _buffers(spec, path=()):
         return
     if "dict" in spec:
         fields = spec["dict"]
-        if BUFFER_FIELDS <= set(fields) and all(isinstance(fields[f], dict) and "leaf" in fields[f]
-                                                for f in BUFFER_FIELDS):
+        if BUFFER_FIELDS <= set(fields) and all(
+            isinstance(fields[f], dict) and "leaf" in fields[f] for f in BUFFER_FIELDS
+        ):
             yield "/".join(path), {f: fields[f]["leaf"] for f in BUFFER_FIELDS}
             return
         for k, v in fields.items():
@@ -190,8 +191,15 @@ def _dtype(name: str) -> np.dtype:
 # --- write / read ----------------------------------------------------------------------------------------
 
 
-def write(tree, out_dir, meta: dict | None = None, *, part_bytes: int = PART_BYTES, max_bytes: int | None = None,
-          threads: int | None = None) -> dict:
+def write(
+    tree,
+    out_dir,
+    meta: dict | None = None,
+    *,
+    part_bytes: int = PART_BYTES,
+    max_bytes: int | None = None,
+    threads: int | None = None,
+) -> dict:
     """Writes ``tree`` (nested dicts / lists / None / arrays) to the export directory ``out_dir``; returns the
     manifest. ``out_dir`` must be absent, empty or an earlier export (replaced). ``max_bytes``: refuse (before
     anything is written) when the parts would add up to more, with a PortableError saying how much they are."""
@@ -202,8 +210,12 @@ def write(tree, out_dir, meta: dict | None = None, *, part_bytes: int = PART_BYT
     for path, fields in _buffers(structure):
         n, rows = filled_rows(leaves, fields)
         lead = np.ndim(leaves[fields["insert"]])
-        kept[path] = {"rows": rows, "kept": n, "count": np.asarray(leaves[fields["count"]]).ravel().tolist(),
-                      "insert": np.asarray(leaves[fields["insert"]]).ravel().tolist()}
+        kept[path] = {
+            "rows": rows,
+            "kept": n,
+            "count": np.asarray(leaves[fields["count"]]).ravel().tolist(),
+            "insert": np.asarray(leaves[fields["insert"]]).ravel().tolist(),
+        }
         for f in ROW_FIELDS:
             rows_of[fields[f]] = (lead, n)
 
@@ -224,8 +236,11 @@ def write(tree, out_dir, meta: dict | None = None, *, part_bytes: int = PART_BYT
     with concurrent.futures.ThreadPoolExecutor(threads or min(16, os.cpu_count() or 1)) as pool:
         prepared = list(pool.map(prepare, range(len(leaves))))
         # blocks of every leaf compress in parallel (zlib releases the GIL)
-        jobs = [(i, raw[k:k + BLOCK_BYTES]) for i, (_, raw, _) in enumerate(prepared)
-                for k in range(0, len(raw), BLOCK_BYTES)]
+        jobs = [
+            (i, raw[k : k + BLOCK_BYTES])
+            for i, (_, raw, _) in enumerate(prepared)
+            for k in range(0, len(raw), BLOCK_BYTES)
+        ]
         blocks = list(pool.map(lambda job: zlib.compress(job[1], LEVEL), jobs))
     entries = [entry for entry, _, _ in prepared]
     kept_bytes = int(sum(n for _, _, n in prepared))
@@ -238,22 +253,25 @@ def write(tree, out_dir, meta: dict | None = None, *, part_bytes: int = PART_BYT
         offset += len(b)
     total = offset
     if max_bytes is not None and total > max_bytes:
-        raise PortableError(f"the export does not fit: {total / 2**20:.1f} MiB of compressed state, over the limit "
-                            f"of {max_bytes / 2**20:.1f} MiB (nothing written)")
+        raise PortableError(
+            f"the export does not fit: {total / 2**20:.1f} MiB of compressed state, over the limit "
+            f"of {max_bytes / 2**20:.1f} MiB (nothing written)"
+        )
     data = b"".join(stream)
     del stream, blocks, prepared
-    parts = [data[k:k + part_bytes] for k in range(0, len(data), part_bytes)] or [b""]
+    parts = [data[k : k + part_bytes] for k in range(0, len(data), part_bytes)] or [b""]
     manifest = {
         "format": FORMAT,
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "meta": meta or {},
-        "sizes": {"state_bytes": int(sum(x.nbytes for x in leaves)),
-                  "kept_bytes": kept_bytes, "stored_bytes": total},
+        "sizes": {"state_bytes": int(sum(x.nbytes for x in leaves)), "kept_bytes": kept_bytes, "stored_bytes": total},
         "buffers": kept,
         "structure": structure,
         "leaves": entries,
-        "parts": [{"name": f"data-{k:03d}.bin", "bytes": len(p), "sha256": hashlib.sha256(p).hexdigest()}
-                  for k, p in enumerate(parts)],
+        "parts": [
+            {"name": f"data-{k:03d}.bin", "bytes": len(p), "sha256": hashlib.sha256(p).hexdigest()}
+            for k, p in enumerate(parts)
+        ],
     }
     _check_destination(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -309,8 +327,10 @@ def read_manifest(in_dir) -> dict:
         if not p.is_file():
             raise PortableError(f"{in_dir}: part {part['name']} is missing ({len(manifest['parts'])} parts)")
         if p.stat().st_size != part["bytes"]:
-            raise PortableError(f"{in_dir}: part {part['name']} has {p.stat().st_size} bytes, the manifest says "
-                                f"{part['bytes']} (a copy cut short?)")
+            raise PortableError(
+                f"{in_dir}: part {part['name']} has {p.stat().st_size} bytes, the manifest says "
+                f"{part['bytes']} (a copy cut short?)"
+            )
     return manifest
 
 
@@ -327,7 +347,7 @@ def read(in_dir, threads: int | None = None) -> tuple[object, dict]:
     data = memoryview(b"".join(chunks))
 
     def decode(entry):
-        raw = b"".join(zlib.decompress(data[o:o + n]) for o, n in entry["blocks"])
+        raw = b"".join(zlib.decompress(data[o : o + n]) for o, n in entry["blocks"])
         stored = _dtype(entry["stored_dtype"])
         y = np.frombuffer(_unshuffle(raw, stored.itemsize), stored)
         dtype, shape = _dtype(entry["dtype"]), tuple(entry["shape"])

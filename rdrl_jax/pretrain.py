@@ -33,7 +33,7 @@ from flax import struct
 
 from rdrl_jax import checkpoint, defaults, replay
 from rdrl_jax.agents.offline import METHODS, OfflineConfig, make_offline_agent
-from rdrl_jax.train import action_bounds, all_finite, compiler_options
+from rdrl_jax.loop import action_bounds, all_finite, compiler_options
 
 SELECT_FINAL = ("mcq",)  # methods whose final state is used; the others use the best evaluation
 EVAL_EVERY = defaults.PRETRAIN_EVAL_EVERY
@@ -54,8 +54,9 @@ class PretrainResult:
     method: str = struct.field(pytree_node=False, default="")
 
 
-def evaluate_policy(agent, env, actor_params, key, *, eval_envs: int = defaults.EVAL_ENVS,
-                    eval_steps: int = defaults.EVAL_STEPS):
+def evaluate_policy(
+    agent, env, actor_params, key, *, eval_envs: int = defaults.EVAL_ENVS, eval_steps: int = defaults.EVAL_STEPS
+):
     """Deterministic policy on ``eval_envs`` fresh envs for ``eval_steps`` steps (no resets), one seed.
 
     Returns (success rate at the final step, mean undiscounted return); the same protocol as ``Trainer.evaluate``.
@@ -94,24 +95,51 @@ def _schedule(method, env, seed_keys, steps, config, eval_every, overrides):
     return agent, steps, chunk, n_chunks, keys, init_keys[:, 0], run_keys[:, 0]
 
 
-def result_template(method: str, env, seed_keys, steps: int | None = None, *, config: OfflineConfig | None = None,
-                    eval_every: int = EVAL_EVERY, **config_overrides) -> PretrainResult:
+def result_template(
+    method: str,
+    env,
+    seed_keys,
+    steps: int | None = None,
+    *,
+    config: OfflineConfig | None = None,
+    eval_every: int = EVAL_EVERY,
+    **config_overrides,
+) -> PretrainResult:
     """A PretrainResult of the structure, shapes and dtypes ``pretrain`` returns for the same arguments, holding
     the initial states (a restore target for a saved result: ``rdrl_jax.pretrain_store``). Trains nothing."""
-    agent, _, _, n_chunks, keys, init_keys, _ = _schedule(method, env, seed_keys, steps, config, eval_every,
-                                                          config_overrides)
+    agent, _, _, n_chunks, keys, init_keys, _ = _schedule(
+        method, env, seed_keys, steps, config, eval_every, config_overrides
+    )
     state = jax.jit(jax.vmap(agent.init), compiler_options=compiler_options(env, run_once=True))(init_keys)
     n, k = keys.shape[0], n_chunks + 1
     zeros = jnp.zeros((n, k), jnp.float32)
-    return PretrainResult(final=state, selected=state, eval_step=jnp.zeros(k, jnp.int32), eval_return=zeros,
-                          eval_success=zeros, selected_step=jnp.zeros(n, jnp.int32),
-                          selected_return=jnp.zeros(n, jnp.float32), diverged=jnp.zeros(n, bool), method=method)
+    return PretrainResult(
+        final=state,
+        selected=state,
+        eval_step=jnp.zeros(k, jnp.int32),
+        eval_return=zeros,
+        eval_success=zeros,
+        selected_step=jnp.zeros(n, jnp.int32),
+        selected_return=jnp.zeros(n, jnp.float32),
+        diverged=jnp.zeros(n, bool),
+        method=method,
+    )
 
 
-def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: int | None = None, *,
-             config: OfflineConfig | None = None, eval_every: int = EVAL_EVERY,
-             eval_envs: int = defaults.EVAL_ENVS, eval_steps: int = defaults.EVAL_STEPS,
-             progress: Callable | None = None, **config_overrides) -> PretrainResult:
+def pretrain(
+    method: str,
+    env,
+    dataset: replay.EpisodeBuffer,
+    seed_keys,
+    steps: int | None = None,
+    *,
+    config: OfflineConfig | None = None,
+    eval_every: int = EVAL_EVERY,
+    eval_envs: int = defaults.EVAL_ENVS,
+    eval_steps: int = defaults.EVAL_STEPS,
+    progress: Callable | None = None,
+    **config_overrides,
+) -> PretrainResult:
     """Trains ``method`` on ``dataset`` for every seed in ``seed_keys`` ([S] keys).
 
     Args:
@@ -123,10 +151,13 @@ def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: 
       progress: optional callable(step, steps, returns [S]) after each evaluation.
     """
     if dataset.obs.shape[-1] != env.observation_size or dataset.action.shape[-1] != env.action_size:
-        raise ValueError(f"dataset obs/action sizes ({dataset.obs.shape[-1]}, {dataset.action.shape[-1]}) are not "
-                         f"the env's ({env.observation_size}, {env.action_size})")
-    agent, steps, chunk, n_chunks, keys, init_keys, run_keys = _schedule(method, env, seed_keys, steps, config,
-                                                                         eval_every, config_overrides)
+        raise ValueError(
+            f"dataset obs/action sizes ({dataset.obs.shape[-1]}, {dataset.action.shape[-1]}) are not "
+            f"the env's ({env.observation_size}, {env.action_size})"
+        )
+    agent, steps, chunk, n_chunks, keys, init_keys, run_keys = _schedule(
+        method, env, seed_keys, steps, config, eval_every, config_overrides
+    )
     c = agent.config
     eval_key = jax.vmap(lambda k: jax.random.fold_in(k, 7))(run_keys)  # one fixed eval set per seed
 
@@ -173,9 +204,17 @@ def pretrain(method: str, env, dataset: replay.EpisodeBuffer, seed_keys, steps: 
         selected, sel_step, sel_ret = state, jnp.full_like(best_step, ev_steps[-1]), ev_ret[-1]
     else:
         selected, sel_step, sel_ret = best, best_step, best_ret
-    return PretrainResult(final=state, selected=selected, eval_step=jnp.asarray(ev_steps),
-                          eval_return=jnp.stack(ev_ret, 1), eval_success=jnp.stack(ev_succ, 1),
-                          selected_step=sel_step, selected_return=sel_ret, diverged=diverged, method=method)
+    return PretrainResult(
+        final=state,
+        selected=selected,
+        eval_step=jnp.asarray(ev_steps),
+        eval_return=jnp.stack(ev_ret, 1),
+        eval_success=jnp.stack(ev_succ, 1),
+        selected_step=sel_step,
+        selected_return=sel_ret,
+        diverged=diverged,
+        method=method,
+    )
 
 
 # --- pretrained -> online ----------------------------------------------------------------------------
@@ -203,8 +242,11 @@ def missing_leaves(fresh, loaded) -> list[str]:
     a different architecture (a deterministic BC actor, ``MLP -> A``, has no ``mean`` / ``log_std`` heads
     for the tanh-Gaussian actor's backbone + heads), so :func:`finetune_state` refuses actors with any.
     """
-    return ["/".join(checkpoint._key_name(k) for k in path)
-            for path, _ in jax.tree_util.tree_flatten_with_path(fresh)[0] if checkpoint._lookup(loaded, path) is None]
+    return [
+        "/".join(checkpoint._key_name(k) for k in path)
+        for path, _ in jax.tree_util.tree_flatten_with_path(fresh)[0]
+        if checkpoint._lookup(loaded, path) is None
+    ]
 
 
 def finetune_state(online_agent, online, pretrained, *, load_actor: bool = True, load_critics: bool = True):
@@ -235,20 +277,27 @@ def finetune_state(online_agent, online, pretrained, *, load_actor: bool = True,
     if load_actor:
         missing = missing_leaves(online.actor_params, p_actor)
         if missing:
-            raise ValueError(f"the pretrained actor is not this agent's actor architecture (no {missing[0]}; "
-                             f"{len(missing)} leaves missing): SAC loads tanh-Gaussian actors (bc_gauss, cql_h, "
-                             "cql_rho, calql, mcq), TD3 deterministic ones (bc)")
+            raise ValueError(
+                f"the pretrained actor is not this agent's actor architecture (no {missing[0]}; "
+                f"{len(missing)} leaves missing): SAC loads tanh-Gaussian actors (bc_gauss, cql_h, "
+                "cql_rho, calql, mcq), TD3 deterministic ones (bc)"
+            )
     if load_critics and (p_critic is None or p_target is None):
         raise ValueError("the pretrained state has no critic_params / target_critic_params")
     fresh_actor_kernel = _first_kernel(online.actor_params)  # [S, in, out]
     stacked = _first_kernel(p_actor if load_actor else p_critic).ndim == (
-        fresh_actor_kernel.ndim if load_actor else _first_kernel(online.critic_params).ndim)
+        fresh_actor_kernel.ndim if load_actor else _first_kernel(online.critic_params).ndim
+    )
     if not stacked:
-        pretrained = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n_seeds,) + np.shape(x)),
-                                  {"actor_params": p_actor, "critic_params": p_critic,
-                                   "target_critic_params": p_target})
-        p_actor, p_critic, p_target = (pretrained["actor_params"], pretrained["critic_params"],
-                                       pretrained["target_critic_params"])
+        pretrained = jax.tree.map(
+            lambda x: jnp.broadcast_to(jnp.asarray(x), (n_seeds,) + np.shape(x)),
+            {"actor_params": p_actor, "critic_params": p_critic, "target_critic_params": p_target},
+        )
+        p_actor, p_critic, p_target = (
+            pretrained["actor_params"],
+            pretrained["critic_params"],
+            pretrained["target_critic_params"],
+        )
     insert_at = None
     if load_critics:
         insert_at = _first_kernel(p_critic).shape[-2] - online_agent.action_size  # old state inputs
@@ -308,5 +357,13 @@ def config_dict(config) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items()}
 
 
-__all__ = ["PretrainResult", "pretrain", "evaluate_policy", "finetune_state", "save_pretrained", "load_pretrained",
-           "SELECT_FINAL", "EVAL_EVERY"]
+__all__ = [
+    "PretrainResult",
+    "pretrain",
+    "evaluate_policy",
+    "finetune_state",
+    "save_pretrained",
+    "load_pretrained",
+    "SELECT_FINAL",
+    "EVAL_EVERY",
+]

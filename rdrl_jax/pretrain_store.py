@@ -70,10 +70,14 @@ def code_digest() -> str:
 
 def env_fingerprint(env) -> dict:
     """What identifies an env's dynamics: class, sizes, options and, for MuJoCo envs, the model's bytes."""
-    fp = {"class": f"{type(env).__module__}.{type(env).__qualname__}",
-          "observation_size": int(env.observation_size), "action_size": int(env.action_size),
-          "episode_length": getattr(env, "episode_length", None), "physics": repr(getattr(env, "physics", None)),
-          "robot": getattr(getattr(env, "robot", None), "name", None)}
+    fp = {
+        "class": f"{type(env).__module__}.{type(env).__qualname__}",
+        "observation_size": int(env.observation_size),
+        "action_size": int(env.action_size),
+        "episode_length": getattr(env, "episode_length", None),
+        "physics": repr(getattr(env, "physics", None)),
+        "robot": getattr(getattr(env, "robot", None), "name", None),
+    }
     model = getattr(env, "mj_model", None)
     if model is not None:
         import mujoco
@@ -87,17 +91,29 @@ def env_fingerprint(env) -> dict:
 def platform() -> dict:
     """The numerics' context: one device kind's results are not another's (nor another precision's)."""
     dev = jax.devices()[0]
-    return {"jax": jax.__version__, "backend": jax.default_backend(), "device_kind": dev.device_kind,
-            "matmul_precision": str(jax.config.jax_default_matmul_precision),
-            "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    return {
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "device_kind": dev.device_kind,
+        "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
 
 
 def fingerprint(method: str, env, dataset, seed_keys, steps: int, kwargs: dict) -> dict:
     """Everything ``pretrain.pretrain(method, env, dataset, seed_keys, steps, **kwargs)`` depends on."""
-    return {"format": FORMAT, "method": method, "steps": int(steps),
-            "kwargs": {k: (list(v) if isinstance(v, tuple) else v) for k, v in sorted(kwargs.items())},
-            "dataset": digest(dataset), "seeds": int(np.shape(seed_keys)[0]), "seed_keys": digest(seed_keys),
-            "env": env_fingerprint(env), "code": code_digest(), "platform": platform()}
+    return {
+        "format": FORMAT,
+        "method": method,
+        "steps": int(steps),
+        "kwargs": {k: (list(v) if isinstance(v, tuple) else v) for k, v in sorted(kwargs.items())},
+        "dataset": digest(dataset),
+        "seeds": int(np.shape(seed_keys)[0]),
+        "seed_keys": digest(seed_keys),
+        "env": env_fingerprint(env),
+        "code": code_digest(),
+        "platform": platform(),
+    }
 
 
 def key_of(fp: dict) -> str:
@@ -114,8 +130,9 @@ class PretrainStore:
         ``wait_s`` this process computes it itself (the result is the same; only time is lost).
     """
 
-    def __init__(self, root, *, log: Callable[[str], None] | None = None, poll_s: float = 5.0,
-                 wait_s: float = 4 * 3600.0):
+    def __init__(
+        self, root, *, log: Callable[[str], None] | None = None, poll_s: float = 5.0, wait_s: float = 4 * 3600.0
+    ):
         self.root = pathlib.Path(root)
         self.log = log or (lambda msg: None)
         self.poll_s, self.wait_s = float(poll_s), float(wait_s)
@@ -130,23 +147,35 @@ class PretrainStore:
             return None
         meta = json.loads((path / "meta.json").read_text())
         if meta.get("fingerprint") != json.loads(json.dumps(fp, default=str)):
-            raise RuntimeError(f"pretraining store entry {path} holds another fingerprint (a digest collision or a "
-                               "hand-edited entry): delete it")
-        arrays = {k: np.asarray(meta[k], np.asarray(getattr(template, k)).dtype)
-                  for k in ("eval_step", "eval_return", "eval_success", "selected_step", "selected_return",
-                            "diverged")}
-        return pt.PretrainResult(final=checkpoint.restore_tree(path / "final", template.final),
-                                 selected=checkpoint.restore_tree(path / "selected", template.selected),
-                                 method=template.method, **{k: jax.numpy.asarray(v) for k, v in arrays.items()})
+            raise RuntimeError(
+                f"pretraining store entry {path} holds another fingerprint (a digest collision or a "
+                "hand-edited entry): delete it"
+            )
+        arrays = {
+            k: np.asarray(meta[k], np.asarray(getattr(template, k)).dtype)
+            for k in ("eval_step", "eval_return", "eval_success", "selected_step", "selected_return", "diverged")
+        }
+        return pt.PretrainResult(
+            final=checkpoint.restore_tree(path / "final", template.final),
+            selected=checkpoint.restore_tree(path / "selected", template.selected),
+            method=template.method,
+            **{k: jax.numpy.asarray(v) for k, v in arrays.items()},
+        )
 
     def save(self, fp: dict, result) -> pathlib.Path:
         """Writes ``result`` as the entry of ``fp`` (atomically; an entry already there is kept)."""
         path = self.entry(fp)
         tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")
         shutil.rmtree(tmp, ignore_errors=True)
-        pt.save_pretrained(tmp, result, {"fingerprint": fp, "host": socket.gethostname(),
-                                         "created": datetime.datetime.now(datetime.UTC).isoformat(
-                                             timespec="seconds")})
+        pt.save_pretrained(
+            tmp,
+            result,
+            {
+                "fingerprint": fp,
+                "host": socket.gethostname(),
+                "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            },
+        )
         try:
             os.rename(tmp, path)
         except OSError:  # another process finished the same entry first: same bits, keep theirs
@@ -168,8 +197,9 @@ class PretrainStore:
             if claims.try_claim(claim):
                 break
             if time.monotonic() > deadline:
-                self.log(f"{label}: still claimed by another process after {self.wait_s:.0f} s ({claim}); "
-                         "computing it here")
+                self.log(
+                    f"{label}: still claimed by another process after {self.wait_s:.0f} s ({claim}); computing it here"
+                )
                 break
             if not waited:
                 self.log(f"{label}: another process is computing it ({claim}); waiting")

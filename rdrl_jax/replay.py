@@ -77,8 +77,7 @@ def discounted_returns(reward: chex.Array, gamma: float, length: chex.Array | No
         g = r + gamma * g
         return g, g
 
-    _, g = jax.lax.scan(back, jnp.zeros(reward.shape[:-1], reward.dtype), jnp.moveaxis(reward, -1, 0),
-                        reverse=True)
+    _, g = jax.lax.scan(back, jnp.zeros(reward.shape[:-1], reward.dtype), jnp.moveaxis(reward, -1, 0), reverse=True)
     return jnp.moveaxis(g, 0, -1)
 
 
@@ -139,15 +138,17 @@ def concat_slices(a: Slices, b: Slices) -> Slices:
     return jax.tree.map(lambda x, y: jnp.concatenate([x, y], axis=0), a, b)
 
 
-def sample_mixed(online: EpisodeBuffer, offline: EpisodeBuffer, key, online_size: int, offline_size: int,
-                 horizon: int) -> Slices:
+def sample_mixed(
+    online: EpisodeBuffer, offline: EpisodeBuffer, key, online_size: int, offline_size: int, horizon: int
+) -> Slices:
     """A symmetric batch, online slices first then offline ones (RLPD, Ball et al. 2023).
 
     The prefill strategy calls this with 1024 + 1024. Both buffers must share obs/action sizes.
     """
     k_on, k_off = jax.random.split(key)
-    return concat_slices(sample_slices(online, k_on, online_size, horizon),
-                         sample_slices(offline, k_off, offline_size, horizon))
+    return concat_slices(
+        sample_slices(online, k_on, online_size, horizon), sample_slices(offline, k_off, offline_size, horizon)
+    )
 
 
 # --- staging of the episodes being collected --------------------------------------------------

@@ -3,7 +3,7 @@
 Why ``shard_map`` rather than letting the compiler partition a jitted ``vmap``: every seed is independent, so
 the ideal program is "each device runs the vmapped program on its own block of seeds" with no communication
 at all. ``shard_map`` says exactly that: the per-device body is the unchanged seed-vmapped program of
-``rdrl_jax.train.make_programs`` on ``S / D`` seeds; the shared ``Clock`` is replicated. With automatic
+``rdrl_jax.loop.make_programs`` on ``S / D`` seeds; the shared ``Clock`` is replicated. With automatic
 partitioning the compiler could choose to all-gather a batched gather/scatter (the replay sampling) and
 nothing would tell us.
 
@@ -42,8 +42,10 @@ def seed_mesh(devices=None) -> Mesh:
 def check_divisible(num_seeds: int, mesh: Mesh) -> None:
     d = mesh.devices.size
     if num_seeds % d:
-        raise ShardingError(f"{num_seeds} seeds (x stacked variants) do not divide over {d} devices; "
-                            f"use a multiple of {d} or limit devices (CUDA_VISIBLE_DEVICES)")
+        raise ShardingError(
+            f"{num_seeds} seeds (x stacked variants) do not divide over {d} devices; "
+            f"use a multiple of {d} or limit devices (CUDA_VISIBLE_DEVICES)"
+        )
 
 
 def seed_sharding(mesh: Mesh) -> NamedSharding:
@@ -65,11 +67,14 @@ def replicate(tree, mesh: Mesh):
 
 def to_host(tree):
     """numpy copies of a (possibly multi-host) pytree; non-addressable arrays are all-gathered first."""
+
     def one(x):
         if isinstance(x, jax.Array) and not x.is_fully_addressable:
             from jax.experimental import multihost_utils
+
             return np.asarray(multihost_utils.process_allgather(x, tiled=True))
         return np.asarray(x)
+
     return jax.tree.map(one, tree)
 
 
@@ -79,7 +84,7 @@ class ShardedPrograms:
 
     ``chunk(seeds, clock, n) -> (seeds, clock, metrics)``; ``evaluate(seeds, index) -> (success at the end [S],
     return [S], success once [S])`` (``Trainer.evaluate``'s tuple)
-    (evaluation keys folded from each seed's key, as ``rdrl_jax.train.eval_keys``); ``init(keys[, offline])``.
+    (evaluation keys folded from each seed's key, as ``rdrl_jax.loop.eval_keys``); ``init(keys[, offline])``.
     ``chunk_program(n)`` is the jitted program ``chunk`` runs for ``n`` iterations (to ``.lower()`` it: the
     scaling benchmark reads its compiled HLO for collectives, of which there should be none).
     """
@@ -92,8 +97,8 @@ class ShardedPrograms:
 
 
 def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
-    """Wraps ``rdrl_jax.train.make_programs(trainer)`` so each device runs it on its own seeds."""
-    from rdrl_jax.train import compiler_options, eval_keys, make_programs
+    """Wraps ``rdrl_jax.loop.make_programs(trainer)`` so each device runs it on its own seeds."""
+    from rdrl_jax.loop import compiler_options, eval_keys, make_programs
 
     init, chunk, evaluate = make_programs(trainer, top_level=False)
     opts = compiler_options(trainer.env)  # on the outer jits: nested ones may not carry compiler options
@@ -109,8 +114,11 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
 
     def chunk_program(n: int):
         if n not in chunk_cache:
-            chunk_cache[n] = jax.jit(smap(lambda s, c: chunk(s, c, n), (seed, rep), (seed, rep, seed)),
-                                     donate_argnums=donate, compiler_options=opts)
+            chunk_cache[n] = jax.jit(
+                smap(lambda s, c: chunk(s, c, n), (seed, rep), (seed, rep, seed)),
+                donate_argnums=donate,
+                compiler_options=opts,
+            )
         return chunk_cache[n]
 
     def chunk_n(seeds, clock, n: int):
@@ -121,8 +129,10 @@ def make_sharded_programs(trainer, mesh: Mesh) -> ShardedPrograms:
     def evaluate_i(seeds, index: int):
         # ``train.eval_keys`` with the index as data, so one compile serves every evaluation.
         if "f" not in eval_cache:
+
             def body(s, i):
                 return evaluate(s, eval_keys(s, i))
+
             # ``seed`` as a prefix spec: every output of the evaluation tuple is per seed.
             eval_cache["f"] = jax.jit(smap(body, (seed, rep), seed), compiler_options=opts)
         return eval_cache["f"](seeds, np.int32(index))

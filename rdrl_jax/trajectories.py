@@ -59,12 +59,23 @@ class Trajectories:
             out["truncated"].append(np.arange(n) == n - 1)
             if success is not None:
                 out["success"].append(np.asarray(success[i, :n], bool))
-        return cls(obs=out["obs"], actions=out["actions"], rewards=out["rewards"], terminated=out["terminated"],
-                   truncated=out["truncated"], success=out["success"] if success is not None else None,
-                   episodes=[{"episode_id": i, "elapsed_steps": int(n),
-                              **({"success": bool(success[i, int(n) - 1])} if success is not None else {})}
-                             for i, n in enumerate(length)],
-                   env_info=dict(env_info or {}))
+        return cls(
+            obs=out["obs"],
+            actions=out["actions"],
+            rewards=out["rewards"],
+            terminated=out["terminated"],
+            truncated=out["truncated"],
+            success=out["success"] if success is not None else None,
+            episodes=[
+                {
+                    "episode_id": i,
+                    "elapsed_steps": int(n),
+                    **({"success": bool(success[i, int(n) - 1])} if success is not None else {}),
+                }
+                for i, n in enumerate(length)
+            ],
+            env_info=dict(env_info or {}),
+        )
 
     # --- summaries ----------------------------------------------------------------------------
     @property
@@ -95,7 +106,14 @@ class Trajectories:
         """The episodes at indices ``keep`` (in that order)."""
         keep = [int(i) for i in keep]
         pick = lambda xs: None if xs is None else [xs[i] for i in keep]  # noqa: E731
-        return Trajectories(obs=pick(self.obs), actions=pick(self.actions), rewards=pick(self.rewards),
-                            terminated=pick(self.terminated), truncated=pick(self.truncated),
-                            success=pick(self.success), env_states=pick(self.env_states),
-                            episodes=pick(self.episodes), env_info=dict(self.env_info))
+        return Trajectories(
+            obs=pick(self.obs),
+            actions=pick(self.actions),
+            rewards=pick(self.rewards),
+            terminated=pick(self.terminated),
+            truncated=pick(self.truncated),
+            success=pick(self.success),
+            env_states=pick(self.env_states),
+            episodes=pick(self.episodes),
+            env_info=dict(self.env_info),
+        )

@@ -26,7 +26,7 @@ class Slices(NamedTuple):
 
 
 class HybridBatch(NamedTuple):
-    """One update's data for the hybrid agents (``strategies.HybridSAC``, ``hybrid_td3.HybridTD3``)."""
+    """One update's data for the hybrid agents (``hybrid.sac.HybridSAC``, ``hybrid.td3.HybridTD3``)."""
 
     rl: Slices  # what the critic and the RL actor term train on (online, or online + offline with prefill)
     offline: Any = None  # offline slices for aux-BC, or None

@@ -33,8 +33,7 @@ PRETRAINS = ("none", "bc", "cql-h", "cql-rho", "calql", "mcq")
 MIXERS = ("none", "ibrl", "cheq", "resrl")
 SAC = "none-none-none-none"
 
-_USAGE_FLAGS = {"none": (False, False), "prefill": (True, False), "auxbc": (False, True),
-                "prefill-auxbc": (True, True)}
+_USAGE_FLAGS = {"none": (False, False), "prefill": (True, False), "auxbc": (False, True), "prefill-auxbc": (True, True)}
 
 
 class Variant(NamedTuple):
@@ -57,14 +56,20 @@ class Variant(NamedTuple):
     @property
     def strategies(self) -> frozenset[str]:
         """Subset of {"A", "B", "C"}: A if a data source is used, B if pretrained, C if mixed."""
-        return frozenset(s for s, on in (("A", self.source != "none"), ("B", self.pretrain != "none"),
-                                         ("C", self.mixer != "none")) if on)
+        return frozenset(
+            s
+            for s, on in (("A", self.source != "none"), ("B", self.pretrain != "none"), ("C", self.mixer != "none"))
+            if on
+        )
 
     def problems(self) -> list[str]:
         """Why this combination is not one of the paper's variants (empty list if it is)."""
         out = []
-        for field, value, allowed in (("source", self.source, SOURCES), ("pretrain", self.pretrain, PRETRAINS),
-                                      ("mixer", self.mixer, MIXERS)):
+        for field, value, allowed in (
+            ("source", self.source, SOURCES),
+            ("pretrain", self.pretrain, PRETRAINS),
+            ("mixer", self.mixer, MIXERS),
+        ):
             if value not in allowed:
                 out.append(f"unknown {field} {value!r} (valid: {', '.join(allowed)})")
         if out:
@@ -119,6 +124,8 @@ def parse(name: str) -> Variant:
         return v
     near = difflib.get_close_matches(key, [x.name for x in _valid()], n=5, cutoff=0.5)
     hint = f"; nearest valid: {', '.join(near)}" if near else ""
-    raise ValueError(f"invalid variant {name!r}: {reason} (form <source>-<usage>-<pretrain>-<mixer>, "
-                     f"source {'|'.join(SOURCES)}, usage {'|'.join(USAGES)}, pretrain {'|'.join(PRETRAINS)}, "
-                     f"mixer {'|'.join(MIXERS)}){hint}")
+    raise ValueError(
+        f"invalid variant {name!r}: {reason} (form <source>-<usage>-<pretrain>-<mixer>, "
+        f"source {'|'.join(SOURCES)}, usage {'|'.join(USAGES)}, pretrain {'|'.join(PRETRAINS)}, "
+        f"mixer {'|'.join(MIXERS)}){hint}"
+    )

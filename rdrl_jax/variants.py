@@ -41,19 +41,24 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from rdrl_jax import defaults, mixers, replay, strategies
+from rdrl_jax import defaults, mixers, offline_data, replay
 from rdrl_jax.agents import sac as sac_agent
-from rdrl_jax.hybrid_td3 import HybridTD3, HybridTD3Config
+from rdrl_jax.driver import train
+from rdrl_jax.hybrid.sac import HybridSAC, HybridSACConfig, HybridTrainer, burn_in_updates
+from rdrl_jax.hybrid.td3 import HybridTD3, HybridTD3Config
+from rdrl_jax.loop import TrainConfig, action_bounds, compiler_options
 from rdrl_jax.mixers import RESRL_BURN_IN
 from rdrl_jax.offline_data import DEMO_USES, DemoSets, dataset_for, demo_sets  # noqa: F401 (the variants' API)
-from rdrl_jax.run import train
-from rdrl_jax.strategies import HybridSAC, HybridSACConfig, HybridTrainer
-from rdrl_jax.train import TrainConfig, action_bounds, compiler_options
 from rdrl_jax.variant_names import SAC, Variant, all_variants, parse
 
 # Variant pretrain token -> rdrl_jax.pretrain method, and whether the critics are loaded too.
-PRETRAIN_METHODS = {"bc": ("bc_gauss", False), "cql-h": ("cql_h", True), "cql-rho": ("cql_rho", True),
-                    "calql": ("calql", True), "mcq": ("mcq", True)}
+PRETRAIN_METHODS = {
+    "bc": ("bc_gauss", False),
+    "cql-h": ("cql_h", True),
+    "cql-rho": ("cql_rho", True),
+    "calql": ("calql", True),
+    "mcq": ("mcq", True),
+}
 PRIOR_METHOD = "bc"  # the deterministic BC control prior of every mixer
 MCQ_POLICIES = ("bc", "mcq")  # the policy an mcq variant starts from: Gaussian BC (reference, paper) | MCQ's own
 # The online algorithms a variant runs on: (agent class, its config class).
@@ -103,8 +108,15 @@ _TRAIN_FIELDS = frozenset(f.name for f in dataclasses.fields(TrainConfig))
 _VARIANT_FIELDS = frozenset(f.name for f in dataclasses.fields(VariantConfig)) - {"variant", "agent", "train"}
 
 
-def make_config(name: str | Variant, *, algo: str = defaults.ALGO, num_critics: int | None = None,
-                utd: float | None = None, resrl_burn_in: int = RESRL_BURN_IN, **fields) -> VariantConfig:
+def make_config(
+    name: str | Variant,
+    *,
+    algo: str = defaults.ALGO,
+    num_critics: int | None = None,
+    utd: float | None = None,
+    resrl_burn_in: int = RESRL_BURN_IN,
+    **fields,
+) -> VariantConfig:
     """The config of one variant; ``fields`` scale it, by name: ``TrainConfig``'s (``learning_starts``, ...),
     ``VariantConfig``'s (``pretrain_steps``, ``mcq_policy``, ...) or the agent config's (``hidden``, ``gamma``,
     ``bc_lambda``, the learning rates, ...). Whatever is left out is the paper's (``rdrl_jax.defaults``).
@@ -127,15 +139,21 @@ def make_config(name: str | Variant, *, algo: str = defaults.ALGO, num_critics: 
     agent_fields = {k: x for k, x in fields.items() if k not in _TRAIN_FIELDS and k not in _VARIANT_FIELDS}
     burn_in = 0
     if mixers.learning(v.mixer).residual:  # residual RL's critic burn-in (reference resrl_critic_burn_in_steps)
-        burn_in = strategies.burn_in_updates(resrl_burn_in, train_cfg.learning_starts, train_cfg.steps_per_iteration,
-                                             train_cfg.updates_per_iteration)
+        burn_in = burn_in_updates(
+            resrl_burn_in, train_cfg.learning_starts, train_cfg.steps_per_iteration, train_cfg.updates_per_iteration
+        )
     agent_cls, config_cls = ALGOS[algo]
     if algo == "td3":
         agent_fields.pop("alpha_lr", None)
     if "hidden" in agent_fields:
         agent_fields["hidden"] = tuple(agent_fields["hidden"])
-    agent = config_cls(num_critics=defaults.num_critics(v.prefill, num_critics), mixer=v.mixer, auxbc=v.auxbc,
-                       actor_burn_in_updates=burn_in, **agent_fields)
+    agent = config_cls(
+        num_critics=defaults.num_critics(v.prefill, num_critics),
+        mixer=v.mixer,
+        auxbc=v.auxbc,
+        actor_burn_in_updates=burn_in,
+        **agent_fields,
+    )
     own["offline_batch"] = own.get("offline_batch") or agent.batch_size
     return VariantConfig(v, agent, train_cfg, **own)
 
@@ -174,8 +192,14 @@ def program_key(config: VariantConfig) -> tuple:
     hyperparameters differ (those are reset to their defaults here: the program reads them from the state)."""
     defaults = _AGENT_DEFAULTS[config.algo]
     agent = dataclasses.replace(config.agent, **{k: defaults[k] for k in agent_class(config).TRACED})
-    return (agent, config.train, config.prefill, config.offline_batch, config.offline_capacity,
-            config.variant.source != "none")
+    return (
+        agent,
+        config.train,
+        config.prefill,
+        config.offline_batch,
+        config.offline_capacity,
+        config.variant.source != "none",
+    )
 
 
 def harmonise(configs: list[VariantConfig]) -> list[VariantConfig]:
@@ -185,6 +209,7 @@ def harmonise(configs: list[VariantConfig]) -> list[VariantConfig]:
     Weight 0 gives SAC's actor loss exactly (``HybridSAC.actor_objective``); the price is the unused BC forward
     pass in those lanes. Without a partner the config is left as it is.
     """
+
     def key_with_auxbc(c):
         return program_key(dataclasses.replace(c, agent=dataclasses.replace(c.agent, auxbc=True)))
 
@@ -270,14 +295,26 @@ def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantCo
     key = (method, tag, critics, steps, int(jnp.shape(seed_keys)[0]), config.agent.hidden, config.pretrain_batch)
     if cache is not None and key in cache:
         return cache[key]
-    kwargs = {"hidden": tuple(config.agent.hidden), "batch_size": config.pretrain_batch or config.agent.batch_size,
-              "eval_every": config.pretrain_eval_every, "eval_envs": config.train.eval_envs,
-              "eval_steps": config.train.eval_steps, **({} if critics is None else {"num_critics": critics})}
+    kwargs = {
+        "hidden": tuple(config.agent.hidden),
+        "batch_size": config.pretrain_batch or config.agent.batch_size,
+        "eval_every": config.pretrain_eval_every,
+        "eval_envs": config.train.eval_envs,
+        "eval_steps": config.train.eval_steps,
+        **({} if critics is None else {"num_critics": critics}),
+    }
     buffer = dataset_for(dataset, method)
 
     def compute():
-        return pt.pretrain(method, env, buffer, seed_keys, steps, **kwargs,
-                           progress=None if progress is None else (lambda *a: progress(method, *a)))
+        return pt.pretrain(
+            method,
+            env,
+            buffer,
+            seed_keys,
+            steps,
+            **kwargs,
+            progress=None if progress is None else (lambda *a: progress(method, *a)),
+        )
 
     if store is None:
         result = compute()
@@ -292,8 +329,17 @@ def _pretrained(cache, method, env, dataset, seed_keys, steps, config: VariantCo
     return result
 
 
-def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer | DemoSets | None = None, *,
-            trainer: HybridTrainer | None = None, cache: dict | None = None, progress=None, store=None):
+def prepare(
+    config: VariantConfig,
+    env,
+    seed_keys,
+    dataset: replay.EpisodeBuffer | DemoSets | None = None,
+    *,
+    trainer: HybridTrainer | None = None,
+    cache: dict | None = None,
+    progress=None,
+    store=None,
+):
     """Initial seed states [S] of a variant: pretrained networks, the BC prior, the offline buffer, rollouts.
 
     Args:
@@ -318,32 +364,40 @@ def prepare(config: VariantConfig, env, seed_keys, dataset: replay.EpisodeBuffer
         raise ValueError(f"variant {v.name} needs a demonstration dataset")
     offline = None
     if v.source == "demos":
-        ring = strategies.demo_buffer(dataset_for(dataset, "online"), config.offline_capacity)
-        offline = strategies.stack_seeds(ring, n)
+        ring = offline_data.demo_buffer(dataset_for(dataset, "online"), config.offline_capacity)
+        offline = offline_data.stack_seeds(ring, n)
     elif v.source == "rollout":
-        empty = replay.init_buffer(config.offline_capacity, config.train.episode_length, trainer.obs_size,
-                                   env.action_size)
-        offline = strategies.stack_seeds(empty, n)
+        empty = replay.init_buffer(
+            config.offline_capacity, config.train.episode_length, trainer.obs_size, env.action_size
+        )
+        offline = offline_data.stack_seeds(empty, n)
     opts = compiler_options(env)
     init_opts = compiler_options(env, run_once=True)
-    init = _cached(("init", program_key(config)),
-                   lambda: jax.jit(jax.vmap(trainer.init_seed), compiler_options=init_opts))
+    init = _cached(
+        ("init", program_key(config)), lambda: jax.jit(jax.vmap(trainer.init_seed), compiler_options=init_opts)
+    )
     seeds = init(seed_keys, offline)
 
     critic_method, actor_method = pretrain_plan(config)
     for method in dict.fromkeys(m for m in (critic_method, actor_method) if m is not None):
         result = _pretrained(cache, method, env, dataset, seed_keys, config.pretrain_steps, config, progress, store)
-        agents = pt.finetune_state(agent, seeds.agent, result, load_actor=method == actor_method,
-                                   load_critics=method == critic_method)
+        agents = pt.finetune_state(
+            agent, seeds.agent, result, load_actor=method == actor_method, load_critics=method == critic_method
+        )
         seeds = seeds.replace(agent=agents)
     if mixers.learning(v.mixer).mixes:
-        prior = _pretrained(cache, PRIOR_METHOD, env, dataset, seed_keys, config.prior_steps, config, progress,
-                            store)
+        prior = _pretrained(cache, PRIOR_METHOD, env, dataset, seed_keys, config.prior_steps, config, progress, store)
         seeds = seeds.replace(agent=seeds.agent.replace(prior_params=prior.selected.actor_params))
     if v.source == "rollout":
-        collect = _cached(("rollout", program_key(config), config.rollout_steps), lambda: jax.jit(jax.vmap(
-            lambda s: strategies.collect_rollouts(trainer, s, config.rollout_steps, config.offline_capacity)),
-            compiler_options=opts))
+        collect = _cached(
+            ("rollout", program_key(config), config.rollout_steps),
+            lambda: jax.jit(
+                jax.vmap(
+                    lambda s: offline_data.collect_rollouts(trainer, s, config.rollout_steps, config.offline_capacity)
+                ),
+                compiler_options=opts,
+            ),
+        )
         seeds = collect(seeds)
     # This config's traced hyperparameters (the trainer may have been built from another config of the group).
     seeds = seeds.replace(agent=sac_agent.with_hparams(seeds.agent, **traced_hparams(config)))

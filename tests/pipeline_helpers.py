@@ -8,9 +8,31 @@ import pathlib
 import tempfile
 
 # The CLI flags of the tiny run; tests that build trainers in-process parse these same flags.
-TINY = ["--task", "PointReach", "--seeds", "2", "--num-envs", "8", "--hidden", "16", "16", "--batch-size", "32",
-        "--learning-starts", "96", "--eval-every", "400", "--eval-envs", "4", "--eval-steps", "20",
-        "--buffer-capacity", "2000", "--steps", "1152"]
+TINY = [
+    "--task",
+    "PointReach",
+    "--seeds",
+    "2",
+    "--num-envs",
+    "8",
+    "--hidden",
+    "16",
+    "16",
+    "--batch-size",
+    "32",
+    "--learning-starts",
+    "96",
+    "--eval-every",
+    "400",
+    "--eval-envs",
+    "4",
+    "--eval-steps",
+    "20",
+    "--buffer-capacity",
+    "2000",
+    "--steps",
+    "1152",
+]
 CACHE = pathlib.Path(os.environ.get("RDRL_TEST_JAX_CACHE", pathlib.Path(tempfile.gettempdir()) / "rdrl-test-jax-cache"))
 
 

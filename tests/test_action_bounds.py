@@ -3,7 +3,7 @@
 import numpy as np
 
 import envs
-from rdrl_jax.train import action_bounds
+from rdrl_jax.loop import action_bounds
 
 
 def test_panda_box_is_normalised():

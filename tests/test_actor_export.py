@@ -12,12 +12,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 from experiments import train
 from experiments.cli import build_parser, main
-from rdrl_jax import run as driver
+from rdrl_jax import driver
 from rdrl_jax.actor_export import agent_config, best_seed, export_actor, load_policy
 from rdrl_jax.checkpoint import CheckpointDir
 from tests.pipeline_helpers import TINY, enable_compile_cache
+
+
+def export(run_dir, out_path, **kw):
+    """``export_actor`` with the project's envs (the library takes the env factory as an argument)."""
+    return export_actor(run_dir, out_path, make_env=envs.make, **kw)
 
 
 def tiny(steps):
@@ -38,8 +44,9 @@ def runs(tmp_path_factory):
 def reference(run, argv):
     """seed, obs -> the trainer's evaluation action of that seed, from the driver's own restore of the run."""
     job = train.algo_job(train.run_config(build_parser().parse_args(["train", *argv])), run)
-    state, _ = driver.restore(run / "checkpoints", job.trainer, job.abstract(), job.steps,
-                              key_impl=jax.random.key_impl(job.seed_keys))
+    state, _ = driver.restore(
+        run / "checkpoints", job.trainer, job.abstract(), job.steps, key_impl=jax.random.key_impl(job.seed_keys)
+    )
     return lambda s, obs: job.trainer.eval_action(jax.tree.map(lambda x: x[s], state.seeds), obs, jax.random.key(0))
 
 
@@ -55,7 +62,7 @@ def test_exported_policy_is_the_trainers_evaluation_action(runs, tmp_path, algo)
     summary = json.loads((run / "summary.json").read_text())
     actions = []
     for seed in (0, 1):
-        meta = export_actor(run, tmp_path / f"s{seed}.npz", seed=seed)
+        meta = export(run, tmp_path / f"s{seed}.npz", seed=seed)
         policy, loaded = load_policy(tmp_path / f"s{seed}.npz")
         assert loaded == meta and meta["seed"] == seed and meta["algo"] == algo
         assert meta["actor"] == ("tanh_gaussian" if algo == "sac" else "deterministic")
@@ -75,7 +82,7 @@ def test_exported_policy_is_the_trainers_evaluation_action(runs, tmp_path, algo)
 
 
 def test_policy_under_jit_and_vmap_and_on_batches(runs, tmp_path):
-    export_actor(runs / "sac", tmp_path / "a.npz")
+    export(runs / "sac", tmp_path / "a.npz")
     policy, meta = load_policy(tmp_path / "a.json")  # the sidecar's path works too
     obs = observations(12)
     eager = np.asarray(policy(obs))
@@ -101,8 +108,11 @@ def test_best_seed_rule():
 def test_variant_runs_export_only_without_a_mixer():
     from rdrl_jax import variants
 
-    for name, algo, mixer in [("demos-prefill-none-none", "sac", "none"), ("demos-prefill-none-ibrl", "sac", "ibrl"),
-                              ("demos-auxbc-bc-none", "td3", "none")]:
+    for name, algo, mixer in [
+        ("demos-prefill-none-none", "sac", "none"),
+        ("demos-prefill-none-ibrl", "sac", "ibrl"),
+        ("demos-auxbc-bc-none", "td3", "none"),
+    ]:
         got, fields = agent_config(repr([variants.make_config(name, hidden=(32, 8), algo=algo)]))
         assert (got, fields["hidden"], fields.get("mixer")) == (algo, (32, 8), mixer)
     with pytest.raises(ValueError, match="no SAC or TD3 agent config"):
@@ -117,29 +127,31 @@ def fake_run(src, dst, success, diverged):
     tree = ckpt.restore("latest")
     k = int(tree["evals"]) - 1
     tree["success"][:, k] = success
-    part = {"seeds": {"agent": {"actor_params": tree["seeds"]["agent"]["actor_params"]},
-                      "diverged": np.asarray(diverged)}, **{n: tree[n] for n in ("evals", "env_step", "success")}}
+    part = {
+        "seeds": {"agent": {"actor_params": tree["seeds"]["agent"]["actor_params"]}, "diverged": np.asarray(diverged)},
+        **{n: tree[n] for n in ("evals", "env_step", "success")},
+    }
     CheckpointDir(dst / "checkpoints").save(int(tree["env_step"][k]), part)
     return dst
 
 
 def test_default_seed_is_the_experts_best_seed(runs, tmp_path):
     summary = json.loads((runs / "sac" / "summary.json").read_text())
-    assert export_actor(runs / "sac", tmp_path / "a.npz")["seed"] == summary["buffer"]["seed"]  # save_buffer's
+    assert export(runs / "sac", tmp_path / "a.npz")["seed"] == summary["buffer"]["seed"]  # save_buffer's
     best = fake_run(runs / "sac", tmp_path / "best", [0.25, 0.75], [False, False])
-    assert export_actor(best, tmp_path / "b.npz")["seed"] == 1
-    assert export_actor(best, tmp_path / "b.npz")["final_success"] == 0.75  # overwriting an export works
+    assert export(best, tmp_path / "b.npz")["seed"] == 1
+    assert export(best, tmp_path / "b.npz")["final_success"] == 0.75  # overwriting an export works
     one_diverged = fake_run(runs / "sac", tmp_path / "div", [0.25, 0.75], [False, True])
-    meta = export_actor(one_diverged, tmp_path / "c.npz")
+    meta = export(one_diverged, tmp_path / "c.npz")
     assert (meta["seed"], meta["final_success"], meta["diverged"]) == (0, 0.25, False)
     # the actions follow the chosen seed: c.npz (seed 0 of the fake run) is seed 0 of the real one
-    export_actor(runs / "sac", tmp_path / "s0.npz", seed=0)
+    export(runs / "sac", tmp_path / "s0.npz", seed=0)
     obs = observations()
     np.testing.assert_array_equal(load_policy(tmp_path / "c.npz")[0](obs), load_policy(tmp_path / "s0.npz")[0](obs))
     all_diverged = fake_run(runs / "sac", tmp_path / "alldiv", [0.25, 0.75], [True, True])
     with pytest.raises(ValueError, match="every seed diverged"):
-        export_actor(all_diverged, tmp_path / "d.npz")
-    assert export_actor(all_diverged, tmp_path / "d.npz", seed=1)["diverged"] is True  # asked for by number
+        export(all_diverged, tmp_path / "d.npz")
+    assert export(all_diverged, tmp_path / "d.npz", seed=1)["diverged"] is True  # asked for by number
 
 
 def edited_run(runs, tmp_path, name, edit):
@@ -154,8 +166,12 @@ def test_bad_input_is_one_line_and_writes_nothing(runs, tmp_path, capsys):
     out = tmp_path / "out"
     sac = runs / "sac"
     no_ckpt = edited_run(runs, tmp_path, "no_ckpt", lambda fp: fp)
-    mixer = edited_run(runs, tmp_path, "mixer", lambda fp: {
-        **fp, "config": fp["config"].replace("SACConfig(", "HybridSACConfig(mixer='ibrl', ")})
+    mixer = edited_run(
+        runs,
+        tmp_path,
+        "mixer",
+        lambda fp: {**fp, "config": fp["config"].replace("SACConfig(", "HybridSACConfig(mixer='ibrl', ")},
+    )
     stacked = edited_run(runs, tmp_path, "stacked", lambda fp: {**fp, "variants": ["a", "b"]})
     (tmp_path / "empty").mkdir()
     cases = [
@@ -170,7 +186,7 @@ def test_bad_input_is_one_line_and_writes_nothing(runs, tmp_path, capsys):
     ]
     for run, path, seed, message in cases:
         with pytest.raises(ValueError, match=message) as e:
-            export_actor(run, path, seed=seed)
+            export(run, path, seed=seed)
         assert "\n" not in str(e.value)
         argv = ["export-actor", "--run", str(run), "--out", str(path)] + ([] if seed is None else ["--seed", str(seed)])
         capsys.readouterr()
@@ -184,7 +200,7 @@ def test_bad_input_is_one_line_and_writes_nothing(runs, tmp_path, capsys):
 
 
 def test_load_refuses_a_tampered_or_missing_file(runs, tmp_path):
-    export_actor(runs / "sac", tmp_path / "a.npz")
+    export(runs / "sac", tmp_path / "a.npz")
     with pytest.raises(ValueError, match="no readable exported actor"):
         load_policy(tmp_path / "missing.npz")
     blob = bytearray((tmp_path / "a.npz").read_bytes())
@@ -195,8 +211,9 @@ def test_load_refuses_a_tampered_or_missing_file(runs, tmp_path):
 
 
 def test_cli_writes_the_file(runs, tmp_path, capsys):
-    assert main(["export-actor", "--run", str(runs / "td3"), "--out", str(tmp_path / "x" / "td3.npz"), "--seed",
-                 "1"]) == 0
+    assert (
+        main(["export-actor", "--run", str(runs / "td3"), "--out", str(tmp_path / "x" / "td3.npz"), "--seed", "1"]) == 0
+    )
     assert "wrote seed 1" in capsys.readouterr().out
     meta = json.loads((tmp_path / "x" / "td3.json").read_text())
     assert meta["seed"] == 1 and meta["algo"] == "td3" and meta["task"] == "PointReach"

@@ -10,7 +10,8 @@ import pytest
 import envs
 from experiments import arm as arm_cli
 from experiments import arm_group, study
-from experiments.common import CliError, RunStopped, device_mesh
+from experiments.errors import CliError, RunStopped
+from experiments.execute import device_mesh
 from rdrl_jax import data
 from rdrl_jax.sharding import usable_devices
 from tests.test_study import SAC, write_study
@@ -41,10 +42,31 @@ def demo_file(tmp_path_factory):
 
 
 def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file, capsys):
-    path = write_study(tmp_path, variants=[SAC, "none-none-none-ibrl", BC], demos=str(demo_file),
-                       train_args=["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250",
-                                   "--eval-envs", "2", "--eval-steps", "10", "--hidden", "16", "16",
-                                   "--batch-size", "16", "--pretrain-steps", "20", "--prior-steps", "20"])
+    path = write_study(
+        tmp_path,
+        variants=[SAC, "none-none-none-ibrl", BC],
+        demos=str(demo_file),
+        train_args=[
+            "--no-tensorboard",
+            "--eval-every",
+            "500",
+            "--learning-starts",
+            "250",
+            "--eval-envs",
+            "2",
+            "--eval-steps",
+            "10",
+            "--hidden",
+            "16",
+            "16",
+            "--batch-size",
+            "16",
+            "--pretrain-steps",
+            "20",
+            "--prior-steps",
+            "20",
+        ],
+    )
     s = study.load_study(path)
     runs, ledger = tmp_path / "runs", tmp_path / "results"
     sac, ibrl, bc = s.arms()

@@ -11,7 +11,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from envs.tasks.wrappers import AutoReset
-from rdrl_jax.train import compiler_options
+from rdrl_jax.loop import compiler_options
 
 
 class StandIn(Env):

@@ -25,8 +25,13 @@ def test_matmul_flops_counts_dots_vmaps_and_scans():
 
 def _small_sac_update():
     spec = dict(SHAPES["sac"], batch=64)
-    agent = SAC.build(SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=3, hidden=(64, 64)),
-                      42, 8, -jnp.ones(8), jnp.ones(8))
+    agent = SAC.build(
+        SACConfig(num_critics=spec["critics"], batch_size=spec["batch"], horizon=3, hidden=(64, 64)),
+        42,
+        8,
+        -jnp.ones(8),
+        jnp.ones(8),
+    )
     keys = jax.random.split(jax.random.key(0), 4)
     # Shapes only: the FLOP count reads the jaxpr and the XLA check compiles from shapes, so nothing is computed
     # (eagerly initialising the agent would compile dozens of one-op programs).
@@ -76,19 +81,21 @@ def test_launches_counts_the_kernels_of_a_compiled_program():
 def test_kernel_profile_classifies_hlo_and_sums_per_update():
     from benchmarks.kernel_profile import classify_hlo, summarize
 
-    hlo = "\n".join([
-        '  %cublas-gemm.3 = (f32[64,256]{1,0}, s8[0]{0}) custom-call(%p0, %p1), custom_call_target="__cublas$gemm",'
-        ' metadata={op_name="jit(many)/MLP/Dense_1/dot_general"}',
-        '  %input_reduce_fusion.7 = f32[64]{0} fusion(%x), kind=kInput, calls=%fused_r,'
-        ' metadata={op_name="jit(many)/MLP/LayerNorm_1/reduce_sum"}',
-        '  ROOT %loop_tanh_fusion = f32[64,256]{1,0} fusion(%y), kind=kLoop, calls=%fused_t,'
-        ' metadata={op_name="jit(many)/MLP/mish/tanh"}',
-        '  %gemm_fusion_dot.2 = f32[64,64]{1,0} fusion(%a, %b), kind=kCustom, calls=%g,'
-        ' backend_config={"fusion_backend_config":{"kind":"__triton_gemm"}}',
-        '  %copy.1 = f32[64,256]{0,1} copy(%z)',
-        # a LayerNorm sum fed by a gemm is a reduction: operand and computation names do not count
-        '  %input_add_reduce_fusion.1 = f32[64]{0} fusion(%cublas-gemm.3, %x), kind=kInput, calls=%fused_gemm_sum',
-    ])
+    hlo = "\n".join(
+        [
+            '  %cublas-gemm.3 = (f32[64,256]{1,0}, s8[0]{0}) custom-call(%p0, %p1), custom_call_target="__cublas$gemm",'
+            ' metadata={op_name="jit(many)/MLP/Dense_1/dot_general"}',
+            "  %input_reduce_fusion.7 = f32[64]{0} fusion(%x), kind=kInput, calls=%fused_r,"
+            ' metadata={op_name="jit(many)/MLP/LayerNorm_1/reduce_sum"}',
+            "  ROOT %loop_tanh_fusion = f32[64,256]{1,0} fusion(%y), kind=kLoop, calls=%fused_t,"
+            ' metadata={op_name="jit(many)/MLP/mish/tanh"}',
+            "  %gemm_fusion_dot.2 = f32[64,64]{1,0} fusion(%a, %b), kind=kCustom, calls=%g,"
+            ' backend_config={"fusion_backend_config":{"kind":"__triton_gemm"}}',
+            "  %copy.1 = f32[64,256]{0,1} copy(%z)",
+            # a LayerNorm sum fed by a gemm is a reduction: operand and computation names do not count
+            "  %input_add_reduce_fusion.1 = f32[64]{0} fusion(%cublas-gemm.3, %x), kind=kInput, calls=%fused_gemm_sum",
+        ]
+    )
     kinds = classify_hlo(hlo)
     assert kinds["cublas-gemm.3"][0] == "matmul" and kinds["gemm_fusion_dot.2"][0] == "matmul"
     assert kinds["input_reduce_fusion.7"] == ("reduction", "jit(many)/MLP/LayerNorm_1/reduce_sum")
@@ -162,13 +169,13 @@ def test_io_floor_is_flops_over_the_time_the_bytes_take():
 
 def _xspace(lines: str) -> str:
     """A one-GPU-plane XSpace text proto: kernel metadata 1-3, stat 1 is ``hlo_op``."""
-    return f'''planes {{ id: 1 name: "/device:GPU:0" {lines}
+    return f"""planes {{ id: 1 name: "/device:GPU:0" {lines}
       event_metadata {{ key: 1 value {{ id: 1 name: "loop_fusion_kernel_a" }} }}
       event_metadata {{ key: 2 value {{ id: 2 name: "loop_fusion_kernel_b" }} }}
       event_metadata {{ key: 3 value {{ id: 3 name: "sm90_xmma_gemm" }} }}
       stat_metadata {{ key: 1 value {{ id: 1 name: "hlo_op" }} }} }}
     planes {{ id: 2 name: "/host:CPU" lines {{ id: 1 name: "python" events {{ metadata_id: 1 duration_ps: 99 }} }}
-      event_metadata {{ key: 1 value {{ id: 1 name: "host" }} }} }}'''
+      event_metadata {{ key: 1 value {{ id: 1 name: "host" }} }} }}"""
 
 
 def test_kernel_profile_reads_gpu_stream_lines_by_hlo_op():
@@ -177,17 +184,20 @@ def test_kernel_profile_reads_gpu_stream_lines_by_hlo_op():
     from benchmarks.kernel_profile import device_op_events
 
     # Raw GPU layout: kernels on a stream line, two of them from one fusion; a derived module line spanning all.
-    stream = '''lines { id: 1 name: "Stream #13(Compute)"
+    stream = """lines { id: 1 name: "Stream #13(Compute)"
         events { metadata_id: 1 offset_ps: 0 duration_ps: 5000000 stats { metadata_id: 1 str_value: "fusion.3" } }
         events { metadata_id: 2 offset_ps: 6000000 duration_ps: 1000000 stats { metadata_id: 1 str_value: "fusion.3" } }
         events { metadata_id: 3 offset_ps: 8000000 duration_ps: 2000000 } }
-      lines { id: 2 name: "XLA Modules" events { metadata_id: 1 offset_ps: 0 duration_ps: 10000000 } }'''
+      lines { id: 2 name: "XLA Modules" events { metadata_id: 1 offset_ps: 0 duration_ps: 10000000 } }"""
     events, seen = device_op_events(ProfileData.from_text_proto(_xspace(stream)))
     assert sorted(events) == [("fusion.3", 1000), ("fusion.3", 5000), ("sm90_xmma_gemm", 2000)]
     assert seen == ["/device:GPU:0|Stream #13(Compute)", "/device:GPU:0|XLA Modules"]
     # Where an "XLA Ops" line exists it alone is read (the stream kernels would count the same time twice).
-    both = stream + '''
-      lines { id: 3 name: "XLA Ops" events { metadata_id: 3 offset_ps: 0 duration_ps: 7000000 } }'''
+    both = (
+        stream
+        + """
+      lines { id: 3 name: "XLA Ops" events { metadata_id: 3 offset_ps: 0 duration_ps: 7000000 } }"""
+    )
     events, _ = device_op_events(ProfileData.from_text_proto(_xspace(both)))
     assert events == [("sm90_xmma_gemm", 7000)]
 
@@ -205,8 +215,25 @@ def test_update_parts_split_the_update_flops():
     assert flops["critic"] + flops["actor"] == flops["update"]
 
 
-TINY_LOOP = ["--task", "PointReach", "--seeds", "2", "--iterations", "2", "--repeats", "1", "--batch-size", "16",
-             "--learning-starts", "64", "--hidden", "16", "16", "--buffer-capacity", "5000"]
+TINY_LOOP = [
+    "--task",
+    "PointReach",
+    "--seeds",
+    "2",
+    "--iterations",
+    "2",
+    "--repeats",
+    "1",
+    "--batch-size",
+    "16",
+    "--learning-starts",
+    "64",
+    "--hidden",
+    "16",
+    "16",
+    "--buffer-capacity",
+    "5000",
+]
 
 
 def check_loop_record(r):

@@ -28,6 +28,7 @@ def fake(fn, *args, seed=0):
         if jnp.issubdtype(x.dtype, jnp.floating):
             return jnp.asarray(rng.normal(scale=0.5, size=x.shape), x.dtype)
         return jnp.zeros(x.shape, x.dtype)
+
     return jax.tree.map(fill, jax.eval_shape(fn, *args))
 
 
@@ -91,8 +92,9 @@ def test_transplant_extra_inputs_actor_and_critic():
     zero_row = jax.tree.map(lambda x: x, new_a)
     zero_row["params"]["MLP_0"]["Dense_0"]["kernel"] = k_new.at[D:].set(0.0)
     lam = jnp.full((5, 1), 0.7)
-    np.testing.assert_allclose(actor.apply(zero_row, jnp.concatenate([obs, lam], -1))[0], actor.apply(old_a, obs)[0],
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        actor.apply(zero_row, jnp.concatenate([obs, lam], -1))[0], actor.apply(old_a, obs)[0], rtol=1e-5, atol=1e-6
+    )
 
     net_old, old_c = _critic(2, D, 0)
     net_new, fresh_c = _critic(5, D + 1, 1)
@@ -101,14 +103,18 @@ def test_transplant_extra_inputs_actor_and_critic():
     kc_new = new_c["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"]  # [5, D + 1 + A, h]
     kc_fresh = fresh_c["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"]
     np.testing.assert_array_equal(kc_new[:2, :D], kc_old[:, :D])
-    np.testing.assert_array_equal(kc_new[:2, D + 1:], kc_old[:, D:])  # action rows stay on the action inputs
+    np.testing.assert_array_equal(kc_new[:2, D + 1 :], kc_old[:, D:])  # action rows stay on the action inputs
     np.testing.assert_array_equal(kc_new[:2, D], kc_fresh[:2, D])
     np.testing.assert_array_equal(kc_new[2:], kc_fresh[2:])
     zeroed = jax.tree.map(lambda x: x, new_c)
     zeroed["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"] = kc_new.at[:, D].set(0.0)
     act = jax.random.normal(jax.random.key(3), (5, A))
-    np.testing.assert_allclose(net_new.apply(zeroed, jnp.concatenate([obs, lam], -1), act)[:2],
-                               net_old.apply(old_c, obs, act), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        net_new.apply(zeroed, jnp.concatenate([obs, lam], -1), act)[:2],
+        net_old.apply(old_c, obs, act),
+        rtol=1e-5,
+        atol=1e-6,
+    )
 
 
 def test_transplant_refuses_other_shape_changes():
@@ -161,8 +167,11 @@ def test_finetune_state_from_offline_into_online_sac_and_td3(tmp_path):
 
 def test_zero_size_leaves_round_trip(tmp_path):
     """Orbax refuses empty arrays; an MJX Data holds some (``act`` is (S, E, 0) without actuator state)."""
-    tree = {"act": np.zeros((2, 4, 0), np.float32), "qpos": np.arange(6, dtype=np.float32).reshape(2, 3),
-            "key": jax.random.split(jax.random.key(0), 2)}
+    tree = {
+        "act": np.zeros((2, 4, 0), np.float32),
+        "qpos": np.arange(6, dtype=np.float32).reshape(2, 3),
+        "key": jax.random.split(jax.random.key(0), 2),
+    }
     checkpoint.save_tree(tmp_path / "c", tree)
     back = checkpoint.restore_tree(tmp_path / "c", tree)
     assert back["act"].shape == (2, 4, 0) and back["act"].dtype == np.float32

@@ -28,8 +28,9 @@ def test_the_harness_does_break_the_pipe():
     assert "BrokenPipeError" in r.stderr
 
 
-@pytest.mark.parametrize("args", [["variants"], ["--help"], ["train", "--help"]],
-                         ids=["variants", "help", "train-help"])
+@pytest.mark.parametrize(
+    "args", [["variants"], ["--help"], ["train", "--help"]], ids=["variants", "help", "train-help"]
+)
 def test_closed_pipe_exits_quietly(args):
     r = closed_pipe([sys.executable, "-m", "experiments.cli", *args])
     assert "Traceback" not in r.stderr and "BrokenPipeError" not in r.stderr, r.stderr
@@ -42,22 +43,27 @@ def test_rdrl_variants_into_head():
     rdrl = pathlib.Path(sys.executable).with_name("rdrl")
     if not rdrl.exists():
         pytest.skip(f"the rdrl console script is not installed next to {sys.executable} (pip install -e .)")
-    r = subprocess.run(["bash", "-c", f"set -o pipefail; '{rdrl}' variants | head -n 1; echo status=$?"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=120,
-                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    r = subprocess.run(
+        ["bash", "-c", f"set -o pipefail; '{rdrl}' variants | head -n 1; echo status=$?"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     assert r.stdout.splitlines()[0] == "none-none-none-none"
     assert "Traceback" not in r.stderr and "BrokenPipeError" not in r.stderr, r.stderr
     assert r.stdout.splitlines()[-1] in ("status=0", "status=141")
 
 
 def test_pipe_safe_in_process(monkeypatch):
-    from experiments import common
+    from experiments import errors
 
     def broken():
         raise BrokenPipeError
 
-    assert common.pipe_safe(broken) == 141
-    assert common.pipe_safe(lambda x: x, 3) == 3
+    assert errors.pipe_safe(broken) == 141
+    assert errors.pipe_safe(lambda x: x, 3) == 3
 
 
 # --- every option says what it is and its default --------------------------------------------------------
@@ -81,8 +87,15 @@ def all_parsers():
 
 def test_every_option_has_help_naming_its_default():
     parsers = all_parsers()
-    assert {"rdrl train", "rdrl expert", "rdrl sweep", "rdrl demos", "rdrl report", "rdrl variants",
-            "rdrl pretrain"} <= {n for n, _ in parsers}
+    assert {
+        "rdrl train",
+        "rdrl expert",
+        "rdrl sweep",
+        "rdrl demos",
+        "rdrl report",
+        "rdrl variants",
+        "rdrl pretrain",
+    } <= {n for n, _ in parsers}
     missing, no_default = [], []
     for name, parser in parsers:
         formatter = parser._get_formatter()
@@ -95,8 +108,7 @@ def test_every_option_has_help_naming_its_default():
                 continue
             text = formatter._expand_help(action)  # fails on a stray % in the text
             default = action.default
-            if (action.option_strings and default not in (None, False, argparse.SUPPRESS)
-                    and "default" not in text):
+            if action.option_strings and default not in (None, False, argparse.SUPPRESS) and "default" not in text:
                 no_default.append(f"{label} (default {default!r}): {text!r}")
     assert not missing, "options without help: " + ", ".join(missing)
     assert not no_default, "options whose help does not name the default:\n" + "\n".join(no_default)

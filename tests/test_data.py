@@ -24,13 +24,37 @@ def make_traj(lengths=(4, 7, 3), seed=0) -> data.Trajectories:
         term.append(np.zeros(t, bool))
         trunc.append(np.arange(t) == t - 1)
         succ.append(rng.uniform(size=t) > 0.5)
-        states.append({"actors": {"cube": rng.normal(size=(t + 1, 13)).astype(np.float32)},
-                       "articulations": {"panda": rng.normal(size=(t + 1, 31)).astype(np.float32)}})
-        eps.append({"episode_id": 10 + i, "episode_seed": 100 + i, "control_mode": "pd_joint_vel",
-                    "elapsed_steps": t, "success": bool(succ[-1][-1]), "reset_kwargs": {"seed": 100 + i}})
-    return data.Trajectories(obs, act, rew, term, trunc, succ, states, eps,
-                             env_info={"env_id": "PickCube-v1", "max_episode_steps": 50,
-                                       "env_kwargs": {"obs_mode": "state", "control_mode": "pd_joint_vel"}})
+        states.append(
+            {
+                "actors": {"cube": rng.normal(size=(t + 1, 13)).astype(np.float32)},
+                "articulations": {"panda": rng.normal(size=(t + 1, 31)).astype(np.float32)},
+            }
+        )
+        eps.append(
+            {
+                "episode_id": 10 + i,
+                "episode_seed": 100 + i,
+                "control_mode": "pd_joint_vel",
+                "elapsed_steps": t,
+                "success": bool(succ[-1][-1]),
+                "reset_kwargs": {"seed": 100 + i},
+            }
+        )
+    return data.Trajectories(
+        obs,
+        act,
+        rew,
+        term,
+        trunc,
+        succ,
+        states,
+        eps,
+        env_info={
+            "env_id": "PickCube-v1",
+            "max_episode_steps": 50,
+            "env_kwargs": {"obs_mode": "state", "control_mode": "pd_joint_vel"},
+        },
+    )
 
 
 def assert_same(a: data.Trajectories, b: data.Trajectories):
@@ -56,8 +80,15 @@ def test_h5_round_trip_is_exact(tmp_path):
     assert_same(traj, back)
     with h5py.File(path) as f:  # ManiSkill's layout
         assert sorted(f.keys()) == ["traj_10", "traj_11", "traj_12"]
-        assert sorted(f["traj_11"].keys()) == ["actions", "env_states", "obs", "rewards", "success", "terminated",
-                                               "truncated"]
+        assert sorted(f["traj_11"].keys()) == [
+            "actions",
+            "env_states",
+            "obs",
+            "rewards",
+            "success",
+            "terminated",
+            "truncated",
+        ]
         assert f["traj_11/obs"].shape == (8, D) and f["traj_11/env_states/actors/cube"].shape == (8, 13)
 
 
@@ -68,13 +99,12 @@ def test_buffer_conversion_pads_and_computes_mc_returns():
     np.testing.assert_array_equal(np.asarray(buf.length), [4, 7, 3])
     assert int(buf.num_transitions) == traj.num_transitions == 14
     for i, t in enumerate(traj.lengths):
-        np.testing.assert_allclose(np.asarray(buf.mc_return[i, :t]), data.mc_returns(traj.rewards[i], 0.8),
-                                   rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(buf.mc_return[i, :t]), data.mc_returns(traj.rewards[i], 0.8), rtol=1e-5)
         g = 0.0
         for k in range(t - 1, -1, -1):  # the definition, by hand
             g = traj.rewards[i][k] + 0.8 * g
         np.testing.assert_allclose(float(buf.mc_return[i, 0]), g, rtol=1e-5)
-        np.testing.assert_array_equal(np.asarray(buf.obs[i, t + 1:]), np.broadcast_to(traj.obs[i][-1], (7 - t, D)))
+        np.testing.assert_array_equal(np.asarray(buf.obs[i, t + 1 :]), np.broadcast_to(traj.obs[i][-1], (7 - t, D)))
     back = data.from_buffer(buf)
     for name in ("obs", "actions", "rewards"):
         for x, y in zip(getattr(traj, name), getattr(back, name), strict=True):
@@ -124,11 +154,24 @@ def test_select_dataset_filters_the_whole_file_then_caps():
     traj.rewards = [np.full(6, r, np.float32) for r in (1.0, 0.2, 0.95, 0.3, 0.99, 0.1, 0.5, 0.92, 0.4, 0.2)]
     used, info = data.select_dataset(traj, "top10", 12)  # returns >= 0.9 x best: episodes 0, 2, 4, 7; the last two
     assert [e["episode_id"] for e in used.episodes] == [14, 17]
-    assert info == {"filter": "top10", "episodes": 2, "transitions": 12, "file_episodes": 10, "filtered_episodes": 4,
-                    "max_transitions": 12, "selection": "newest"}
+    assert info == {
+        "filter": "top10",
+        "episodes": 2,
+        "transitions": 12,
+        "file_episodes": 10,
+        "filtered_episodes": 4,
+        "max_transitions": 12,
+        "selection": "newest",
+    }
     assert data.select_dataset(traj, None, None)[1]["episodes"] == 10
-    assert data.METHOD_FILTERS == {"bc": "top15", "bc_gauss": "top10", "cql_h": "all", "cql_rho": "all",
-                                   "calql": "all", "mcq": "all"}
+    assert data.METHOD_FILTERS == {
+        "bc": "top15",
+        "bc_gauss": "top10",
+        "cql_h": "all",
+        "cql_rho": "all",
+        "calql": "all",
+        "mcq": "all",
+    }
     assert data.OFFLINE_BUFFER_SIZE == 10_000
 
 
@@ -213,6 +256,7 @@ def _case_dict_obs(tmp_path):
     def fn(f):
         del f["traj_10/obs"]
         f.create_group("traj_10/obs").create_dataset("agent", data=np.zeros((5, 3)))
+
     _edit_h5(p, fn)
     return p, "obs_mode='state'"
 
@@ -223,6 +267,7 @@ def _case_length_mismatch(tmp_path):
     def fn(f):
         del f["traj_10/obs"]
         f.create_dataset("traj_10/obs", data=np.zeros((3, D), np.float32))
+
     _edit_h5(p, fn)
     return p, "3 observations for 4 actions"
 
@@ -233,6 +278,7 @@ def _case_reward_shape(tmp_path):
     def fn(f):
         del f["traj_10/rewards"]
         f.create_dataset("traj_10/rewards", data=np.zeros((2,), np.float32))
+
     _edit_h5(p, fn)
     return p, "rewards has shape (2,), expected (4,)"
 
@@ -246,13 +292,14 @@ def _case_nan(tmp_path):
 def _case_zero_length(tmp_path):
     traj = make_traj()
     traj.obs[0], traj.actions[0], traj.rewards[0] = traj.obs[0][:1], traj.actions[0][:0], traj.rewards[0][:0]
-    traj.terminated[0], traj.truncated[0], traj.success[0] = (x[:0] for x in (traj.terminated[0], traj.truncated[0],
-                                                                             traj.success[0]))
+    traj.terminated[0], traj.truncated[0], traj.success[0] = (
+        x[:0] for x in (traj.terminated[0], traj.truncated[0], traj.success[0])
+    )
     traj.env_states[0] = None
     return _write(tmp_path, traj), "traj_10 has no transitions"
 
 
-BAD = {name[len("_case_"):]: fn for name, fn in globals().items() if name.startswith("_case_")}
+BAD = {name[len("_case_") :]: fn for name, fn in globals().items() if name.startswith("_case_")}
 
 
 @pytest.mark.parametrize("case", sorted(BAD))

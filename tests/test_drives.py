@@ -29,10 +29,13 @@ def test_the_panda_spec_gives_armature_drives_with_its_gains_and_tgs_iterations(
     assert int(d.arm_mask.sum()) == panda.arm_dofs and d.nr == panda.nq
 
 
-@pytest.mark.parametrize("changes,message", [
-    (dict(drive_scheme="explicit"), "unknown drive_scheme 'explicit'; valid: resolve, armature"),
-    (dict(drive_scheme="resolve"), "drive_solver_iterations needs drive_scheme='armature'"),
-])
+@pytest.mark.parametrize(
+    "changes,message",
+    [
+        (dict(drive_scheme="explicit"), "unknown drive_scheme 'explicit'; valid: resolve, armature"),
+        (dict(drive_scheme="resolve"), "drive_solver_iterations needs drive_scheme='armature'"),
+    ],
+)
 def test_drive_schemes_that_cannot_work_are_refused(changes, message):
     with pytest.raises(ValueError, match=message):
         drives(get_robot("panda"), **changes)

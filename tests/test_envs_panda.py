@@ -81,7 +81,7 @@ def test_api_jit_vmap_shapes(pick):
 def test_cpu_programs_turn_fusion_off():
     """XLA:CPU's fusion pass makes the vmapped MJX step ~100x slower (envs.tasks.base.CubeTaskEnv.xla_cpu_options);
     the training programs compile without it on CPU, toy envs with XLA's defaults."""
-    from rdrl_jax.train import compiler_options
+    from rdrl_jax.loop import compiler_options
 
     if jax.default_backend() != "cpu":
         pytest.skip("the option is for the CPU backend only")
@@ -92,7 +92,7 @@ def test_cpu_programs_turn_fusion_off():
 @pytest.mark.slow  # compiles the single-env step with XLA:CPU's fusion on: minutes on a 2-core CPU
 def test_fusion_off_programs_match_the_single_env_step(pick):
     """Same physics either way: the batched step compiled without fusion equals the single-env steps."""
-    from rdrl_jax.train import compiler_options
+    from rdrl_jax.loop import compiler_options
 
     if jax.default_backend() != "cpu":
         pytest.skip("the option is for the CPU backend only")
@@ -162,7 +162,7 @@ def test_maniskill_state_roundtrip(pick):
 @pytest.mark.slow
 def test_autoreset_wrapper_resets_after_episode(pick):
     from envs.tasks.wrappers import AutoReset
-    from rdrl_jax.train import compiler_options
+    from rdrl_jax.loop import compiler_options
 
     env = AutoReset(envs.make("PickCube", "panda", episode_length=2))
     opts = compiler_options(env)  # through the wrapper
@@ -191,9 +191,17 @@ def test_brax_sac_trains_a_few_steps(monkeypatch):
 
     env = envs.make("PickCube", "panda")
     _, params, metrics = sac.train(
-        environment=env, num_timesteps=64, episode_length=50, num_envs=4, num_evals=1,
-        batch_size=8, min_replay_size=8, max_replay_size=256, grad_updates_per_step=1,
-        num_eval_envs=2, seed=0,
+        environment=env,
+        num_timesteps=64,
+        episode_length=50,
+        num_envs=4,
+        num_evals=1,
+        batch_size=8,
+        min_replay_size=8,
+        max_replay_size=256,
+        grad_updates_per_step=1,
+        num_eval_envs=2,
+        seed=0,
     )
     assert params is not None
     assert np.isfinite(float(metrics.get("eval/episode_reward", 0.0)))

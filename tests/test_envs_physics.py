@@ -21,10 +21,12 @@ KP, KD, FLIM = 1e5, 2000.0, 0.1
 
 
 def _emulate(theta, omega, target, inertia, cap, vel_it=1, dq_max=None, everything=False):
-    f = jax.jit(lambda *a: physics.emulate_side(*a, KP, KD, FLIM, cap, DT, N, vel_it,
-                                                None if dq_max is None else jnp.float32(dq_max)))
-    out = [np.asarray(x) for x in f(jnp.float32(theta), jnp.float32(omega), jnp.float32(target),
-                                    jnp.float32(inertia))]
+    f = jax.jit(
+        lambda *a: physics.emulate_side(
+            *a, KP, KD, FLIM, cap, DT, N, vel_it, None if dq_max is None else jnp.float32(dq_max)
+        )
+    )
+    out = [np.asarray(x) for x in f(jnp.float32(theta), jnp.float32(omega), jnp.float32(target), jnp.float32(inertia))]
     return out if everything else out[:3]
 
 
@@ -135,8 +137,7 @@ def test_projection_closes_the_loop_within_the_limits():
     mujoco.mj_forward(m, d)
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
-    servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd,
-                                 X.XARM6.drive_force_limit)
+    servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd, X.XARM6.drive_force_limit)
     q = np.zeros(12)
     q[:6] = 0.3
     left, right = _side_joints("left"), _side_joints("right")
@@ -192,8 +193,9 @@ def _servo_and_mass_matrix(**servo_options):
     mujoco.mj_forward(m, d)
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
-    servo = physics.LinkageServo(X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd,
-                                 X.XARM6.drive_force_limit, **servo_options)
+    servo = physics.LinkageServo(
+        X.LINKAGE_DRIVE, m, 12, X.XARM6.drive_kp, X.XARM6.drive_kd, X.XARM6.drive_force_limit, **servo_options
+    )
     return servo, M
 
 
@@ -223,8 +225,9 @@ def test_arm_velocity_change_moves_a_free_side_by_its_reaction():
     s = np.asarray(servo.s)
     inertia = np.einsum("si,ij,sj->s", s, M, s)
     theta = jnp.asarray([0.3, 0.3])
-    prep = physics.SideState(jnp.asarray(M), jnp.asarray(inertia), theta, omega=jnp.zeros(2), cap=jnp.zeros(2),
-                             dq_max=None, gap=None)
+    prep = physics.SideState(
+        jnp.asarray(M), jnp.asarray(inertia), theta, omega=jnp.zeros(2), cap=jnp.zeros(2), dq_max=None, gap=None
+    )
     servo.kp, servo.kd = np.zeros(2), np.zeros(2)
     q_t = jnp.zeros(12).at[np.asarray(servo.driven)].set(theta)
     dv = jnp.zeros(12).at[:6].set(jnp.asarray([0.0, 0.4, -0.3, 0.8, 0.5, -0.6]))

@@ -39,8 +39,10 @@ pytestmark = pytest.mark.skipif(not (FIX / "fk_xarm6.npz").exists(), reason="xar
 
 
 def _asset_dir():
-    cands = [os.environ.get("MS_ASSET_DIR"),
-             str(Path(__file__).resolve().parents[1] / ".." / "shared" / "maniskill_assets")]
+    cands = [
+        os.environ.get("MS_ASSET_DIR"),
+        str(Path(__file__).resolve().parents[1] / ".." / "shared" / "maniskill_assets"),
+    ]
     for c in cands:
         if c and (Path(c) / "data" / "robots" / "xarm6" / "xarm6_robotiq.urdf").exists():
             return Path(c) / "data" / "robots" / "xarm6"
@@ -138,11 +140,13 @@ def _urdf_fk(urdf: Path, q: dict, base):
 def test_fk_matches_urdf(standalone):
     adir = _asset_dir()
     if adir is None:
-        pytest.skip("needs ManiSkill's xArm6 assets ($MS_ASSET_DIR/data/robots/xarm6/xarm6_robotiq.urdf): "
-                    "pip install -e '.[validate]', then MS_ASSET_DIR=~/.maniskill python -m "
-                    "mani_skill.utils.download_asset xarm6_robotiq -y, and run the tests with that MS_ASSET_DIR "
-                    "set (a workspace beside this checkout may have them in ../shared/maniskill_assets, "
-                    "found without the variable)")
+        pytest.skip(
+            "needs ManiSkill's xArm6 assets ($MS_ASSET_DIR/data/robots/xarm6/xarm6_robotiq.urdf): "
+            "pip install -e '.[validate]', then MS_ASSET_DIR=~/.maniskill python -m "
+            "mani_skill.utils.download_asset xarm6_robotiq -y, and run the tests with that MS_ASSET_DIR "
+            "set (a workspace beside this checkout may have them in ../shared/maniskill_assets, "
+            "found without the variable)"
+        )
     m, d = standalone
     rng = np.random.default_rng(0)
     base = np.eye(4)
@@ -157,8 +161,11 @@ def test_fk_matches_urdf(standalone):
         mujoco.mj_kinematics(m, d)
         for link in X.LINK_BODIES:
             b = m.body(link).id
-            worst = max(worst, np.linalg.norm(d.xpos[b] - T[link][:3, 3]),
-                        np.abs(d.xmat[b].reshape(3, 3) - T[link][:3, :3]).max())
+            worst = max(
+                worst,
+                np.linalg.norm(d.xpos[b] - T[link][:3, 3]),
+                np.abs(d.xmat[b].reshape(3, 3) - T[link][:3, :3]).max(),
+            )
         worst = max(worst, np.linalg.norm(d.site_xpos[m.site("eef").id] - T["eef"][:3, 3]))
     assert worst < 1e-4, worst
 
@@ -188,15 +195,17 @@ def test_finger_prisms_are_the_profiles_and_stay_behind_the_pads(standalone):
     fitted by IoU alone reached 5 mm past the pad face and StackCube's held-out replay fell from 23/24 to 12/24)."""
     m, d = standalone
     mujoco.mj_kinematics(m, d)
-    for link, profile, half in (("inner_finger", RC.INNER_FINGER_PROFILE, RC.INNER_FINGER_HALF_WIDTH),
-                                ("outer_finger", RC.OUTER_FINGER_PROFILE, RC.OUTER_FINGER_HALF_WIDTH)):
+    for link, profile, half in (
+        ("inner_finger", RC.INNER_FINGER_PROFILE, RC.INNER_FINGER_HALF_WIDTH),
+        ("outer_finger", RC.OUTER_FINGER_PROFILE, RC.OUTER_FINGER_HALF_WIDTH),
+    ):
         want = np.array([(x, y, z) for x in (-half, half) for y, z in profile])
         for side in ("left", "right"):
             g = m.geom(f"{side}_{link}_col")
             assert g.type[0] == mujoco.mjtGeom.mjGEOM_MESH
             adr, n = m.mesh_vertadr[g.dataid[0]], m.mesh_vertnum[g.dataid[0]]
             gmat, bmat = d.geom_xmat[g.id].reshape(3, 3), d.xmat[g.bodyid[0]].reshape(3, 3)
-            world = m.mesh_vert[adr:adr + n] @ gmat.T + d.geom_xpos[g.id]
+            world = m.mesh_vert[adr : adr + n] @ gmat.T + d.geom_xpos[g.id]
             got = (world - d.xpos[g.bodyid[0]]) @ bmat  # body frame
             assert n == len(want)
             dist = np.linalg.norm(got[:, None] - want[None], axis=-1)
@@ -262,7 +271,7 @@ def test_stackcube_reward_finite_where_maniskill_is_nan(runners):
     bad = np.argwhere(~np.isfinite(fx["reward_dense"]))
     assert len(bad) > 0  # the fixture does contain such states
     e, t = (int(v) for v in bad[0])
-    sd = jax.tree.map(lambda x: parity._pad(np.asarray(x)[e:e + 1, t + 1]), parity.state_dicts(fx, r.env))
+    sd = jax.tree.map(lambda x: parity._pad(np.asarray(x)[e : e + 1, t + 1]), parity.state_dicts(fx, r.env))
     s, dense = r.from_ms(sd, np.ones(parity.BATCH, np.float32))
     assert np.isfinite(np.asarray(dense)).all() and 6.0 <= float(dense[0]) <= 7.0
 
@@ -386,9 +395,9 @@ def test_sticky_grasp_respects_the_friction_cone(pick):
     d0 = jax.tree.map(lambda x: np.asarray(x)[[0, 2, 3]], s.pipeline_state)
     a, v = env.cube_qadr["cube"], env.cube_dadr["cube"]
     nudge = np.asarray(d0.qpos).copy()
-    nudge[:, a:a + 3] += np.array([2e-4, 0.0, -2e-4])
+    nudge[:, a : a + 3] += np.array([2e-4, 0.0, -2e-4])
     vel = np.asarray(d0.qvel).copy()
-    vel[:, v:v + 3] = np.array([[0.0, 0.0, -0.02], [1.0, 0.0, 0.0], [0.0, 0.0, -0.02]])
+    vel[:, v : v + 3] = np.array([[0.0, 0.0, -0.02], [1.0, 0.0, 0.0], [0.0, 0.0, -0.02]])
     d1 = d0.replace(qpos=nudge, qvel=vel)
     dist = np.asarray(d0._impl.contact.dist).copy()
     dist[2] = 1.0  # episode 2: no contact at all
@@ -403,7 +412,7 @@ def test_sticky_grasp_respects_the_friction_cone(pick):
     np.testing.assert_allclose(forces.world, forces.normal_vec + forces.tangent, atol=1e-5)
     q0, q1, qo, vo = np.asarray(d0.qpos), np.asarray(d1.qpos), np.asarray(out.qpos), np.asarray(out.qvel)
     # episode 0: stuck back (the gripper did not move between d0 and d1, so the cube's pose is d0's)
-    assert np.abs(qo[0, a:a + 7] - q0[0, a:a + 7]).max() < 1e-6 and np.abs(vo[0, v:v + 6]).max() < 1e-6
+    assert np.abs(qo[0, a : a + 7] - q0[0, a : a + 7]).max() < 1e-6 and np.abs(vo[0, v : v + 6]).max() < 1e-6
     # episodes 1 and 2: untouched
     for e in (1, 2):
         assert np.array_equal(qo[e], q1[e]) and np.array_equal(vo[e], vel[e])
@@ -425,8 +434,9 @@ def test_grasp_drift_moves_the_arm_as_maniskills(pick):
         s = pick.step(s, jnp.asarray(parity._pad(np.nan_to_num(fx["actions"][ar, t]))))
         steady = (np.abs(v_cmd[ar, t, :n] - v_cmd[ar, t - 1, :n]).max(-1) < 1e-3) & (fx["is_grasped"][ar, t] > 0.5)
         ours.append(np.where(steady, (np.asarray(s.obs[:E, 4]) - q0[:, 4]) / 0.05 - v_cmd[ar, t, 4], np.nan))
-        theirs.append(np.where(steady, (fx["qpos"][ar, t + 1, 4] - fx["qpos"][ar, t, 4]) / 0.05 - v_cmd[ar, t, 4],
-                               np.nan))
+        theirs.append(
+            np.where(steady, (fx["qpos"][ar, t + 1, 4] - fx["qpos"][ar, t, 4]) / 0.05 - v_cmd[ar, t, 4], np.nan)
+        )
     ours, theirs = np.nanmean(ours), np.nanmean(theirs)
     assert np.isfinite(ours) and theirs < -0.003, (ours, theirs)
     assert abs(ours - theirs) < 0.35 * abs(theirs), (ours, theirs)

@@ -47,8 +47,10 @@ def random_params(init, *args, seed=0):
 
 def mlp_args(params, depth):
     p = params["params"]
-    hidden = [(p[f"Dense_{i}"]["kernel"], p[f"Dense_{i}"]["bias"], p[f"LayerNorm_{i}"]["scale"],
-               p[f"LayerNorm_{i}"]["bias"]) for i in range(depth)]
+    hidden = [
+        (p[f"Dense_{i}"]["kernel"], p[f"Dense_{i}"]["bias"], p[f"LayerNorm_{i}"]["scale"], p[f"LayerNorm_{i}"]["bias"])
+        for i in range(depth)
+    ]
     return hidden, (p[f"Dense_{depth}"]["kernel"], p[f"Dense_{depth}"]["bias"])
 
 
@@ -72,9 +74,11 @@ SHAPES = [
 
 def value_and_grads(fn, w):
     """(fn(x, p), d/d(x, p) sum(w sin(fn(x, p)))) in one jitted program: the differentiated forward and the backward."""
+
     def both(x, p):
         out, vjp = jax.vjp(fn, x, p)
         return out, vjp(jax.tree.map(lambda w, y: w * jnp.cos(y), w, out))
+
     return jit(both)
 
 
@@ -115,6 +119,7 @@ def test_critic_ensemble_under_vmap_over_seeds_matches_flax_compiles_once_and_is
         def loss(p, o, a):
             q = net.apply(p, o, a)
             return jnp.sum(jnp.cos(q)), q
+
         return jit(jax.vmap(jax.value_and_grad(loss, argnums=(0, 2), has_aux=True)))
 
     step, want = grads(fused), grads(ref)
@@ -131,8 +136,10 @@ def test_actors_with_the_pallas_body_match_flax():
         ref, fused = make(8, (16, 16, 32)), make(8, (16, 16, 32), body=PALLAS)
         params = random_params(ref.init, jax.random.key(0), obs)
         w = jax.tree.map(lambda y: normal(2, y.shape), jax.eval_shape(ref.apply, params, obs))
-        assert_close(value_and_grads(lambda o, p: fused.apply(p, o), w)(obs, params),
-                     value_and_grads(lambda o, p: ref.apply(p, o), w)(obs, params))
+        assert_close(
+            value_and_grads(lambda o, p: fused.apply(p, o), w)(obs, params),
+            value_and_grads(lambda o, p: ref.apply(p, o), w)(obs, params),
+        )
 
 
 def test_bad_inputs_say_what_is_wrong():
@@ -140,8 +147,9 @@ def test_bad_inputs_say_what_is_wrong():
     layer = (jnp.ones((6, 32)), jnp.zeros(32), jnp.ones(32), jnp.zeros(32))
     head = (jnp.ones((32, 1)), jnp.zeros(1))
     with pytest.raises(ValueError, match="multiple of 16"):
-        fused_mlp(x, [(jnp.ones((6, 24)), jnp.zeros(24), jnp.ones(24), jnp.zeros(24))],
-                  (jnp.ones((24, 1)), jnp.zeros(1)))
+        fused_mlp(
+            x, [(jnp.ones((6, 24)), jnp.zeros(24), jnp.ones(24), jnp.zeros(24))], (jnp.ones((24, 1)), jnp.zeros(1))
+        )
     with pytest.raises(ValueError, match=r"hidden layer 0: want W \[5, width\]"):
         fused_mlp(jnp.ones((4, 5)), [layer], head)
     with pytest.raises(ValueError, match="head: want W"):
@@ -156,8 +164,12 @@ def test_bad_inputs_say_what_is_wrong():
         fused_mlp(x, [layer], head, KernelConfig(block_rows=48))
     with pytest.raises(ValueError, match="valid: xla, pallas"):
         nw.Body(kernel="triton").check()
-    for body in (nw.Body("relu", kernel="pallas"), nw.Body(dtype="bfloat16", kernel="pallas"),
-                 nw.Body(layer_norm=False, kernel="pallas"), nw.Body(fused=True, kernel="pallas")):
+    for body in (
+        nw.Body("relu", kernel="pallas"),
+        nw.Body(dtype="bfloat16", kernel="pallas"),
+        nw.Body(layer_norm=False, kernel="pallas"),
+        nw.Body(fused=True, kernel="pallas"),
+    ):
         with pytest.raises(ValueError, match="Mish in float32 only"):
             body.check()
 

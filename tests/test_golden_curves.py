@@ -37,8 +37,17 @@ from tests.test_variants import expert_dataset
 
 GOLDEN = pathlib.Path(__file__).parent / "golden" / "pointreach_curves.json"
 VARIANTS = ("none-none-none-none", "demos-prefill-bc-none", "none-none-none-cheq")
-FLAGS = ["--steps", "768", "--pretrain-steps", "32", "--prior-steps", "32", "--no-tensorboard",
-         "--checkpoint-every", "0"]
+FLAGS = [
+    "--steps",
+    "768",
+    "--pretrain-steps",
+    "32",
+    "--prior-steps",
+    "32",
+    "--no-tensorboard",
+    "--checkpoint-every",
+    "0",
+]
 # (FLAGS come after TINY: their --steps wins.)
 RECORD = os.environ.get("RDRL_RECORD_GOLDEN") == "1"
 
@@ -97,8 +106,10 @@ def test_curves_are_bit_identical_to_the_recorded_ones(tmp_path, demos, capsys):
     want = record_for(golden["records"], host)
     if want is None and not RECORD:
         made = "; ".join(f"jax {r['jax']} on {r['cpu']} ({r['isa']})" for r in golden["records"])
-        pytest.skip(f"no golden curves for jax {host['jax']} on {host['cpu']} ({host['isa']}); recorded: {made}. "
-                    "Record them with RDRL_RECORD_GOLDEN=1 on the commit before a refactor.")
+        pytest.skip(
+            f"no golden curves for jax {host['jax']} on {host['cpu']} ({host['isa']}); recorded: {made}. "
+            "Record them with RDRL_RECORD_GOLDEN=1 on the commit before a refactor."
+        )
     got = run_all(tmp_path, demos)
     # Again with its BC pretraining loaded from the store the first run filled: the same curves, bit for bit.
     capsys.readouterr()
@@ -109,8 +120,9 @@ def test_curves_are_bit_identical_to_the_recorded_ones(tmp_path, demos, capsys):
         if golden["flags"] != TINY + FLAGS:  # other flags make other curves: every record is made again
             golden = {"flags": TINY + FLAGS, "records": []}
         others = [r for r in golden["records"] if r is not want]
-        GOLDEN.write_text(json.dumps({"flags": TINY + FLAGS, "records": others + [{**host, "curves": got}]},
-                                     indent=1) + "\n")
+        GOLDEN.write_text(
+            json.dumps({"flags": TINY + FLAGS, "records": others + [{**host, "curves": got}]}, indent=1) + "\n"
+        )
         pytest.skip(f"recorded {GOLDEN} for jax {host['jax']} on {host['cpu']} ({host['isa']})")
     assert golden["flags"] == TINY + FLAGS, "the recorded curves used other flags: re-record them"
     where = f"(recorded with jax {want['jax']} on {want['cpu']} ({want['isa']}))"
@@ -135,5 +147,6 @@ def test_golden_records_are_keyed_by_host():
     assert record_for(records, {"jax": "1", "cpu": "B", "isa": "avx512f"}) is records[1]
     golden = json.loads(GOLDEN.read_text())
     assert golden["flags"] == TINY + FLAGS and golden["records"], "the committed file has records for these flags"
-    assert all(set(r) == {"jax", "cpu", "isa", "curves"} and set(r["curves"]) == set(VARIANTS)
-               for r in golden["records"])
+    assert all(
+        set(r) == {"jax", "cpu", "isa", "curves"} and set(r["curves"]) == set(VARIANTS) for r in golden["records"]
+    )

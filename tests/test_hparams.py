@@ -9,7 +9,7 @@ import envs
 from rdrl_jax import variants
 from rdrl_jax.agents import SAC, SACConfig
 from rdrl_jax.agents.sac import with_hparams
-from rdrl_jax.strategies import HybridBatch, HybridSAC, HybridSACConfig
+from rdrl_jax.hybrid.sac import HybridBatch, HybridSAC, HybridSACConfig
 from rdrl_jax.types import Slices
 
 OBS, ACT, B = 5, 2, 16
@@ -17,8 +17,12 @@ OBS, ACT, B = 5, 2, 16
 
 def batch(key, n=B, h=3):
     k = jax.random.split(key, 3)
-    return Slices(jax.random.normal(k[0], (n, h + 1, OBS)), jax.random.uniform(k[1], (n, h, ACT), minval=-1, maxval=1),
-                  jax.random.normal(k[2], (n, h)), jnp.zeros((n, h)))
+    return Slices(
+        jax.random.normal(k[0], (n, h + 1, OBS)),
+        jax.random.uniform(k[1], (n, h, ACT), minval=-1, maxval=1),
+        jax.random.normal(k[2], (n, h)),
+        jnp.zeros((n, h)),
+    )
 
 
 def sac(**kw):
@@ -104,8 +108,9 @@ def test_bc_weight_zero_is_sac_and_one_is_aux_bc():
     sac_out, _ = jax.jit(plain.actor_step)(plain.init(key), HybridBatch(rl, None), key)
     zero_out, _ = jax.jit(bc.actor_step)(with_hparams(s, bc_weight=0.0), HybridBatch(rl, off), key)
     one_out, aux = jax.jit(bc.actor_step)(s, HybridBatch(rl, off), key)
-    np.testing.assert_allclose(jax.tree.leaves(zero_out.actor_params)[0], jax.tree.leaves(sac_out.actor_params)[0],
-                               rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(
+        jax.tree.leaves(zero_out.actor_params)[0], jax.tree.leaves(sac_out.actor_params)[0], rtol=1e-6, atol=1e-7
+    )
     assert leaves_equal(zero_out.log_alpha, sac_out.log_alpha)
     assert "bc_loss" in aux
     assert not leaves_equal(one_out.actor_params, sac_out.actor_params)
@@ -114,8 +119,9 @@ def test_bc_weight_zero_is_sac_and_one_is_aux_bc():
 def test_program_key_ignores_traced_hparams_only():
     c = variants.make_config("demos-prefill-none-none")
     assert variants.program_key(c) == variants.program_key(variants.with_hparams(c, critic_lr=1e-3, gamma=0.95))
-    assert variants.program_key(c) != variants.program_key(variants.make_config("demos-prefill-none-none",
-                                                                                 num_critics=3))
+    assert variants.program_key(c) != variants.program_key(
+        variants.make_config("demos-prefill-none-none", num_critics=3)
+    )
     with pytest.raises(ValueError, match="not a traced hyperparameter"):
         variants.with_hparams(c, num_critics=3)
 
@@ -139,8 +145,16 @@ def test_prefill_with_and_without_auxbc_share_a_program():
 
 def test_prepare_puts_each_configs_hparams_in_its_lanes():
     env = envs.make("PointReach")
-    tiny = dict(hidden=(16,), batch_size=16, num_envs=4, learning_starts=64, eval_every=64, eval_envs=2,
-                eval_steps=5, buffer_capacity=500)
+    tiny = dict(
+        hidden=(16,),
+        batch_size=16,
+        num_envs=4,
+        learning_starts=64,
+        eval_every=64,
+        eval_envs=2,
+        eval_steps=5,
+        buffer_capacity=500,
+    )
     base = variants.make_config("none-none-none-none", **tiny)
     other = variants.with_hparams(base, critic_lr=1e-3, tau=0.05)
     keys = jax.random.split(jax.random.key(0), 2)

@@ -1,4 +1,4 @@
-"""The TD3 versions of strategies A and C (rdrl_jax.hybrid_td3): updates under jit + vmap, each mixer's rule, and
+"""The TD3 versions of strategies A and C (rdrl_jax.hybrid.td3): updates under jit + vmap, each mixer's rule, and
 the variant plumbing (``--algo td3`` with any variant name). Tiny networks and batches: each test takes seconds."""
 
 import dataclasses
@@ -10,10 +10,10 @@ import pytest
 
 import envs
 from rdrl_jax import mixers, replay, variants
-from rdrl_jax import strategies as S
-from rdrl_jax.hybrid_td3 import HybridTD3, HybridTD3Config
+from rdrl_jax.hybrid import sac as S
+from rdrl_jax.hybrid.td3 import HybridTD3, HybridTD3Config
+from rdrl_jax.loop import TrainConfig, action_bounds
 from rdrl_jax.losses.common import ensemble_min, flatten_positions
-from rdrl_jax.train import TrainConfig, action_bounds
 from rdrl_jax.types import HybridBatch
 from tests.test_variants import expert_dataset
 
@@ -49,16 +49,20 @@ def hybrid_batch(agent, dataset, key, prefill=False):
     return HybridBatch(rl, off if agent.config.auxbc else None)
 
 
-@pytest.mark.parametrize("mixer,prefill,auxbc", [("none", True, True), ("ibrl", False, True), ("cheq", True, False),
-                                                 ("resrl", False, True)])
+@pytest.mark.parametrize(
+    "mixer,prefill,auxbc", [("none", True, True), ("ibrl", False, True), ("cheq", True, False), ("resrl", False, True)]
+)
 def test_updates_under_jit_and_vmap_are_finite(env, dataset, mixer, prefill, auxbc):
     """Three updates of 2 seeds in one vmapped program: finite metrics and parameters, the actor moved."""
     agent = make_agent(env, mixer=mixer, auxbc=auxbc, num_critics=3 if mixer == "cheq" else 2)
     keys = jax.random.split(jax.random.key(0), 2)
     states = jax.vmap(agent.init)(keys)
     if mixer != "none":  # a non-trivial prior, as variants.prepare loads one
-        states = states.replace(prior_params=jax.vmap(lambda k: agent.prior_net.init(
-            k, jnp.zeros((1, agent.obs_size))))(jax.random.split(jax.random.key(9), 2)))
+        states = states.replace(
+            prior_params=jax.vmap(lambda k: agent.prior_net.init(k, jnp.zeros((1, agent.obs_size))))(
+                jax.random.split(jax.random.key(9), 2)
+            )
+        )
     batches = jax.vmap(lambda k: hybrid_batch(agent, dataset, k, prefill))(keys)
     update = jax.jit(jax.vmap(agent.update))
     first = states
@@ -67,8 +71,9 @@ def test_updates_under_jit_and_vmap_are_finite(env, dataset, mixer, prefill, aux
         assert all(bool(jnp.all(jnp.isfinite(v))) for v in jax.tree.leaves(aux)), aux
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(states))
     assert int(states.steps[0]) == 2 and set(states.hparams) == set(HybridTD3.TRACED)
-    moved = [not np.allclose(a, b) for a, b in zip(jax.tree.leaves(states.actor_params),
-                                                     jax.tree.leaves(first.actor_params))]
+    moved = [
+        not np.allclose(a, b) for a, b in zip(jax.tree.leaves(states.actor_params), jax.tree.leaves(first.actor_params))
+    ]
     assert any(moved)
     if auxbc:
         assert "bc_loss" in aux and "bc_lambda" in aux
@@ -84,6 +89,7 @@ def test_ibrl_td3_acts_with_the_higher_valued_action(env):
     keys = jax.random.split(jax.random.key(2), 256)
     mixer = agent.make_mixer()
     params = mixers.MixParams(st.actor_params, st.critic_params, st.prior_params, True)
+
     @jax.jit
     def both(obs, keys):
         out, _ = jax.vmap(mixer.act, (None, 0, 0, None))(params, obs, keys, ())
@@ -112,8 +118,10 @@ def test_ibrl_td3_target_is_never_below_td3s(env, dataset):
 
     @jax.jit
     def targets(key):
-        return (ibrl.critic_objective(st.critic_params, st, batch, key)[1]["target_mean"],
-                plain.critic_objective(st.critic_params, st, batch, key)[1]["target_mean"])
+        return (
+            ibrl.critic_objective(st.critic_params, st, batch, key)[1]["target_mean"],
+            plain.critic_objective(st.critic_params, st, batch, key)[1]["target_mean"],
+        )
 
     t_ibrl, t_plain = jax.vmap(targets)(jax.random.split(jax.random.key(10), 4))
     assert bool(jnp.all(t_ibrl >= t_plain - 1e-6)) and bool(jnp.any(t_ibrl > t_plain + 1e-7))
@@ -127,15 +135,17 @@ def test_resrl_td3_starts_at_the_priors_action(env):
     tc = TrainConfig(num_envs=4, learning_starts=64, eval_every=64, eval_envs=2, eval_steps=5, buffer_capacity=500)
     tr = S.HybridTrainer(env, agent, tc)
     seed = tr.init_seed(jax.random.key(0))
-    seed = seed.replace(agent=seed.agent.replace(prior_params=agent.prior_net.init(
-        jax.random.key(3), jnp.zeros((1, agent.obs_size)))))
+    seed = seed.replace(
+        agent=seed.agent.replace(prior_params=agent.prior_net.init(jax.random.key(3), jnp.zeros((1, agent.obs_size))))
+    )
     obs = seed.env_state.obs
     a_il = agent.prior_action(seed.agent.prior_params, obs)
     assert float(jnp.abs(a_il).max()) > 1e-3  # a non-trivial prior
     ev = jax.vmap(tr.eval_action, (None, 0, 0))(seed, obs, jax.random.split(jax.random.key(1), 4))
     np.testing.assert_allclose(ev, a_il, atol=1e-6)
-    np.testing.assert_allclose(agent.policy_action(seed.agent.actor_params, seed.agent.prior_params, obs), a_il,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        agent.policy_action(seed.agent.actor_params, seed.agent.prior_params, obs), a_il, atol=1e-6
+    )
     executed, stored, _, _ = jax.jit(tr.act)(seed, obs, jax.random.key(2), True)
     np.testing.assert_array_equal(executed, stored)
     noise = np.asarray(executed - a_il) / np.asarray(0.5 * (hi - lo))  # residual units
@@ -180,15 +190,23 @@ def test_td3_variant_configs(env):
     c = variants.make_config("demos-prefill-auxbc-none-resrl", algo="td3", alpha_lr=1e-3)
     assert isinstance(c.agent, HybridTD3Config) and c.algo == "td3"
     assert (c.agent.num_critics, c.train.utd, c.agent.mixer, c.agent.auxbc) == (5, 5.0, "resrl", True)
-    assert c.agent.actor_burn_in_updates == variants.make_config("demos-prefill-auxbc-none-resrl").agent.\
-        actor_burn_in_updates
+    assert (
+        c.agent.actor_burn_in_updates
+        == variants.make_config("demos-prefill-auxbc-none-resrl").agent.actor_burn_in_updates
+    )
     assert set(variants.traced_hparams(c)) == set(HybridTD3.TRACED) and "alpha_lr" not in HybridTD3.TRACED
     assert variants.program_key(c) != variants.program_key(variants.make_config("demos-prefill-auxbc-none-resrl"))
     assert isinstance(variants.build(c, env).agent, HybridTD3)
-    plan = {n: variants.pretrain_plan(variants.make_config(n, algo="td3")) for n in
-            ("none-none-bc-none", "none-none-cql-h-none", "none-none-mcq-ibrl", "none-none-mcq-resrl")}
-    assert plan == {"none-none-bc-none": (None, "bc"), "none-none-cql-h-none": ("cql_h", None),
-                    "none-none-mcq-ibrl": ("mcq", "bc"), "none-none-mcq-resrl": ("mcq", None)}
+    plan = {
+        n: variants.pretrain_plan(variants.make_config(n, algo="td3"))
+        for n in ("none-none-bc-none", "none-none-cql-h-none", "none-none-mcq-ibrl", "none-none-mcq-resrl")
+    }
+    assert plan == {
+        "none-none-bc-none": (None, "bc"),
+        "none-none-cql-h-none": ("cql_h", None),
+        "none-none-mcq-ibrl": ("mcq", "bc"),
+        "none-none-mcq-resrl": ("mcq", None),
+    }
     assert variants.demo_uses(variants.make_config("demos-auxbc-mcq-ibrl", algo="td3")) == ["online", "mcq", "bc"]
     with pytest.raises(ValueError, match="algorithm"):
         variants.make_config("none-none-none-none", algo="ppo")
@@ -211,8 +229,9 @@ def test_cli_maps_algo_and_mcq_policy_onto_the_variant_config():
     from experiments import cli
     from experiments import train as train_cli
 
-    args = cli.build_parser().parse_args(["train", "--task", "PointReach", "--algo", "td3", "--variant",
-                                          "none-none-mcq-ibrl", "--mcq-policy", "mcq"])
+    args = cli.build_parser().parse_args(
+        ["train", "--task", "PointReach", "--algo", "td3", "--variant", "none-none-mcq-ibrl", "--mcq-policy", "mcq"]
+    )
     config = train_cli.run_config(args).variant_config(args.variant)
     assert isinstance(config.agent, HybridTD3Config) and config.mcq_policy == "mcq"
     default = cli.build_parser().parse_args(["train", "--task", "PointReach", "--variant", "none-none-mcq-ibrl"])

@@ -69,8 +69,9 @@ def test_bfloat16_inputs_keep_float32_statistics_and_parameter_gradients():
     assert out.dtype == jnp.bfloat16
     ref = reference(y16.astype(jnp.float32), scale, bias, jax.nn.mish)
     np.testing.assert_allclose(out.astype(jnp.float32), ref, rtol=2e-2, atol=2e-2)
-    gy, gs, gb = jax.grad(lambda y, s, b: jnp.sum(layers.layer_norm_act(y, s, b, layers.mish).astype(jnp.float32)),
-                          argnums=(0, 1, 2))(y16, scale, bias)
+    gy, gs, gb = jax.grad(
+        lambda y, s, b: jnp.sum(layers.layer_norm_act(y, s, b, layers.mish).astype(jnp.float32)), argnums=(0, 1, 2)
+    )(y16, scale, bias)
     assert gy.dtype == jnp.bfloat16 and gs.dtype == jnp.float32 and gb.dtype == jnp.float32
 
 

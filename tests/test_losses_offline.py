@@ -26,9 +26,12 @@ def make_nets(deterministic=False, hidden=(8, 8), num_critics=2, action_size=A, 
 
 def make_batch(key, b=B, h=1):
     k1, k2, k3, k4 = jax.random.split(key, 4)
-    return Slices(obs=jax.random.normal(k1, (b, h + 1, D)),
-                  action=jax.random.uniform(k2, (b, h, A), minval=-1, maxval=1),
-                  reward=jax.random.uniform(k3, (b, h)), mc_return=jax.random.uniform(k4, (b, h)) * 3)
+    return Slices(
+        obs=jax.random.normal(k1, (b, h + 1, D)),
+        action=jax.random.uniform(k2, (b, h, A), minval=-1, maxval=1),
+        reward=jax.random.uniform(k3, (b, h)),
+        mc_return=jax.random.uniform(k4, (b, h)) * 3,
+    )
 
 
 def init(nets, key):
@@ -55,10 +58,13 @@ def _grad_norm(g):
 def _critic_case(fn, **kw):
     def run(key, batch):
         nets, (actor, critic) = _params()
-        f = lambda c: fn(c, batch, key, nets=nets, target_critic_params=critic, actor_params=actor,  # noqa: E731
-                         gamma=0.8, **kw)
+
+        def f(c):
+            return fn(c, batch, key, nets=nets, target_critic_params=critic, actor_params=actor, gamma=0.8, **kw)
+
         (loss, aux), g = jax.value_and_grad(f, has_aux=True)(critic)
         return loss, aux, _grad_norm(g)
+
     return run
 
 
@@ -67,6 +73,7 @@ def _actor_case(fn, deterministic=False):
         nets, (actor, _) = _params(deterministic)
         (loss, aux), g = jax.value_and_grad(lambda a: fn(a, batch, key, nets=nets), has_aux=True)(actor)
         return loss, aux, _grad_norm(g)
+
     return run
 
 
@@ -104,8 +111,9 @@ def test_cql_h_penalty_matches_hand_computation():
     q_rand, q_pi = rng.normal(size=(2, 3, 4)), rng.normal(size=(2, 3, 4))
     logp, q_data = rng.normal(size=(3, 4)), rng.normal(size=(2, 4))
     log_vol = np.log(4.0)
-    pen, _ = losses.cql_h_penalty(jnp.asarray(q_rand), jnp.asarray(q_pi), jnp.asarray(logp), jnp.asarray(q_data),
-                                  log_vol)
+    pen, _ = losses.cql_h_penalty(
+        jnp.asarray(q_rand), jnp.asarray(q_pi), jnp.asarray(logp), jnp.asarray(q_data), log_vol
+    )
     cat = np.concatenate([q_rand + log_vol, q_pi - logp[None]], axis=1)
     lse = np.log(np.exp(cat).sum(1)) - np.log(6)
     np.testing.assert_allclose(pen, (lse - q_data).mean(-1), rtol=1e-5)
@@ -125,8 +133,9 @@ def test_cql_rho_penalty_is_reference_scaled_softmax_expectation():
 
 
 def test_log_box_volume():
-    np.testing.assert_allclose(losses.cql.log_box_volume(jnp.array([-1.0, 0.0]), jnp.array([1.0, 0.5])),
-                               np.log(2.0 * 0.5), rtol=1e-6)
+    np.testing.assert_allclose(
+        losses.cql.log_box_volume(jnp.array([-1.0, 0.0]), jnp.array([1.0, 0.5])), np.log(2.0 * 0.5), rtol=1e-6
+    )
 
 
 def test_tanh_gaussian_log_prob_matches_sampler():
@@ -134,8 +143,7 @@ def test_tanh_gaussian_log_prob_matches_sampler():
     mean = jnp.array([[0.3, -0.5], [1.0, 0.2]])
     log_std = jnp.array([[-1.0, -0.5], [-2.0, 0.0]])
     a, logp = sample_tanh_gaussian(mean, log_std, jax.random.key(0), low, high)
-    np.testing.assert_allclose(losses.tanh_gaussian_log_prob(mean, log_std, a, low, high), logp, rtol=1e-3,
-                               atol=1e-3)
+    np.testing.assert_allclose(losses.tanh_gaussian_log_prob(mean, log_std, a, low, high), logp, rtol=1e-3, atol=1e-3)
 
 
 def test_calql_floor_holds():
@@ -150,8 +158,9 @@ def test_calql_floor_holds():
     assert np.all(floored >= mc[None, None]) and np.all(floored == jnp.maximum(q_pi, mc))
     pen, _, below = losses.calql_penalty(q_rand, q_pi, logp, q_next, logp_next, q_data, mc, 0.0)
     # the same penalty with the policy Q values replaced by their floors by hand
-    pen_hand, _, _ = losses.calql_penalty(q_rand, jnp.broadcast_to(mc, q_pi.shape), logp,
-                                          jnp.maximum(q_next, mc), logp_next, q_data, mc, 0.0)
+    pen_hand, _, _ = losses.calql_penalty(
+        q_rand, jnp.broadcast_to(mc, q_pi.shape), logp, jnp.maximum(q_next, mc), logp_next, q_data, mc, 0.0
+    )
     np.testing.assert_allclose(pen, pen_hand, rtol=1e-6)
     assert float(below) >= 0.5  # every pi(s) value was below its floor
     # floored entries pass no gradient to Q
@@ -190,8 +199,17 @@ def test_cql_penalty_lowers_q_of_out_of_distribution_actions():
     critic0 = nets.critic.init(jax.random.key(2), jnp.zeros((1, D)), jnp.zeros((1, a1)))
 
     def loss(c, key, weight):
-        return losses.cql_critic_loss(c, batch, key, nets=nets, target_critic_params=critic0,
-                                      actor_params=actor, gamma=0.8, variant="h", weight=weight)
+        return losses.cql_critic_loss(
+            c,
+            batch,
+            key,
+            nets=nets,
+            target_critic_params=critic0,
+            actor_params=actor,
+            gamma=0.8,
+            variant="h",
+            weight=weight,
+        )
 
     fit = jax.jit(lambda w: _fit(lambda c, k: loss(c, k, w), critic0, steps=120))  # one compile, two weights
 
@@ -219,8 +237,9 @@ def test_mcq_converges_to_monte_carlo_returns():
     critic = nets.critic.init(jax.random.key(1), jnp.zeros((1, dim)), jnp.zeros((1, A)))
 
     def loss(c, key):
-        return losses.mcq_critic_loss(c, batch, key, nets=nets, target_critic_params=critic, actor_params=actor,
-                                      gamma=gamma, bootstrap_prob=0.0)
+        return losses.mcq_critic_loss(
+            c, batch, key, nets=nets, target_critic_params=critic, actor_params=actor, gamma=gamma, bootstrap_prob=0.0
+        )
 
     c = jax.jit(functools.partial(_fit, loss, steps=300))(critic)
     q = nets.critic.apply(c, batch.obs[:, 0], batch.action[:, 0])  # [N, e*t]
@@ -230,9 +249,13 @@ def test_mcq_converges_to_monte_carlo_returns():
 def test_mcq_bootstrap_probability():
     nets, (actor, critic) = _params()
     batch = make_batch(jax.random.key(1))
-    run = jax.jit(jax.vmap(lambda k: losses.mcq_critic_loss(
-        critic, batch, k, nets=nets, target_critic_params=critic, actor_params=actor,
-        gamma=0.8)[1]["mcq_bootstrapped"]))
+    run = jax.jit(
+        jax.vmap(
+            lambda k: losses.mcq_critic_loss(
+                critic, batch, k, nets=nets, target_critic_params=critic, actor_params=actor, gamma=0.8
+            )[1]["mcq_bootstrapped"]
+        )
+    )
     frac = float(run(jax.random.split(jax.random.key(2), 2000)).mean())
     assert 0.07 < frac < 0.13
 

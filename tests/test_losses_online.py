@@ -9,7 +9,7 @@ import pytest
 
 from rdrl_jax import losses
 from rdrl_jax.agents import SAC, TD3, SACConfig, TD3Config
-from rdrl_jax.train import compiler_options
+from rdrl_jax.loop import compiler_options
 from rdrl_jax.types import Slices
 
 B, H, D, A = 6, 3, 5, 2
@@ -17,8 +17,12 @@ B, H, D, A = 6, 3, 5, 2
 
 def batch(key=0):
     k = jax.random.split(jax.random.key(key), 4)
-    return Slices(jax.random.normal(k[0], (B, H + 1, D)), jax.random.uniform(k[1], (B, H, A), minval=-1, maxval=1),
-                  jax.random.normal(k[2], (B, H)), jax.random.normal(k[3], (B, H)))
+    return Slices(
+        jax.random.normal(k[0], (B, H + 1, D)),
+        jax.random.uniform(k[1], (B, H, A), minval=-1, maxval=1),
+        jax.random.normal(k[2], (B, H)),
+        jax.random.normal(k[3], (B, H)),
+    )
 
 
 def test_h_step_targets_match_explicit_recursion():
@@ -71,9 +75,16 @@ def make_sac(**kw):
 def test_sac_critic_loss_with_zero_discount_regresses_on_rewards():
     ag, st = make_sac()
     b = batch()
-    loss, _ = losses.sac_critic_loss(st.critic_params, b, jax.random.key(1), nets=ag.nets,
-                                     target_critic_params=st.target_critic_params, actor_params=st.actor_params,
-                                     log_alpha=st.log_alpha, gamma=0.0)
+    loss, _ = losses.sac_critic_loss(
+        st.critic_params,
+        b,
+        jax.random.key(1),
+        nets=ag.nets,
+        target_critic_params=st.target_critic_params,
+        actor_params=st.actor_params,
+        log_alpha=st.log_alpha,
+        gamma=0.0,
+    )
     q = ag.nets.critic.apply(st.critic_params, b.obs[:, :H], b.action)
     expect = ((q - b.reward[None]) ** 2).mean(axis=(1, 2)).sum()
     np.testing.assert_allclose(loss, expect, rtol=1e-5)
@@ -81,10 +92,12 @@ def test_sac_critic_loss_with_zero_discount_regresses_on_rewards():
 
 def test_sac_critic_gradient_does_not_reach_targets():
     ag, st = make_sac()
-    fn = functools.partial(losses.sac_critic_loss, nets=ag.nets, actor_params=st.actor_params,
-                           log_alpha=st.log_alpha, gamma=0.8)
+    fn = functools.partial(
+        losses.sac_critic_loss, nets=ag.nets, actor_params=st.actor_params, log_alpha=st.log_alpha, gamma=0.8
+    )
     g_target = jax.grad(lambda tp: fn(st.critic_params, batch(), jax.random.key(0), target_critic_params=tp)[0])(
-        st.target_critic_params)
+        st.target_critic_params
+    )
     assert all(float(jnp.abs(x).max()) == 0 for x in jax.tree.leaves(g_target))
 
 
@@ -104,8 +117,9 @@ def test_td3_target_action_clipped_noise(units):
     st = ag.init(jax.random.key(0))
     obs = jax.random.normal(jax.random.key(1), (512, D))
     mu = losses.td3.deterministic_action(ag.nets, st.actor_params, obs)
-    a = losses.td3_target_action(st.actor_params, obs, jax.random.key(2), nets=ag.nets, noise=10.0, noise_clip=0.5,
-                                 noise_units=units)
+    a = losses.td3_target_action(
+        st.actor_params, obs, jax.random.key(2), nets=ag.nets, noise=10.0, noise_clip=0.5, noise_units=units
+    )
     scale = 0.5 * (ag.nets.high - ag.nets.low) if units == "half_width" else jnp.ones(A)
     dev = jnp.abs(a - mu)
     assert bool(jnp.all(dev <= 0.5 * scale + 1e-6))
@@ -113,8 +127,9 @@ def test_td3_target_action_clipped_noise(units):
     # the noise really is there, and on the gripper it reaches past the half-width-scaled clip (0.2025) by default
     assert float(dev[:, 1].max()) > 0.4 * float(scale[1])
     assert (float(dev[:, 1].max()) > 0.3) == (units == "absolute")
-    expl = losses.td3.exploration_action(mu, jax.random.key(3), low=ag.nets.low, high=ag.nets.high, noise=0.3,
-                                         units=units)
+    expl = losses.td3.exploration_action(
+        mu, jax.random.key(3), low=ag.nets.low, high=ag.nets.high, noise=0.3, units=units
+    )
     ratio = float(jnp.std(expl[:, 0] - mu[:, 0]) / jnp.std(expl[:, 1] - mu[:, 1]))  # gripper std 0.3 vs 0.12
     assert (ratio < 1.6) == (units == "absolute"), ratio
 
@@ -129,10 +144,10 @@ def test_td3_actor_loss_reads_the_min_over_critics():
     q = ag.nets.critic.apply(st.critic_params, obs, losses.td3.deterministic_action(ag.nets, st.actor_params, obs))
     assert not np.allclose(q.min(0), q[0])
     loss, _ = jax.jit(functools.partial(losses.td3_actor_loss, nets=ag.nets, critic_params=st.critic_params))(
-        st.actor_params, b, None)
+        st.actor_params, b, None
+    )
     np.testing.assert_allclose(loss, -q.min(0).mean(), rtol=1e-5)
-    q1, _ = losses.td3_actor_loss(st.actor_params, b, None, nets=ag.nets, critic_params=st.critic_params,
-                                  actor_q="q1")
+    q1, _ = losses.td3_actor_loss(st.actor_params, b, None, nets=ag.nets, critic_params=st.critic_params, actor_q="q1")
     np.testing.assert_allclose(q1, -q[0].mean(), rtol=1e-5)
     with pytest.raises(ValueError, match="actor_q"):
         TD3Config(actor_q="mean")
@@ -170,16 +185,27 @@ def test_td3_policy_delay_and_polyak_every_step():
     np.testing.assert_array_equal(leaf(s1.actor_params), leaf(st.actor_params))
     assert not np.allclose(leaf(s2.actor_params), leaf(s1.actor_params))
     for prev, cur in ((st, s1), (s1, s2)):
-        np.testing.assert_allclose(leaf(cur.target_critic_params),
-                                   0.5 * leaf(prev.target_critic_params) + 0.5 * leaf(cur.critic_params), rtol=1e-6)
-        np.testing.assert_allclose(leaf(cur.target_actor_params),
-                                   0.5 * leaf(prev.target_actor_params) + 0.5 * leaf(cur.actor_params), rtol=1e-6)
+        np.testing.assert_allclose(
+            leaf(cur.target_critic_params),
+            0.5 * leaf(prev.target_critic_params) + 0.5 * leaf(cur.critic_params),
+            rtol=1e-6,
+        )
+        np.testing.assert_allclose(
+            leaf(cur.target_actor_params),
+            0.5 * leaf(prev.target_actor_params) + 0.5 * leaf(cur.actor_params),
+            rtol=1e-6,
+        )
 
 
 def test_td3_delayed_targets_option():
     """``target_update="with_actor"``: the earlier behaviour, targets move only with the delayed actor step."""
-    ag = TD3.build(TD3Config(hidden=(8,), batch_size=B, horizon=H, tau=0.5, target_update="with_actor"), D, A,
-                   -jnp.ones(A), jnp.ones(A))
+    ag = TD3.build(
+        TD3Config(hidden=(8,), batch_size=B, horizon=H, tau=0.5, target_update="with_actor"),
+        D,
+        A,
+        -jnp.ones(A),
+        jnp.ones(A),
+    )
     st = ag.init(jax.random.key(0))
     upd = jax.jit(ag.update)
     s1, _ = upd(st, batch(), jax.random.key(1))

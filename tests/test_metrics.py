@@ -12,9 +12,18 @@ SAC = "none-none-none-none"
 
 
 def curve(variant, seed, steps, success, task="PickCube", robot="panda", diverged=()):
-    return pd.DataFrame({"variant": variant, "task": task, "robot": robot, "seed": seed, "env_step": steps,
-                         "eval_success": success, "eval_return": 0.0,
-                         "diverged": [i in diverged for i in range(len(steps))]})
+    return pd.DataFrame(
+        {
+            "variant": variant,
+            "task": task,
+            "robot": robot,
+            "seed": seed,
+            "env_step": steps,
+            "eval_success": success,
+            "eval_return": 0.0,
+            "diverged": [i in diverged for i in range(len(steps))],
+        }
+    )
 
 
 def aucs(rows, task="PickCube", robot="panda"):
@@ -23,12 +32,14 @@ def aucs(rows, task="PickCube", robot="panda"):
 
 
 def test_auc_trapezoid_uneven_steps_duplicates_and_single_point():
-    df = pd.concat([
-        curve("a", 0, [0, 10, 20], [0.0, 0.5, 1.0]),          # 10*(0+.5)/2 + 10*(.5+1)/2 = 10
-        curve("a", 1, [0, 10, 30], [1.0, 1.0, 0.0]),          # 10*1 + 20*(1+0)/2 = 20
-        curve("b", 0, [0, 10, 10, 20], [0.0, 0.0, 1.0, 0.5]),  # step 10 -> 0.5: 2.5 + 5 = 7.5
-        curve("c", 0, [5000], [1.0]),                          # one point: no area
-    ])
+    df = pd.concat(
+        [
+            curve("a", 0, [0, 10, 20], [0.0, 0.5, 1.0]),  # 10*(0+.5)/2 + 10*(.5+1)/2 = 10
+            curve("a", 1, [0, 10, 30], [1.0, 1.0, 0.0]),  # 10*1 + 20*(1+0)/2 = 20
+            curve("b", 0, [0, 10, 10, 20], [0.0, 0.0, 1.0, 0.5]),  # step 10 -> 0.5: 2.5 + 5 = 7.5
+            curve("c", 0, [5000], [1.0]),  # one point: no area
+        ]
+    )
     t = m.auc_table(df).set_index(["variant", "seed"])
     assert t.loc[("a", 0), "auc"] == pytest.approx(10)
     assert t.loc[("a", 1), "auc"] == pytest.approx(20)
@@ -114,9 +125,13 @@ def test_setting_without_sac_warns_and_is_skipped():
 
 
 def test_diverged_runs_are_excluded_with_warning():
-    df = pd.concat([curve(SAC, 0, [0, 100], [0.1, 0.1]),              # AUC 10
-                    curve("x", 0, [0, 100], [0.2, 0.2]),              # AUC 20 -> +1
-                    curve("x", 1, [0, 100], [0.9, 0.9], diverged=(1,))])  # dropped
+    df = pd.concat(
+        [
+            curve(SAC, 0, [0, 100], [0.1, 0.1]),  # AUC 10
+            curve("x", 0, [0, 100], [0.2, 0.2]),  # AUC 20 -> +1
+            curve("x", 1, [0, 100], [0.9, 0.9], diverged=(1,)),
+        ]
+    )  # dropped
     with pytest.warns(UserWarning, match="1 diverged run.*x/PickCube/panda/seed 1"):
         t = m.auc_table(df)
     assert len(t) == 2
@@ -143,10 +158,20 @@ def test_pairing_rule():
 
 
 def impact_table(task="PickCube"):
-    return aucs([(SAC, 0, 10), ("none-none-bc-none", 0, 30), ("demos-prefill-none-none", 0, 40),
-                 ("demos-prefill-bc-none", 0, 60), ("demos-auxbc-bc-none", 0, 20),
-                 ("demos-prefill-auxbc-bc-none", 0, 50), ("demos-prefill-auxbc-bc-none", 1, 50),
-                 ("rollout-prefill-bc-none", 0, 70), ("none-none-none-ibrl", 0, 5)], task=task)
+    return aucs(
+        [
+            (SAC, 0, 10),
+            ("none-none-bc-none", 0, 30),
+            ("demos-prefill-none-none", 0, 40),
+            ("demos-prefill-bc-none", 0, 60),
+            ("demos-auxbc-bc-none", 0, 20),
+            ("demos-prefill-auxbc-bc-none", 0, 50),
+            ("demos-prefill-auxbc-bc-none", 1, 50),
+            ("rollout-prefill-bc-none", 0, 70),
+            ("none-none-none-ibrl", 0, 5),
+        ],
+        task=task,
+    )
 
 
 def test_component_impact_by_hand():
@@ -157,7 +182,8 @@ def test_component_impact_by_hand():
     assert out.impact.to_dict() == pytest.approx({"rollout": 10, "prefill": 32.5, "auxbc": -10, "bc": 20, "ibrl": -5})
     assert out.n_pairs.to_dict() == {"rollout": 1, "prefill": 4, "auxbc": 2, "bc": 2, "ibrl": 1}
     assert out.normalised.to_dict() == pytest.approx(
-        {"rollout": 10 / 32.5, "prefill": 1, "auxbc": -1, "bc": 20 / 32.5, "ibrl": -0.5})
+        {"rollout": 10 / 32.5, "prefill": 1, "auxbc": -1, "bc": 20 / 32.5, "ibrl": -0.5}
+    )
     assert out.loc["auxbc", "n_runs"] == 1 + 1 + 2 + 1  # seeds behind both pairs
     pairs = m.impact_pairs(impact_table())
     assert len(pairs[pairs.component == "prefill"]) == 4
@@ -165,14 +191,17 @@ def test_component_impact_by_hand():
 
 def test_difficulty_ranking_and_trend():
     steps = [0, 10, 20, 30]
-    df = pd.concat([
-        curve(SAC, 0, steps, [0, .5, 1, 1], task="A"), curve(SAC, 1, steps, [0, 1, 1, 1], task="A"),  # 1.0 at 20
-        curve(SAC, 0, steps, [0, .5, .5, .5], task="B"),   # peak .5 at 10: fewest steps, easiest
-        curve(SAC, 0, steps, [0, 0, 0, 0], task="C"),      # never succeeds: hardest
-        curve(SAC, 0, steps, [0, .4, .8, .8], task="D"),   # tie with A at 20, lower peak -> harder than A
-        curve(SAC, 0, steps, [0, .05, 0, 0], task="E"),    # noise peak below min_peak 0.1: unsolved, > C
-        curve("x", 0, steps, [1, 1, 1, 1], task="A"),      # not SAC: ignored
-    ])
+    df = pd.concat(
+        [
+            curve(SAC, 0, steps, [0, 0.5, 1, 1], task="A"),
+            curve(SAC, 1, steps, [0, 1, 1, 1], task="A"),  # 1.0 at 20
+            curve(SAC, 0, steps, [0, 0.5, 0.5, 0.5], task="B"),  # peak .5 at 10: fewest steps, easiest
+            curve(SAC, 0, steps, [0, 0, 0, 0], task="C"),  # never succeeds: hardest
+            curve(SAC, 0, steps, [0, 0.4, 0.8, 0.8], task="D"),  # tie with A at 20, lower peak -> harder than A
+            curve(SAC, 0, steps, [0, 0.05, 0, 0], task="E"),  # noise peak below min_peak 0.1: unsolved, > C
+            curve("x", 0, steps, [1, 1, 1, 1], task="A"),  # not SAC: ignored
+        ]
+    )
     d = m.difficulty(df)
     assert list(d.task) == ["B", "A", "D", "E", "C"] and list(d["rank"]) == [1, 2, 3, 4, 5]
     assert list(m.difficulty(df, min_peak=0).task) == ["B", "E", "A", "D", "C"]  # bare: E ties B at 10
@@ -186,8 +215,9 @@ def test_difficulty_ranking_and_trend():
 
 
 def test_learning_curves_and_combination():
-    df = pd.concat([curve(SAC, 0, [0, 10], [0.0, 0.2]), curve(SAC, 1, [0, 10], [0.0, 0.6]),
-                    curve("x", 0, [0, 10], [1.0, 1.0])])
+    df = pd.concat(
+        [curve(SAC, 0, [0, 10], [0.0, 0.2]), curve(SAC, 1, [0, 10], [0.0, 0.6]), curve("x", 0, [0, 10], [1.0, 1.0])]
+    )
     lc = m.learning_curves(df, [SAC]).set_index("env_step")
     assert lc.loc[10, "mean"] == pytest.approx(0.4) and lc.loc[10, "std"] == pytest.approx(0.2)
     assert lc.loc[10, "n_seeds"] == 2 and set(lc.variant) == {SAC}

@@ -49,8 +49,9 @@ def make(name, policy=rl_policy):
     if name == "ibrl":
         return M.ibrl(policy, rl_eval, prior, q_prefers_prior)
     if name == "cheq":
-        return M.cheq(lambda p, o, k: policy(p, o[..., :6], k), rl_eval, prior,
-                      lambda c, o, a: q_prefers_prior(c, o[..., :6], a))
+        return M.cheq(
+            lambda p, o, k: policy(p, o[..., :6], k), rl_eval, prior, lambda c, o, a: q_prefers_prior(c, o[..., :6], a)
+        )
     return M.residual(lambda p, o, k: policy(p, o, k), rl_eval, prior)
 
 
@@ -117,8 +118,11 @@ def test_ibrl_picks_the_higher_value_and_evaluates_the_rl_policy():
     # A critic preferring the RL action flips the choice.
     far = M.ibrl(rl_policy, rl_eval, lambda p, o: jnp.full(2, 5.0), q_prefers_prior)
     out, _ = run(far)
-    np.testing.assert_allclose(out.executed, jax.vmap(rl_policy, (None, 0, 0))(0.5, OBS, jax.vmap(
-        lambda k: jax.random.split(k, 3)[0])(KEYS)), atol=1e-6)
+    np.testing.assert_allclose(
+        out.executed,
+        jax.vmap(rl_policy, (None, 0, 0))(0.5, OBS, jax.vmap(lambda k: jax.random.split(k, 3)[0])(KEYS)),
+        atol=1e-6,
+    )
     ev = jax.vmap(far.evaluate, (None, 0, 0, None))(PARAMS, OBS, KEYS, ())
     np.testing.assert_allclose(ev, jax.vmap(rl_eval, (None, 0, None))(0.5, OBS, None))
 
@@ -163,8 +167,12 @@ def test_mixers_vmap_over_seeds():
     """A second vmap (over seeds, with per-seed parameters) runs every mixer."""
     for name in ["identity", "ibrl", "cheq", "resrl"]:
         mixer = make(name)
-        params = M.MixParams(actor=jnp.array([0.5, 0.7]), critic=jnp.zeros((2, 3)), prior=jnp.array([1.0, 0.9]),
-                             learning=jnp.array([True, True]))
+        params = M.MixParams(
+            actor=jnp.array([0.5, 0.7]),
+            critic=jnp.zeros((2, 3)),
+            prior=jnp.array([1.0, 0.9]),
+            learning=jnp.array([True, True]),
+        )
         state = jnp.broadcast_to(mixer.init((8,)), (2, 8)) if name == "cheq" else ()
         f = jax.jit(jax.vmap(jax.vmap(mixer.act, (None, 0, 0, 0)), (0, None, None, 0)))
         out, _ = f(params, OBS, KEYS, state)

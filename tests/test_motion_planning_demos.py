@@ -39,8 +39,14 @@ def test_file_holds_200_successful_pd_joint_vel_episodes(mp):
     info = mp.env_info
     assert mp.num_episodes >= 200
     assert info["env_id"] == "PickCube-v1"
-    assert info["env_kwargs"] == {"obs_mode": "state", "control_mode": "pd_joint_vel", "sim_backend": "cpu",
-                                  "robot_uids": "panda", "reward_mode": "normalized_dense", "render_mode": None}
+    assert info["env_kwargs"] == {
+        "obs_mode": "state",
+        "control_mode": "pd_joint_vel",
+        "sim_backend": "cpu",
+        "robot_uids": "panda",
+        "reward_mode": "normalized_dense",
+        "render_mode": None,
+    }
     assert all(ep["control_mode"] == "pd_joint_vel" and ep["success"] for ep in mp.episodes)
     assert all(bool(s[-1]) for s in mp.success)
     assert mp.lengths.max() <= 50  # fits rdrl train's 50-step episodes
@@ -57,7 +63,7 @@ def test_file_holds_200_successful_pd_joint_vel_episodes(mp):
         assert es["articulations"]["panda"].shape == (t + 1, 13 + 2 * DOF)
         assert es["actors"]["cube"].shape == (t + 1, 13) and es["actors"]["goal_site"].shape == (t + 1, 13)
         # the state dict and the observation agree (obs starts with the joint positions)
-        assert np.allclose(es["articulations"]["panda"][:, 13:13 + DOF], mp.obs[i][:, :DOF], atol=1e-6)
+        assert np.allclose(es["articulations"]["panda"][:, 13 : 13 + DOF], mp.obs[i][:, :DOF], atol=1e-6)
 
 
 def test_sidecar_records_how_to_regenerate_the_file(mp):
@@ -123,18 +129,21 @@ def run_cli(argv, capsys):
     return rc, err[-1] if err else ""
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--from", "x.h5", "--motion-planning", "--task", "PickCube", "--episodes", "3"], "mutually exclusive"),
-    ([], "pass --from"),
-    (["--motion-planning", "--task", "PickCube", "--episodes", "0"], "--episodes must be a positive integer"),
-    (["--motion-planning", "--task", "PickCube", "--episodes", "-2"], "--episodes must be a positive integer"),
-    (["--motion-planning", "--task", "PickCube"], "needs --episodes"),
-    (["--motion-planning", "--episodes", "3"], "needs --task"),
-    (["--motion-planning", "--task", "PickCube", "--episodes", "3", "--top", "10"], "do not apply"),
-    (["--motion-planning", "--task", "PickCube", "--episodes", "3", "--max-tries", "2"], "at least --episodes"),
-    (["--motion-planning", "--task", "PickCube", "--episodes", "3", "--planner-acc", "0"], "must be positive"),
-    (["--from", "x.h5", "--episodes", "3"], "only with --motion-planning"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--from", "x.h5", "--motion-planning", "--task", "PickCube", "--episodes", "3"], "mutually exclusive"),
+        ([], "pass --from"),
+        (["--motion-planning", "--task", "PickCube", "--episodes", "0"], "--episodes must be a positive integer"),
+        (["--motion-planning", "--task", "PickCube", "--episodes", "-2"], "--episodes must be a positive integer"),
+        (["--motion-planning", "--task", "PickCube"], "needs --episodes"),
+        (["--motion-planning", "--episodes", "3"], "needs --task"),
+        (["--motion-planning", "--task", "PickCube", "--episodes", "3", "--top", "10"], "do not apply"),
+        (["--motion-planning", "--task", "PickCube", "--episodes", "3", "--max-tries", "2"], "at least --episodes"),
+        (["--motion-planning", "--task", "PickCube", "--episodes", "3", "--planner-acc", "0"], "must be positive"),
+        (["--from", "x.h5", "--episodes", "3"], "only with --motion-planning"),
+    ],
+)
 def test_bad_input_is_one_line_and_writes_nothing(argv, message, tmp_path, capsys):
     out = tmp_path / "d.h5"
     rc, line = run_cli([*argv, "--out", str(out), "--maniskill-python", sys.executable], capsys)
@@ -153,7 +162,7 @@ def test_missing_maniskill_interpreter_says_how_to_make_one(tmp_path, capsys, mo
     assert not out.exists()
 
 
-FAKE_WORKER = '''
+FAKE_WORKER = """
 import json, sys
 import numpy as np
 args = sys.argv[2:]  # argv[1] is the real worker's path
@@ -175,7 +184,7 @@ meta = {"env_id": "PickCube-v1", "env_kwargs": {"control_mode": "pd_joint_vel"},
         "obs_dim": 42, "action_dim": 8, "planner": "fake", "planner_joint_vel_limit": 0.9,
         "planner_joint_acc_limit": 2.0, "kept": kept, "tried": 3, "wall_s": 1.0, "versions": {"mani_skill": "fake"}}
 np.savez(out, meta=np.array(json.dumps(meta)), **raw)
-'''
+"""
 
 
 def fake_python(tmp_path, body: str) -> str:
@@ -191,15 +200,27 @@ def test_worker_output_becomes_a_checked_h5_with_its_checksum(tmp_path, capsys):
     worker.write_text(textwrap.dedent(FAKE_WORKER))
     py = fake_python(tmp_path, f'exec "{sys.executable}" "{worker}" "$@"')
     out = tmp_path / "sub" / "mp.h5"
-    argv = ["--motion-planning", "--task", "PickCube", "--episodes", "2", "--seed", "0", "--maniskill-python", py,
-            "--out", str(out)]
+    argv = [
+        "--motion-planning",
+        "--task",
+        "PickCube",
+        "--episodes",
+        "2",
+        "--seed",
+        "0",
+        "--maniskill-python",
+        py,
+        "--out",
+        str(out),
+    ]
     assert main(["demos", *argv]) == 0
     traj = data.read_h5(out, obs_size=OBS, action_size=ACT)
     assert traj.lengths.tolist() == [3, 5] and [ep["episode_seed"] for ep in traj.episodes] == [0, 2]
     assert traj.env_states[1]["articulations"]["panda"].shape == (6, 31)
     gen = traj.env_info["generation"]
-    assert gen["command"] == demos_cmd.mp_command({**demos_cmd.MP_DEFAULTS, "task": "PickCube", "episodes": 2,
-                                                   "max_tries": 30}, out)
+    assert gen["command"] == demos_cmd.mp_command(
+        {**demos_cmd.MP_DEFAULTS, "task": "PickCube", "episodes": 2, "max_tries": 30}, out
+    )
     assert gen["seeds_not_kept"] == {"too_long": [1]} and gen["status_counts"] == {"ok": 2, "too_long": 1}
     assert hashlib.sha256(out.read_bytes()).hexdigest() == gen["h5_sha256"]
     assert sorted(p.name for p in out.parent.iterdir()) == ["mp.h5", "mp.json"]  # no staging left behind
@@ -209,15 +230,30 @@ def test_worker_output_becomes_a_checked_h5_with_its_checksum(tmp_path, capsys):
     assert rc == 2 and "only 2 of 3 episodes" in line and not out2.exists()
 
 
-@pytest.mark.parametrize("body, message", [
-    ("exit 3", "cannot import ManiSkill"),
-    ("exit 1", "failed with exit status 1"),
-    ("ulimit -c 0; kill -11 $$", "killed by signal 11"),
-])
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        ("exit 3", "cannot import ManiSkill"),
+        ("exit 1", "failed with exit status 1"),
+        ("ulimit -c 0; kill -11 $$", "killed by signal 11"),
+    ],
+)
 def test_worker_failures_are_one_line_and_write_nothing(body, message, tmp_path, capsys):
     out = tmp_path / "mp.h5"
-    rc, line = run_cli(["--motion-planning", "--task", "PickCube", "--episodes", "1", "--out", str(out),
-                        "--maniskill-python", fake_python(tmp_path, body)], capsys)
+    rc, line = run_cli(
+        [
+            "--motion-planning",
+            "--task",
+            "PickCube",
+            "--episodes",
+            "1",
+            "--out",
+            str(out),
+            "--maniskill-python",
+            fake_python(tmp_path, body),
+        ],
+        capsys,
+    )
     assert rc == 2 and message in line, line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fake-python"]
 
@@ -238,8 +274,27 @@ def test_planner_reproduces_the_committed_episode(mp, tmp_path):
     py = maniskill_python_or_skip()
     ep = mp.episodes[0]
     out = tmp_path / "one.h5"
-    assert main(["demos", "--motion-planning", "--task", "PickCube", "--episodes", "1", "--seed",
-                 str(ep["episode_seed"]), "--max-tries", "1", "--maniskill-python", py, "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "demos",
+                "--motion-planning",
+                "--task",
+                "PickCube",
+                "--episodes",
+                "1",
+                "--seed",
+                str(ep["episode_seed"]),
+                "--max-tries",
+                "1",
+                "--maniskill-python",
+                py,
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     again = data.read_h5(out)
     assert np.array_equal(again.actions[0], mp.actions[0]) and np.array_equal(again.obs[0], mp.obs[0])
     assert os.path.getsize(out) > 0

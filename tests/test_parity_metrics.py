@@ -13,7 +13,7 @@ def _demo(T, success_from):
     fx = {"T": np.asarray(T), "success": np.zeros((E, max(T)), bool)}
     for e, s in enumerate(success_from):
         if s is not None:
-            fx["success"][e, s:T[e]] = True
+            fx["success"][e, s : T[e]] = True
     return fx
 
 
@@ -67,7 +67,7 @@ def test_the_validation_sets_share_no_reset_seed():
                         seeds.setdefault(name, set()).update(int(x) for x in np.ravel(f["seed"]))
         names = sorted(seeds)
         for i, a in enumerate(names):
-            for b in names[i + 1:]:
+            for b in names[i + 1 :]:
                 assert not seeds[a] & seeds[b], (task, robot, a, b, sorted(seeds[a] & seeds[b])[:5])
                 compared += 1
     assert compared >= 3  # the xArm6's fixtures against its held-out set, per task
@@ -84,7 +84,7 @@ def test_holdout_demo_tracks_start_at_the_recorded_state_and_end_with_the_episod
             assert track.shape[:2] == fx["qpos"].shape[:2]
             np.testing.assert_allclose(track[:, 0], fx[f"actor__{c}"][:, 0, :7], atol=1e-6)
             for e, T in enumerate(fx["T"]):  # finite through the episode's last state, NaN after it
-                assert np.isfinite(track[e, : T + 1]).all() and np.isnan(track[e, T + 1:]).all()
+                assert np.isfinite(track[e, : T + 1]).all() and np.isnan(track[e, T + 1 :]).all()
 
 
 def _held_demo(T=6, dt=0.05):
@@ -157,8 +157,12 @@ def test_held_cube_slip_is_zero_for_a_cube_that_moves_with_the_gripper_and_measu
             cube[e, t, 0] = pos + rot @ np.array([0.0, 0.0, -0.03])  # 3 cm below the TCP, in its frame
     slid = cube.copy()
     slid[1, 10:, 0] += np.array([0.0, 0.0, -0.004])  # the second episode's cube slips 4 mm down
-    fx = {"T": np.array([T, T]), "is_grasped": held, "qpos": q, "track__cubeA": np.concatenate(
-        [cube[:, :, 0], np.ones((E, T + 1, 4))], -1)}
+    fx = {
+        "T": np.array([T, T]),
+        "is_grasped": held,
+        "qpos": q,
+        "track__cubeA": np.concatenate([cube[:, :, 0], np.ones((E, T + 1, 4))], -1),
+    }
     out = held_cube_slip(fx, q, slid, _turning_tcp, "cubeA", settle=1)
     first, second = out["episodes"]
     assert first["held_steps"] == 6 and first["replay_norm_m"] < 1e-12  # states 4 .. 10: rigid with the gripper
@@ -168,8 +172,12 @@ def test_held_cube_slip_is_zero_for_a_cube_that_moves_with_the_gripper_and_measu
 
 def test_held_cube_slip_skips_episodes_without_a_settled_grasp():
     q = np.zeros((2, 6, 2))
-    fx = {"T": np.array([5, 5]), "is_grasped": np.array([[0, 0, 0, 0, 0], [0, 1, 1, 0, 0]], bool), "qpos": q,
-          "track__cube": np.zeros((2, 6, 7))}
+    fx = {
+        "T": np.array([5, 5]),
+        "is_grasped": np.array([[0, 0, 0, 0, 0], [0, 1, 1, 0, 0]], bool),
+        "qpos": q,
+        "track__cube": np.zeros((2, 6, 7)),
+    }
     out = held_cube_slip(fx, q, np.zeros((2, 6, 1, 3)), _turning_tcp, "cube", settle=5)
     assert out == {"episodes": [None, None]}
 
@@ -197,8 +205,10 @@ def test_host_info_names_the_cpu_and_its_widest_vector_set(tmp_path, monkeypatch
     assert widest_isa(["fpu", "sse4_2", "avx", "avx2"]) == "avx2"
     assert widest_isa(["fpu"]) == "unknown"
     info = tmp_path / "cpuinfo"
-    info.write_text("processor\t: 0\nmodel name\t: Test CPU 9000\nflags\t\t: fpu sse4_2 avx avx2\n\n"
-                    "processor\t: 1\nmodel name\t: Other\nflags\t\t: fpu avx512f\n")
+    info.write_text(
+        "processor\t: 0\nmodel name\t: Test CPU 9000\nflags\t\t: fpu sse4_2 avx avx2\n\n"
+        "processor\t: 1\nmodel name\t: Other\nflags\t\t: fpu avx512f\n"
+    )
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=SSE4_2")
     assert host_info(info) == {"cpu": "Test CPU 9000", "isa": "avx2", "xla_flags": "--xla_cpu_max_isa=SSE4_2"}
     monkeypatch.delenv("XLA_FLAGS")

@@ -53,33 +53,43 @@ md.version = lambda name: "4.1.0" if name == "mujoco" else real(name)
 
 
 def test_mismatched_install_fails_env_import_with_one_line():
-    proc = _run(_FAKE_41 + """
+    proc = _run(
+        _FAKE_41
+        + """
 try:
     import envs
     envs.make("PickCube", "panda")
 except ImportError as e:
     print(type(e).__name__, "|", e)
-""")
+"""
+    )
     assert "IncompatiblePhysicsStack | mujoco 4.1.0 with mujoco-mjx 3.17.0" in proc.stdout, proc.stderr
 
 
 def test_cli_reports_a_mismatched_install_in_one_line_exit_2(tmp_path):
-    proc = _run(_FAKE_41 + f"""
+    proc = _run(
+        _FAKE_41
+        + f"""
 import sys
 from experiments.cli import main
 sys.exit(main(["train", "--task", "PickCube", "--steps", "10", "--out", {str(tmp_path / "run")!r}]))
-""")
+"""
+    )
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().startswith("rdrl: error: mujoco 4.1.0 with mujoco-mjx 3.17.0")
 
 
 def test_skip_variable_lets_an_untested_pair_through():
-    proc = _run(_FAKE_41 + """
+    proc = _run(
+        _FAKE_41
+        + """
 from envs import physics_stack
 physics_stack.check()
 print("ok")
-""", {physics_stack.SKIP_ENV: "1"})
+""",
+        {physics_stack.SKIP_ENV: "1"},
+    )
     assert proc.stdout.strip() == "ok", proc.stderr
 
 

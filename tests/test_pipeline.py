@@ -10,9 +10,8 @@ import jax
 import numpy as np
 import pytest
 
-from rdrl_jax import checkpoint
-from rdrl_jax import run as driver
-from rdrl_jax.run import train
+from rdrl_jax import checkpoint, driver
+from rdrl_jax.driver import train
 from tests.pipeline_helpers import enable_compile_cache, tiny_args
 
 STEPS = 1152  # 3 evaluation intervals of 384 env steps (+ the evaluation at 0)
@@ -37,13 +36,18 @@ def reference(job):
 
 
 def leaves(tree):
-    return [np.asarray(jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
-            for x in jax.tree.leaves(tree)]
+    return [
+        np.asarray(jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+        for x in jax.tree.leaves(tree)
+    ]
 
 
 def assert_bit_exact(a_state, a_curves, b_state, b_curves):
-    for x, y in zip(leaves((a_curves.success, a_curves.ret, a_curves.env_step)),
-                    leaves((b_curves.success, b_curves.ret, b_curves.env_step)), strict=True):
+    for x, y in zip(
+        leaves((a_curves.success, a_curves.ret, a_curves.env_step)),
+        leaves((b_curves.success, b_curves.ret, b_curves.env_step)),
+        strict=True,
+    ):
         np.testing.assert_array_equal(x, y)
     la, lb = leaves((a_state.seeds, a_state.clock)), leaves((b_state.seeds, b_state.clock))
     assert len(la) == len(lb)
@@ -55,6 +59,7 @@ def kill_at(index):
     def on_eval(r):
         if r.index == index:
             raise Killed
+
     return on_eval
 
 

@@ -8,13 +8,25 @@ import pytest
 from experiments import costs, plan, study
 from tests.test_study import RECORDS, SAC, write_study
 
-VARIANTS = [SAC, "none-none-bc-none", "demos-prefill-none-none", "demos-prefill-auxbc-none-none",
-            "demos-prefill-bc-none", "none-none-none-ibrl"]
+VARIANTS = [
+    SAC,
+    "none-none-bc-none",
+    "demos-prefill-none-none",
+    "demos-prefill-auxbc-none-none",
+    "demos-prefill-bc-none",
+    "none-none-none-ibrl",
+]
 
 
 def grid(tmp_path, **over):
-    fields = dict(settings=["PickCube-panda", "PushCube-xarm6"], variants=VARIANTS, seeds=3, steps=24960,
-                  train_args=[], demos="demos/x.h5")
+    fields = dict(
+        settings=["PickCube-panda", "PushCube-xarm6"],
+        variants=VARIANTS,
+        seeds=3,
+        steps=24960,
+        train_args=[],
+        demos="demos/x.h5",
+    )
     return study.load_study(write_study(tmp_path, **{**fields, **over}))
 
 
@@ -30,8 +42,11 @@ def test_arms_group_by_setting_and_shared_program(tmp_path):
 
 
 def test_a_group_pays_each_distinct_pretraining_once(tmp_path):
-    s = grid(tmp_path, settings=["PickCube-panda"],
-             variants=["demos-prefill-bc-none", "demos-prefill-auxbc-bc-none", "demos-prefill-cql-h-none"])
+    s = grid(
+        tmp_path,
+        settings=["PickCube-panda"],
+        variants=["demos-prefill-bc-none", "demos-prefill-auxbc-bc-none", "demos-prefill-cql-h-none"],
+    )
     (group,) = costs.groups(s, s.arms())
     one, n1 = costs.pretrain_seconds(group[:1], s, RECORDS)
     two, n2 = costs.pretrain_seconds(group[:2], s, RECORDS)
@@ -43,8 +58,11 @@ def test_a_group_pays_each_distinct_pretraining_once(tmp_path):
 def test_the_host_pays_each_pretraining_once_across_groups_and_settings_apart(tmp_path):
     # none-none-bc-none (SAC's program) and demos-prefill-bc-none (the prefill program) pretrain the same Gaussian
     # BC actor: the store shares it between their groups, in one setting, not across settings (other data)
-    s = grid(tmp_path, settings=["PickCube-panda", "PushCube-panda"],
-             variants=["none-none-bc-none", "demos-prefill-bc-none", "demos-prefill-cql-h-none"])
+    s = grid(
+        tmp_path,
+        settings=["PickCube-panda", "PushCube-panda"],
+        variants=["none-none-bc-none", "demos-prefill-bc-none", "demos-prefill-cql-h-none"],
+    )
     groups = costs.groups(s, s.arms())
     assert len(groups) == 4  # per setting: [bc], [prefill-bc, prefill-cql-h]
     seen: set = set()
@@ -65,8 +83,15 @@ def test_makespan_is_longest_first_onto_the_least_loaded():
 
 
 def scaling_record(devices, eff, critics=5, slices=2048, date="2026-12-18T00:00:00+00:00"):
-    return {"devices": devices, "critics": critics, "batch_slices": slices, "efficiency_same_load": eff,
-            "variant": "v", "lanes_per_device": 3, "date": date}
+    return {
+        "devices": devices,
+        "critics": critics,
+        "batch_slices": slices,
+        "efficiency_same_load": eff,
+        "variant": "v",
+        "lanes_per_device": 3,
+        "date": date,
+    }
 
 
 def test_efficiency_is_the_nearest_measured_shape_else_one():
@@ -101,8 +126,15 @@ def test_projection_prices_sharding_and_queueing(tmp_path):
 
 
 def test_cli_writes_the_projection_and_rejects_bad_counts(tmp_path, capsys):
-    path = write_study(tmp_path, settings=["PickCube-panda"], variants=VARIANTS, seeds=3, steps=24960,
-                       train_args=[], demos="demos/x.h5")
+    path = write_study(
+        tmp_path,
+        settings=["PickCube-panda"],
+        variants=VARIANTS,
+        seeds=3,
+        steps=24960,
+        train_args=[],
+        demos="demos/x.h5",
+    )
     out = tmp_path / "plan.json"
     assert plan.main(["--study", str(path), "--devices", "2", "--out", str(out), "--steps", "49920"]) == 0
     printed = capsys.readouterr().out

@@ -13,11 +13,11 @@ import pytest
 
 from experiments import arm as arm_cli
 from experiments import checkpoint as ckpt_cli
-from experiments import execute, study
-from experiments.common import CliError, RunStopped
+from experiments import execute, run_transfer, study
+from experiments.errors import CliError, RunStopped
 from rdrl_jax import portable, replay
 from rdrl_jax.checkpoint import CheckpointDir, restore_tree, save_tree
-from rdrl_jax.run import _saved_shapes, _signature
+from rdrl_jax.driver import _saved_shapes, _signature
 from tests.test_study import SAC, TOY_ARGS
 from tests.test_study import write_study as study_file
 
@@ -25,8 +25,11 @@ T, D, A = 5, 3, 2
 
 
 def _episodes(rng, e):
-    return (jnp.asarray(rng.normal(size=(e, T + 1, D)), jnp.float32), jnp.asarray(rng.normal(size=(e, T, A)),
-            jnp.float32), jnp.asarray(rng.normal(size=(e, T)), jnp.float32))
+    return (
+        jnp.asarray(rng.normal(size=(e, T + 1, D)), jnp.float32),
+        jnp.asarray(rng.normal(size=(e, T, A)), jnp.float32),
+        jnp.asarray(rng.normal(size=(e, T)), jnp.float32),
+    )
 
 
 def _ring(rng, commits, rows=6, e=4):
@@ -44,13 +47,22 @@ def _tree():
     buf = jax.tree.map(lambda *x: np.stack(x), *lanes)
     assert buf.count.tolist() == [4, 6] and buf.insert.tolist() == [4, 2]
     odd = np.array([0.0, -0.0, np.nan, 1.5, -2.0, 65504.0], np.float32)
-    return {"seeds": {"buffer": {k: np.asarray(getattr(buf, k)) for k in portable.BUFFER_FIELDS},
-                      "offline": None, "extras": None, "key": np.asarray(jax.random.key_data(jax.random.split(
-                          jax.random.key(1), 2))), "diverged": np.array([False, True]),
-                      "opt": [{"count": np.array([7, 7], np.int32), "mu": odd}, None, []],
-                      "act": np.zeros((1,), np.float32), "same": np.stack([odd, odd]),
-                      "bf16": np.array([1.25, -3.0], ml_dtypes.bfloat16), "big": np.array([2**40], np.int64)},
-            "evals": np.int32(3), "success": np.array([[0.0, 0.5, np.nan]], np.float32)}
+    return {
+        "seeds": {
+            "buffer": {k: np.asarray(getattr(buf, k)) for k in portable.BUFFER_FIELDS},
+            "offline": None,
+            "extras": None,
+            "key": np.asarray(jax.random.key_data(jax.random.split(jax.random.key(1), 2))),
+            "diverged": np.array([False, True]),
+            "opt": [{"count": np.array([7, 7], np.int32), "mu": odd}, None, []],
+            "act": np.zeros((1,), np.float32),
+            "same": np.stack([odd, odd]),
+            "bf16": np.array([1.25, -3.0], ml_dtypes.bfloat16),
+            "big": np.array([2**40], np.int64),
+        },
+        "evals": np.int32(3),
+        "success": np.array([[0.0, 0.5, np.nan]], np.float32),
+    }
 
 
 def _leaves(tree):
@@ -85,8 +97,10 @@ def test_an_export_gives_back_every_bit_and_a_buffer_samples_the_same_slices(tmp
     back, _ = portable.read(tmp_path / "one")
     _bitwise_equal({"buffer": one}, back)
     for lane in range(2):
-        bufs = [replay.EpisodeBuffer(**{k: jnp.asarray(v[lane]) for k, v in b.items()})
-                for b in (tree["seeds"]["buffer"], portable.read(tmp_path / "ex")[0]["seeds"]["buffer"])]
+        bufs = [
+            replay.EpisodeBuffer(**{k: jnp.asarray(v[lane]) for k, v in b.items()})
+            for b in (tree["seeds"]["buffer"], portable.read(tmp_path / "ex")[0]["seeds"]["buffer"])
+        ]
         s0, s1 = (replay.sample_slices(b, jax.random.key(5), 32, 2) for b in bufs)
         _bitwise_equal(s0, s1)
 
@@ -136,7 +150,9 @@ def _stop_at(step):
             on_eval(record)
             if record.checkpointed and step <= record.env_step < total:
                 raise RunStopped(f"stopped at env step {record.env_step}", record.env_step, total)
+
         return call
+
     return factory
 
 
@@ -155,8 +171,9 @@ def compile_cache(tmp_path):
     compilation_cache.reset_cache()
 
 
-def test_a_part_continued_from_an_export_on_another_machine_files_the_uninterrupted_table(tmp_path, monkeypatch,
-                                                                                          compile_cache):
+def test_a_part_continued_from_an_export_on_another_machine_files_the_uninterrupted_table(
+    tmp_path, monkeypatch, compile_cache
+):
     s = study.load_study(study_file(tmp_path, steps=1500, train_args=RING_ARGS))
     (a,) = s.arms()
     part = a.part(1)
@@ -167,11 +184,19 @@ def test_a_part_continued_from_an_export_on_another_machine_files_the_uninterrup
         with pytest.raises(RunStopped):
             arm_cli.run_arm(part, s, first / "runs", first / "results", time_limit=60)
     src = study.run_dir(part, first / "runs")
-    manifest = ckpt_cli.export_run(src, tmp_path / "export")
+    manifest = run_transfer.export_run(src, tmp_path / "export")
     assert manifest["meta"]["checkpoint"]["step"] == 1024
     assert manifest["buffers"]["seeds/buffer"] == {"rows": 20, "kept": 16, "count": [16], "insert": [16]}
-    argv = ["--study", str(s.path), "--runs", str(second / "runs"), "--ledger", str(second / "results"),
-            "--compile-cache", "off"]
+    argv = [
+        "--study",
+        str(s.path),
+        "--runs",
+        str(second / "runs"),
+        "--ledger",
+        str(second / "results"),
+        "--compile-cache",
+        "off",
+    ]
     # a checkpoint of another run (seed 1's, for seed 0) is refused before anything is written
     with pytest.raises(CliError, match=r"is from a different run \(seed_index: 1 there, 0 now\)"):
         arm_cli.main([*argv, "--variant", SAC, "--seed-index", "0", "--from-checkpoint", str(tmp_path / "export")])
@@ -187,8 +212,10 @@ def test_a_part_continued_from_an_export_on_another_machine_files_the_uninterrup
     for key in ("auc_success_per_seed", "final_success", "arm"):
         assert continued[key] == uninterrupted[key], key
     assert continued["stretches"] == 2 and uninterrupted["stretches"] == 1  # machine A's stretch is counted
-    steps = [json.loads(line)["from_step"] for line in
-             (study.run_dir(part, second / "runs") / "stretches.jsonl").read_text().splitlines()]
+    steps = [
+        json.loads(line)["from_step"]
+        for line in (study.run_dir(part, second / "runs") / "stretches.jsonl").read_text().splitlines()
+    ]
     assert steps == [0, 1024]
 
 

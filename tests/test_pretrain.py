@@ -34,8 +34,12 @@ def expert_dataset(n=8, T=50, seed=0) -> data.Trajectories:
             return nst, (st.obs, a, nst.reward, nst.info["success"])
 
         st, (o, a, r, s) = jax.lax.scan(step, st, None, length=T)
-        return jnp.concatenate([o.swapaxes(0, 1), st.obs[:, None]], 1), a.swapaxes(0, 1), r.swapaxes(0, 1), \
-            s.swapaxes(0, 1)
+        return (
+            jnp.concatenate([o.swapaxes(0, 1), st.obs[:, None]], 1),
+            a.swapaxes(0, 1),
+            r.swapaxes(0, 1),
+            s.swapaxes(0, 1),
+        )
 
     obs, act, rew, succ = (np.asarray(x) for x in roll(jax.random.key(seed)))
     return data.Trajectories.from_padded(obs, act, rew, success=succ, env_info={"env_id": "PointReach"})
@@ -53,8 +57,9 @@ def demo_file(tmp_path_factory):
 def test_pretrain_mcq_selects_final_and_curves(demo_file):
     env = envs.make("PointReach")
     buf, _ = data.load_dataset(demo_file, obs_size=6, action_size=2, gamma=0.8)
-    res = P.pretrain("mcq", env, buf, jax.random.split(jax.random.key(0), 2), 20, eval_every=10, eval_envs=2,
-                     eval_steps=10, **TINY)
+    res = P.pretrain(
+        "mcq", env, buf, jax.random.split(jax.random.key(0), 2), 20, eval_every=10, eval_envs=2, eval_steps=10, **TINY
+    )
     assert res.eval_return.shape == (2, 3) and list(np.asarray(res.eval_step)) == [0, 10, 20]
     assert np.all(np.asarray(res.selected_step) == 20)
     assert P.SELECT_FINAL == ("mcq",)
@@ -68,9 +73,31 @@ def test_pretrain_mcq_selects_final_and_curves(demo_file):
 
 def test_cli_bc_pretrains_selects_best_and_finetunes(demo_file, tmp_path, capsys):
     out = tmp_path / "bc"
-    rc = cli.main(["--method", "bc", "--task", "PointReach", "--dataset", str(demo_file), "--seeds", "2",
-                   "--steps", "300", "--eval-every", "100", "--eval-envs", "4", "--hidden", "32", "32",
-                   "--batch-size", "64", "--out", str(out)])
+    rc = cli.main(
+        [
+            "--method",
+            "bc",
+            "--task",
+            "PointReach",
+            "--dataset",
+            str(demo_file),
+            "--seeds",
+            "2",
+            "--steps",
+            "300",
+            "--eval-every",
+            "100",
+            "--eval-envs",
+            "4",
+            "--hidden",
+            "32",
+            "32",
+            "--batch-size",
+            "64",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     assert sorted(os.listdir(out)) == ["final", "meta.json", "selected"]
     tree, meta = P.load_pretrained(out)
@@ -99,13 +126,16 @@ def test_cli_bc_pretrains_selects_best_and_finetunes(demo_file, tmp_path, capsys
     assert "wrote" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["--method", "dqn"], "invalid choice: 'dqn'"),
-    (["--task", "Nope"], "unknown task 'Nope'; valid tasks: PickCube, PushCube, StackCube, PointReach"),
-    (["--seeds", "0"], "--seeds must be a positive integer"),
-    (["--filter", "best"], "valid: all, topX"),
-    (["--dataset", "MISSING"], "file not found"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["--method", "dqn"], "invalid choice: 'dqn'"),
+        (["--task", "Nope"], "unknown task 'Nope'; valid tasks: PickCube, PushCube, StackCube, PointReach"),
+        (["--seeds", "0"], "--seeds must be a positive integer"),
+        (["--filter", "best"], "valid: all, topX"),
+        (["--dataset", "MISSING"], "file not found"),
+    ],
+)
 def test_cli_bad_input_one_line_exit_2_nothing_written(argv, needle, demo_file, tmp_path, capsys):
     out = tmp_path / "out"
     args = {"--method": "bc", "--task": "PointReach", "--dataset": str(demo_file), "--out": str(out)}

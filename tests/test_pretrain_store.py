@@ -45,8 +45,9 @@ def _raw(x):
 def leaves_equal(a, b) -> bool:
     """Same structure, dtypes and bits (typed PRNG keys by their key data)."""
     la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    return len(la) == len(lb) and all(x.dtype == y.dtype and np.array_equal(_raw(x), _raw(y), equal_nan=True)
-                                      for x, y in zip(la, lb))
+    return len(la) == len(lb) and all(
+        x.dtype == y.dtype and np.array_equal(_raw(x), _raw(y), equal_nan=True) for x, y in zip(la, lb)
+    )
 
 
 def test_a_stored_pretraining_loads_bit_identical_and_is_not_recomputed(env, dataset, tmp_path, monkeypatch):
@@ -88,11 +89,15 @@ def test_the_fingerprint_changes_with_every_input(env, dataset):
     base = key("bc_gauss", env, dataset, keys(), 16, kw)
     assert key("bc_gauss", env, dataset, keys(), 16, dict(kw)) == base  # recomputed: the same
     other_data = dataset.replace(action=dataset.action.at[0, 0, 0].add(1e-3))
-    changed = [key("bc", env, dataset, keys(), 16, kw), key("bc_gauss", env, other_data, keys(), 16, kw),
-               key("bc_gauss", env, dataset, keys(seed=1), 16, kw), key("bc_gauss", env, dataset, keys(3), 16, kw),
-               key("bc_gauss", env, dataset, keys(), 32, kw), key("bc_gauss", env, dataset, keys(), 16,
-                                                                   {**kw, "batch_size": 32}),
-               key("bc_gauss", envs.make("PointReach", episode_length=60), dataset, keys(), 16, kw)]
+    changed = [
+        key("bc", env, dataset, keys(), 16, kw),
+        key("bc_gauss", env, other_data, keys(), 16, kw),
+        key("bc_gauss", env, dataset, keys(seed=1), 16, kw),
+        key("bc_gauss", env, dataset, keys(3), 16, kw),
+        key("bc_gauss", env, dataset, keys(), 32, kw),
+        key("bc_gauss", env, dataset, keys(), 16, {**kw, "batch_size": 32}),
+        key("bc_gauss", envs.make("PointReach", episode_length=60), dataset, keys(), 16, kw),
+    ]
     assert len({base, *changed}) == len(changed) + 1
 
 

@@ -8,13 +8,19 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-GUIDES = [ROOT / "README.md", ROOT / "CONTRIBUTING.md", ROOT / "benchmarks" / "README.md",
-          *sorted((ROOT / "docs").glob("*.md"))]
+GUIDES = [
+    ROOT / "README.md",
+    ROOT / "CONTRIBUTING.md",
+    ROOT / "benchmarks" / "README.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+]
 
 
 def test_readme_has_the_install_and_test_commands():
-    assert ('python3 -m venv .venv && . .venv/bin/activate && pip install -e ".[dev]" -c constraints.txt && '
-            'rdrl train --task PointReach --seeds 4') in README
+    assert (
+        'python3 -m venv .venv && . .venv/bin/activate && pip install -e ".[dev]" -c constraints.txt && '
+        "rdrl train --task PointReach --seeds 4"
+    ) in README
     assert 'python -m pytest -n 2 -m "not slow"' in README  # .ci/run runs this
     assert 'python -m pytest -n 2 -m "not slow"' in (ROOT / ".ci" / "run").read_text()
 

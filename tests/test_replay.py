@@ -35,7 +35,7 @@ def test_slices_are_contiguous_and_inside_one_episode():
 def test_mc_return_to_go():
     buf = replay.init_buffer(4 * T, T, D, A)
     buf = replay.add_episodes(buf, *episodes(0, 1), gamma=0.5)
-    expect = np.array([sum(0.5 ** k for k in range(T - t)) for t in range(T)])
+    expect = np.array([sum(0.5**k for k in range(T - t)) for t in range(T)])
     np.testing.assert_allclose(buf.mc_return[0], expect, rtol=1e-6)
 
 

@@ -11,16 +11,26 @@ from experiments import report as R
 from experiments import report_figures as F
 from rdrl_jax.variant_names import SAC, all_variants
 
-FILES = ["sei_single.png", "sei_top10_AB.png", "sei_top10_AC.png", "sei_top10_BC.png", "sei_top10_ABC.png",
-         "sei_best.png", "impact_box.png", "impact_difficulty.png", "sei_ranking.png", "learning_curves.png",
-         "report.md"]
+FILES = [
+    "sei_single.png",
+    "sei_top10_AB.png",
+    "sei_top10_AC.png",
+    "sei_top10_BC.png",
+    "sei_top10_ABC.png",
+    "sei_best.png",
+    "impact_box.png",
+    "impact_difficulty.png",
+    "sei_ranking.png",
+    "learning_curves.png",
+    "report.md",
+]
 
 
 def synthetic(root: pathlib.Path, n_variants: int = 40) -> pathlib.Path:
     """Logistic success curves whose speed depends on the variant; a few gaps and one diverged run."""
     rng = np.random.default_rng(0)
     steps = np.arange(0, 50_001, 5_000)
-    variants = [v.name for v in all_variants()][::119 // n_variants][:n_variants]
+    variants = [v.name for v in all_variants()][:: 119 // n_variants][:n_variants]
     settings = [("PickCube", "panda", 1.0), ("PushCube", "xarm6", 0.6), ("StackCube", "panda", 0.3)]
     for task, robot, ease in settings:
         rows = []
@@ -99,8 +109,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
 def test_report_notes_sac_zero_and_settings_without_sac(tmp_path, capsys):
     steps = [0, 5, 10]
     rows = [(SAC, "PickCube", "panda", 0, s, 0.0, 0.0, False) for s in steps]
-    rows += [("demos-prefill-bc-none", t, "panda", 0, s, 0.5, 0.0, "False") for t in ("PickCube", "PushCube")
-             for s in steps]
+    rows += [
+        ("demos-prefill-bc-none", t, "panda", 0, s, 0.5, 0.0, "False") for t in ("PickCube", "PushCube") for s in steps
+    ]
     pd.DataFrame(rows, columns=list(R.M.COLUMNS)).to_csv(tmp_path / "r.csv", index=False)
     assert R.main([str(tmp_path / "r.csv"), "--out", str(tmp_path / "o")]) == 0
     md = (tmp_path / "o" / "report.md").read_text()
@@ -116,8 +127,11 @@ PNGS = [f for f in FILES if f.endswith(".png")]
 
 def sac_only(root: pathlib.Path) -> pathlib.Path:
     """What the quick start writes: plain SAC, 4 seeds, one setting (curves.csv of ``rdrl train``)."""
-    rows = [(SAC, "PointReach", "panda", s, step, min(1.0, step / 10_000 * (0.8 + 0.1 * s)), step / 1e3, False)
-            for s in range(4) for step in range(0, 12_001, 2_000)]
+    rows = [
+        (SAC, "PointReach", "panda", s, step, min(1.0, step / 10_000 * (0.8 + 0.1 * s)), step / 1e3, False)
+        for s in range(4)
+        for step in range(0, 12_001, 2_000)
+    ]
     root.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(rows, columns=list(R.M.COLUMNS)).to_csv(root / "curves.csv", index=False)
     return root / "curves.csv"
@@ -199,12 +213,22 @@ def test_report_html_renders_in_headless_chromium(tmp_path):
     written = sorted(p.name for p in out.glob("*.png"))
     page = (out / "report.html").read_text()
     assert len(img_sources(page)) == len(written) >= 5
-    flags = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-             "--disable-component-update", "--disable-sync", "--no-first-run", "--hide-scrollbars"]
+    flags = [
+        chromium,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        "--hide-scrollbars",
+    ]
 
     def browse(*args, profile):
-        return subprocess.run([*flags, f"--user-data-dir={tmp_path / profile}", *args], capture_output=True,
-                              text=True, timeout=180)
+        return subprocess.run(
+            [*flags, f"--user-data-dir={tmp_path / profile}", *args], capture_output=True, text=True, timeout=180
+        )
 
     shot = tmp_path / "shot.png"
     browse(f"--screenshot={shot}", "--window-size=1200,3000", (out / "report.html").as_uri(), profile="p1")
@@ -217,8 +241,13 @@ def test_report_html_renders_in_headless_chromium(tmp_path):
     assert colourful.mean() > 0.002, "no figure visible in the screenshot"
     # Every <img> decodes in the browser: a probe copy of the page counts them after the load event.
     probe = out / "probe.html"
-    probe.write_text(page.replace("</body>", "<script>addEventListener('load', () => document.body.setAttribute("
-                                  "'data-decoded', [...document.images].filter(i => i.complete && i.naturalWidth > 0)"
-                                  ".length));</script></body>"))
+    probe.write_text(
+        page.replace(
+            "</body>",
+            "<script>addEventListener('load', () => document.body.setAttribute("
+            "'data-decoded', [...document.images].filter(i => i.complete && i.naturalWidth > 0)"
+            ".length));</script></body>",
+        )
+    )
     dom = browse("--dump-dom", probe.as_uri(), profile="p2").stdout
     assert f'data-decoded="{len(written)}"' in dom, dom[:300]

@@ -9,18 +9,34 @@ from envs.tasks.scene import PhysicsOptions, parse_physics
 
 
 def test_parse_physics_reads_each_field_type():
-    got = parse_physics("iterations=2, ls_iterations=3,max_contact_points=24,cone=elliptic,"
-                        "table_contacts_for_gripper=false,solref=0.02:1.0,torsional=0.01")
-    assert got == {"iterations": 2, "ls_iterations": 3, "max_contact_points": 24, "cone": "elliptic",
-                   "table_contacts_for_gripper": False, "solref": (0.02, 1.0), "torsional": 0.01}
+    got = parse_physics(
+        "iterations=2, ls_iterations=3,max_contact_points=24,cone=elliptic,"
+        "table_contacts_for_gripper=false,solref=0.02:1.0,torsional=0.01"
+    )
+    assert got == {
+        "iterations": 2,
+        "ls_iterations": 3,
+        "max_contact_points": 24,
+        "cone": "elliptic",
+        "table_contacts_for_gripper": False,
+        "solref": (0.02, 1.0),
+        "torsional": 0.01,
+    }
     assert parse_physics("") == {}
     PhysicsOptions(**got)
 
 
-@pytest.mark.parametrize("text, match", [("iterations", "NAME=VALUE"), ("speed=3", "NAME one of"),
-                                         ("iterations=two", "takes a int"),
-                                         ("table_contacts_for_gripper=maybe", "takes a bool"),
-                                         ("impratio=0", "ratio > 0"), ("cone=round", "pyramidal")])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("iterations", "NAME=VALUE"),
+        ("speed=3", "NAME one of"),
+        ("iterations=two", "takes a int"),
+        ("table_contacts_for_gripper=maybe", "takes a bool"),
+        ("impratio=0", "ratio > 0"),
+        ("cone=round", "pyramidal"),
+    ],
+)
 def test_parse_physics_rejects_bad_settings_with_the_valid_names(text, match):
     with pytest.raises(ValueError, match=match):
         parse_physics(text)
@@ -78,15 +94,30 @@ def test_pair_impedances_and_solrefs_reach_only_their_pairs_and_default_to_the_g
     assert set(base.values()) == {default}  # one impedance and one solref for every pair today
     table, finger = (0.99, 0.999, 0.001, 0.5, 2.0), (0.9, 0.95, 0.001, 0.5, 2.0)
     table_ref, finger_ref = (0.02, 2.0), (0.04, 0.5)
-    got = pair_values(envs.make("PushCube", "panda", physics={
-        "table_solimp": table, "finger_solimp": finger, "table_solref": table_ref, "finger_solref": finger_ref}))
+    got = pair_values(
+        envs.make(
+            "PushCube",
+            "panda",
+            physics={
+                "table_solimp": table,
+                "finger_solimp": finger,
+                "table_solref": table_ref,
+                "finger_solref": finger_ref,
+            },
+        )
+    )
     assert got.keys() == base.keys()
     env = envs.make("PushCube", "panda")
     fingers, cubes = {g for gs in env.robot.finger_geoms for g in gs}, set(env.cubes)
     for (g1, g2), value in got.items():  # the gripper-table pairs keep solimp: only the cube's support is set
         pair = {g1, g2}
-        want = ((table, table_ref) if pair & cubes and "table" in pair
-                else (finger, finger_ref) if pair & cubes and pair & fingers else default)
+        want = (
+            (table, table_ref)
+            if pair & cubes and "table" in pair
+            else (finger, finger_ref)
+            if pair & cubes and pair & fingers
+            else default
+        )
         assert value == want, (g1, g2)
     assert parse_physics("table_solref=0.02:2")["table_solref"] == (0.02, 2.0)
     with pytest.raises(ValueError, match="2 numbers"):
@@ -100,8 +131,9 @@ def test_loop_softness_reaches_the_four_bar_equalities_and_bad_thresholds_are_re
 
     base = envs.make("PushCube", "xarm6").mj_model
     assert base.neq == 2 and np.all(base.eq_solimp[:, 0] > 0.999)  # the near-rigid loops of the robot spec
-    soft = envs.make("PushCube", "xarm6", physics=parse_physics(
-        "loop_solimp=0.99:0.995:0.001:0.5:2,loop_solref=0.01:2")).mj_model
+    soft = envs.make(
+        "PushCube", "xarm6", physics=parse_physics("loop_solimp=0.99:0.995:0.001:0.5:2,loop_solref=0.01:2")
+    ).mj_model
     np.testing.assert_allclose(soft.eq_solimp, [[0.99, 0.995, 0.001, 0.5, 2.0]] * 2)
     np.testing.assert_allclose(soft.eq_solref, [[0.01, 2.0]] * 2)
     np.testing.assert_array_equal(soft.pair_solimp, base.pair_solimp)  # the contacts are untouched

@@ -12,7 +12,7 @@ import pytest
 import envs
 from experiments import arm as arm_cli
 from experiments import costs, plan, seed_parts, study
-from experiments.common import CliError
+from experiments.errors import CliError
 from rdrl_jax import data, jobs
 from tests.test_study import RECORDS, SAC, TOY_ARGS
 from tests.test_study import write_study as study_file
@@ -28,7 +28,7 @@ def write_study(tmp_path, **over):
 def test_seed_keys_of_one_index_are_that_seeds_keys_in_the_whole_run():
     whole = jax.random.key_data(jobs.seed_keys(7, 3))
     for k in range(3):
-        np.testing.assert_array_equal(jax.random.key_data(jobs.seed_keys(7, 3, index=k)), whole[k:k + 1])
+        np.testing.assert_array_equal(jax.random.key_data(jobs.seed_keys(7, 3, index=k)), whole[k : k + 1])
     stacked = jax.random.key_data(jobs.seed_keys(7, 3, repeat=2, index=1))
     np.testing.assert_array_equal(stacked, np.concatenate([whole[1:2]] * 2))
     with pytest.raises(ValueError, match="not one of the 3 seeds"):
@@ -43,7 +43,7 @@ def test_a_part_has_its_own_identity_paths_and_run_directory(tmp_path):
     assert p.label == "PointReach-panda/none-none-none-none.seed2" and p.run_seeds == 1 and a.run_seeds == 3
     assert [x.name for x in study.arm_paths(p, tmp_path)] == [f"{SAC}.seed2.csv", f"{SAC}.seed2.json"]
     assert study.run_dir(p, tmp_path).name == f"{SAC}.seed2"
-    assert arm_cli.train_argv(p, s, tmp_path)[-len(TOY_ARGS) - 2:-len(TOY_ARGS)] == ["--seed-index", "2"]
+    assert arm_cli.train_argv(p, s, tmp_path)[-len(TOY_ARGS) - 2 : -len(TOY_ARGS)] == ["--seed-index", "2"]
     with pytest.raises(CliError, match="seed index 3 is not one of its 3 seeds"):
         a.part(3)
 
@@ -51,11 +51,25 @@ def test_a_part_has_its_own_identity_paths_and_run_directory(tmp_path):
 def _fake_part(part, ledger, auc, wall):
     table, meta = study.arm_paths(part, ledger)
     table.parent.mkdir(parents=True, exist_ok=True)
-    table.write_text(f"variant,seed,env_step,eval_success\n{part.variant},{part.lane},0,0.0\n"
-                     f"{part.variant},{part.lane},500,{auc / 500}\n")
-    meta.write_text(json.dumps({"arm": part.identity(), "command": ["rdrl", "arm", str(part.lane)],
-                                "device": "gpu:card", "wall_s": wall, "prepare_s": 1.0, "updates_per_s": 9.0,
-                                "auc_success_per_seed": [auc], "final_success": [auc / 500], "stretches": 1}))
+    table.write_text(
+        f"variant,seed,env_step,eval_success\n{part.variant},{part.lane},0,0.0\n"
+        f"{part.variant},{part.lane},500,{auc / 500}\n"
+    )
+    meta.write_text(
+        json.dumps(
+            {
+                "arm": part.identity(),
+                "command": ["rdrl", "arm", str(part.lane)],
+                "device": "gpu:card",
+                "wall_s": wall,
+                "prepare_s": 1.0,
+                "updates_per_s": 9.0,
+                "auc_success_per_seed": [auc],
+                "final_success": [auc / 500],
+                "stretches": 1,
+            }
+        )
+    )
 
 
 def test_merge_waits_for_every_part_then_writes_the_arm_and_removes_the_parts(tmp_path):
@@ -78,8 +92,15 @@ def test_merge_waits_for_every_part_then_writes_the_arm_and_removes_the_parts(tm
 
 
 def test_next_takes_a_part_when_only_one_seed_fits_and_goes_on_part_by_part(tmp_path, monkeypatch):
-    s = write_study(tmp_path, settings=["PickCube-panda"], steps=24960, train_args=[], demos="demos/x.h5",
-                    variants=["demos-prefill-none-none", "demos-auxbc-none-none"], seeds=3)
+    s = write_study(
+        tmp_path,
+        settings=["PickCube-panda"],
+        steps=24960,
+        train_args=[],
+        demos="demos/x.h5",
+        variants=["demos-prefill-none-none", "demos-auxbc-none-none"],
+        seeds=3,
+    )
     monkeypatch.setattr(costs, "load_records", lambda device, precision: RECORDS)
     runs, ledger = tmp_path / "runs", tmp_path / "results"
     prefill, auxbc = queue = s.arms()
@@ -113,8 +134,9 @@ def test_a_toy_arm_run_seed_by_seed_is_the_whole_arm(tmp_path):
     """A BC-pretrained arm, so that the part's pretraining is its seed's too."""
     demos = tmp_path / "demos.h5"
     data.write_h5(demos, data.from_buffer(expert_dataset(envs.make("PointReach"), jax.random.key(3), episodes=6)))
-    s = write_study(tmp_path, steps=500, variants=[BC], demos=str(demos),
-                    train_args=TOY_ARGS + ["--pretrain-steps", "20"])
+    s = write_study(
+        tmp_path, steps=500, variants=[BC], demos=str(demos), train_args=TOY_ARGS + ["--pretrain-steps", "20"]
+    )
     (a,) = s.arms()
     argv = ["--study", str(s.path), "--runs", str(tmp_path / "runs")]
     ledger, whole_ledger = tmp_path / "parts", tmp_path / "whole"
@@ -149,12 +171,16 @@ def test_the_report_leaves_unmerged_parts_out_and_shows_how_many_seeds_are_in(tm
     ledger = tmp_path / "results"
     table, meta = study.arm_paths(sac, ledger)
     table.parent.mkdir(parents=True)
-    table.write_text("variant,task,robot,seed,env_step,eval_success,eval_return,diverged\n" + "".join(
-        f"{SAC},PointReach,panda,{seed},{step},0.5,1.0,False\n" for seed in (0, 1) for step in (0, 1000)))
+    table.write_text(
+        "variant,task,robot,seed,env_step,eval_success,eval_return,diverged\n"
+        + "".join(f"{SAC},PointReach,panda,{seed},{step},0.5,1.0,False\n" for seed in (0, 1) for step in (0, 1000))
+    )
     meta.write_text(json.dumps({"arm": sac.identity(), "auc_success_per_seed": [500.0, 500.0]}))
     part_table, part_meta = study.arm_paths(prefill.part(1), ledger)
-    part_table.write_text("variant,task,robot,seed,env_step,eval_success,eval_return,diverged\n"
-                          "demos-prefill-none-none,PointReach,panda,1,0,1.0,1.0,False\n")
+    part_table.write_text(
+        "variant,task,robot,seed,env_step,eval_success,eval_return,diverged\n"
+        "demos-prefill-none-none,PointReach,panda,1,0,1.0,1.0,False\n"
+    )
     part_meta.write_text(json.dumps({"arm": prefill.part(1).identity(), "auc_success_per_seed": [1000.0]}))
     out = tmp_path / "report"
     assert report.main([str(ledger), "--out", str(out), "--study", str(s.path), "--ledger", str(ledger)]) == 0

@@ -17,7 +17,7 @@ SCRIPT = textwrap.dedent("""
     import jax, numpy as np
     from experiments.cli import main
     from experiments.train import algo_job, run_config
-    from rdrl_jax import run as driver, sharding
+    from rdrl_jax import driver, sharding
     from tests.pipeline_helpers import tiny_args
 
     assert len(jax.devices()) == 4, jax.devices()
@@ -40,8 +40,13 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_four_devices_match_one(tmp_path):
-    env = {**os.environ, **enable_compile_cache(), "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
-           "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd()}
+    env = {
+        **os.environ,
+        **enable_compile_cache(),
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "JAX_PLATFORMS": "cpu",
+        "PYTHONPATH": os.getcwd(),
+    }
     out = tmp_path / "bad"
     from tests.pipeline_helpers import TINY
 
@@ -91,11 +96,17 @@ SCALING = textwrap.dedent("""
 def test_scaling_benchmark_records_every_device_count(tmp_path):
     """``benchmarks.scaling`` on 4 forced host devices: one record per configuration, appended to the file as
     measured, rates and efficiencies consistent, no collectives in the sharded chunk, clear errors."""
-    env = {**os.environ, **enable_compile_cache(), "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
-           "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd()}
+    env = {
+        **os.environ,
+        **enable_compile_cache(),
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "JAX_PLATFORMS": "cpu",
+        "PYTHONPATH": os.getcwd(),
+    }
     out = tmp_path / "scaling.json"
-    proc = subprocess.run([sys.executable, "-c", SCALING, str(out)], env=env, capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-c", SCALING, str(out)], env=env, capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert r["psum"] == {"all-reduce": 1}
@@ -103,7 +114,10 @@ def test_scaling_benchmark_records_every_device_count(tmp_path):
     assert json.loads(out.read_text()) == recs
     # 1 device (added even when not asked), the same-load baseline (1 lane on one device), then 2 devices
     assert [(x["role"], x["devices"], x["lanes"]) for x in recs] == [
-        ("group", 1, 2), ("same-load baseline", 1, 1), ("group", 2, 2)]
+        ("group", 1, 2),
+        ("same-load baseline", 1, 1),
+        ("group", 2, 2),
+    ]
     one = recs[0]["seed_updates_per_s"]
     for x in recs:
         assert x["collectives"] == {} and x["metrics_finite"]

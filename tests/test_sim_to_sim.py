@@ -27,18 +27,32 @@ from tests.pipeline_helpers import enable_compile_cache
 OBS, ACT = 35, 8  # PushCube-panda
 
 
-def make_actor(path, algo="sac", hidden=(32, 32), obs_size=OBS, seed=0, scale=1.0, activation="mish",
-               layer_norm=True, **extra):
+def make_actor(
+    path, algo="sac", hidden=(32, 32), obs_size=OBS, seed=0, scale=1.0, activation="mish", layer_norm=True, **extra
+):
     """An actor file in rdrl_jax.actor_export's format from a freshly initialised network (no training run);
     ``scale`` multiplies the kernels (the init's std 0.02 gives actions ~0: a scaled one moves the arm)."""
-    meta = {"format": actor_export.FORMAT, "task": "PushCube", "robot": "panda", "algo": algo,
-            "actor": actor_export.ACTORS[algo], "obs_size": obs_size, "action_size": ACT,
-            "action_low": [-1.0] * ACT, "action_high": [1.0] * ACT, "hidden": list(hidden),
-            "activation": activation, "layer_norm": layer_norm, "compute_dtype": "float32", **extra}
+    meta = {
+        "format": actor_export.FORMAT,
+        "task": "PushCube",
+        "robot": "panda",
+        "algo": algo,
+        "actor": actor_export.ACTORS[algo],
+        "obs_size": obs_size,
+        "action_size": ACT,
+        "action_low": [-1.0] * ACT,
+        "action_high": [1.0] * ACT,
+        "hidden": list(hidden),
+        "activation": activation,
+        "layer_norm": layer_norm,
+        "compute_dtype": "float32",
+        **extra,
+    }
     net = actor_export.build_agent({**meta, "compute_dtype": "float32"}).nets.actor
     params = net.init(jax.random.PRNGKey(seed), jnp.zeros((1, obs_size)))
     params = jax.tree_util.tree_map_with_path(
-        lambda p, x: x * scale if "kernel" in jax.tree_util.keystr(p) else x, params)
+        lambda p, x: x * scale if "kernel" in jax.tree_util.keystr(p) else x, params
+    )
     buf = io.BytesIO()
     np.savez(buf, **{"/".join(k): np.asarray(v) for k, v in flax.traverse_util.flatten_dict(params).items()})
     path.write_bytes(buf.getvalue())
@@ -47,11 +61,15 @@ def make_actor(path, algo="sac", hidden=(32, 32), obs_size=OBS, seed=0, scale=1.
     return meta
 
 
-@pytest.mark.parametrize("algo, hidden, activation, layer_norm", [
-    ("sac", (64, 64, 64), "mish", True),
-    ("sac", (32, 16), "relu", False),
-    ("td3", (32, 32), "silu", True),
-], ids=["sac", "sac-relu-no-layernorm", "td3-silu"])
+@pytest.mark.parametrize(
+    "algo, hidden, activation, layer_norm",
+    [
+        ("sac", (64, 64, 64), "mish", True),
+        ("sac", (32, 16), "relu", False),
+        ("td3", (32, 32), "silu", True),
+    ],
+    ids=["sac", "sac-relu-no-layernorm", "td3-silu"],
+)
 def test_numpy_forward_pass_equals_the_jax_policy(tmp_path, algo, hidden, activation, layer_norm):
     make_actor(tmp_path / "a.npz", algo, hidden, activation=activation, layer_norm=layer_norm, scale=20.0)
     obs = np.random.default_rng(1).normal(size=(64, OBS)).astype(np.float32)
@@ -119,11 +137,16 @@ def test_paired_interval_is_narrower_than_unpaired_and_covers_the_truth():
 def test_summary_and_cube_to_goal():
     success = np.array([[0, 1, 0], [0, 1, 1], [0, 0, 0]], bool)
     s = S.summary(success, np.ones((3, 3)), [0.1, 0.2, 0.3])
-    assert s == {"success_at_end": pytest.approx(1 / 3), "success_once": pytest.approx(2 / 3), "mean_return": 3.0,
-                 "mean_final_cube_to_goal_m": pytest.approx(0.2)}
+    assert s == {
+        "success_at_end": pytest.approx(1 / 3),
+        "success_once": pytest.approx(2 / 3),
+        "mean_return": 3.0,
+        "mean_final_cube_to_goal_m": pytest.approx(0.2),
+    }
     pose = lambda *p: np.array([*p, 1, 0, 0, 0] + [0] * 6, np.float32)  # noqa: E731
-    assert S.cube_to_goal("PushCube", {"cube": pose(0.3, 0.4, 0.5), "goal_region": pose(0, 0, 0)}) \
-        == pytest.approx(0.5)  # xy only
+    assert S.cube_to_goal("PushCube", {"cube": pose(0.3, 0.4, 0.5), "goal_region": pose(0, 0, 0)}) == pytest.approx(
+        0.5
+    )  # xy only
     assert S.cube_to_goal("StackCube", {"cubeA": pose(0, 0, 0.06), "cubeB": pose(0, 0, 0.02)}) == pytest.approx(0)
 
 
@@ -172,8 +195,22 @@ def test_command_runs_both_simulators_from_the_same_states(tmp_path, capsys):
     enable_compile_cache()  # the batched MJX step takes XLA:CPU a minute or two to compile
     make_actor(tmp_path / "a.npz", scale=20.0)  # moves the arm
     out = tmp_path / "r.json"
-    argv = ["--task", "PushCube", "--robot", "panda", "--actor", str(tmp_path / "a.npz"), "--episodes", "3",
-            "--batch", "3", "--maniskill-python", py, "--out", str(out)]
+    argv = [
+        "--task",
+        "PushCube",
+        "--robot",
+        "panda",
+        "--actor",
+        str(tmp_path / "a.npz"),
+        "--episodes",
+        "3",
+        "--batch",
+        "3",
+        "--maniskill-python",
+        py,
+        "--out",
+        str(out),
+    ]
     assert s2s.main(argv) == 0
     r = json.loads(out.read_text())
     assert r["seeds"]["all"] == [s2s.SEED_BASE, s2s.SEED_BASE + 1, s2s.SEED_BASE + 2]

@@ -7,9 +7,9 @@ import pandas as pd
 import pytest
 
 import envs
-from rdrl_jax import metrics, replay, variants
-from rdrl_jax import strategies as S
-from rdrl_jax.train import TrainConfig, action_bounds
+from rdrl_jax import metrics, offline_data, replay, variants
+from rdrl_jax.hybrid import sac as S
+from rdrl_jax.loop import TrainConfig, action_bounds
 from tests.test_variants import expert_dataset
 
 
@@ -40,10 +40,10 @@ def test_aux_bc_actor_loss_value():
 
 
 def test_demo_buffer_keeps_the_newest_episodes(dataset):
-    small = S.demo_buffer(dataset, capacity=5 * 50)
+    small = offline_data.demo_buffer(dataset, capacity=5 * 50)
     assert int(small.count) == 5 and small.rows == 5
     np.testing.assert_array_equal(small.obs, dataset.obs[15:20])
-    assert int(S.demo_buffer(dataset).count) == 20
+    assert int(offline_data.demo_buffer(dataset).count) == 20
 
 
 def test_burn_in_updates_schedule():
@@ -53,8 +53,9 @@ def test_burn_in_updates_schedule():
 
 def small_trainer(env, mixer="none", prefill=False, auxbc=False, burn_in=0, num_critics=2):
     lo, hi = action_bounds(env)
-    cfg = S.HybridSACConfig(hidden=(16,), batch_size=8, mixer=mixer, auxbc=auxbc, num_critics=num_critics,
-                            actor_burn_in_updates=burn_in)
+    cfg = S.HybridSACConfig(
+        hidden=(16,), batch_size=8, mixer=mixer, auxbc=auxbc, num_critics=num_critics, actor_burn_in_updates=burn_in
+    )
     agent = S.HybridSAC.build(cfg, env.observation_size, env.action_size, lo, hi)
     tc = TrainConfig(num_envs=4, learning_starts=64, eval_every=64, eval_envs=2, eval_steps=5, buffer_capacity=1_000)
     return S.HybridTrainer(env, agent, tc, prefill=prefill, offline_batch=6)
@@ -62,7 +63,7 @@ def small_trainer(env, mixer="none", prefill=False, auxbc=False, burn_in=0, num_
 
 def test_prefill_batch_is_online_then_offline_and_cheq_pads_lambda(env, dataset):
     tr = small_trainer(env, mixer="cheq", prefill=True, auxbc=True)
-    seed = tr.init_seed(jax.random.key(0), S.demo_buffer(dataset, 1_000))
+    seed = tr.init_seed(jax.random.key(0), offline_data.demo_buffer(dataset, 1_000))
     seed = jax.lax.fori_loop(0, 60, lambda i, s: tr.collect_step(s, i % 50, 1_000), seed)
     batch = jax.jit(tr.sample_batch)(seed, jax.random.key(1))
     assert batch.rl.obs.shape == (14, 4, 7) and batch.offline.obs.shape == (6, 4, 7)
@@ -82,8 +83,10 @@ def test_actor_burn_in_freezes_actor_and_alpha(env, dataset):
         new, _ = step(state, batch, jax.random.key(i))
         assert all(jax.tree.leaves(jax.tree.map(jnp.array_equal, new.actor_params, state.actor_params)))
         assert new.log_alpha == state.log_alpha
-        assert not jnp.array_equal(new.critic_params["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"],
-                                   state.critic_params["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"])
+        assert not jnp.array_equal(
+            new.critic_params["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"],
+            state.critic_params["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"],
+        )
         state = new
     new, _ = step(state, batch, jax.random.key(9))
     assert new.log_alpha != state.log_alpha
@@ -142,12 +145,18 @@ def test_temperature_step_reads_log_pi_of_the_updated_actor(env, dataset, kind):
     lo, hi = action_bounds(env)
     slices = replay.sample_slices(dataset, jax.random.key(1), 64, 3)
     if kind == "sac":
-        agent = SAC.build(SACConfig(hidden=(16,), batch_size=64, actor_lr=0.5), env.observation_size,
-                          env.action_size, lo, hi)
+        agent = SAC.build(
+            SACConfig(hidden=(16,), batch_size=64, actor_lr=0.5), env.observation_size, env.action_size, lo, hi
+        )
         batch = slices
     else:
-        agent = S.HybridSAC.build(S.HybridSACConfig(hidden=(16,), batch_size=64, mixer=kind, actor_lr=0.5),
-                                  env.observation_size, env.action_size, lo, hi)
+        agent = S.HybridSAC.build(
+            S.HybridSACConfig(hidden=(16,), batch_size=64, mixer=kind, actor_lr=0.5),
+            env.observation_size,
+            env.action_size,
+            lo,
+            hi,
+        )
         batch = S.HybridBatch(slices)
     state = agent.init(jax.random.key(0))
     new, aux = jax.jit(agent.actor_step)(state, batch, jax.random.key(2))
@@ -166,17 +175,22 @@ def test_aux_bc_pulls_the_actor_to_the_demos(env, dataset):
     """Aux-BC actor steps with bc_alpha = 0 (lambda = 0: the BC and entropy terms only) lower the BC error.
 
     (With a fresh critic, Q ~ 0 makes lambda = 2.5 / mean Q huge and of random sign: the RL term then
-    dominates, which is the faithful form's known fragility, see ``strategies.bc_lambda``.)
+    dominates, which is the faithful form's known fragility, see ``hybrid.sac.bc_lambda``.)
     """
     lo, hi = action_bounds(env)
     # 64 wide: the reference's actor shape puts a plain Linear between the last normed layer and the heads, and
     # that product of two small-init layers fits a 16-wide net too slowly for 60 steps (0.97 of the BC loss).
-    agent = S.HybridSAC.build(S.HybridSACConfig(hidden=(64, 64), batch_size=8, auxbc=True, bc_alpha=0.0,
-                                                actor_lr=3e-3),
-                              env.observation_size, env.action_size, lo, hi)
+    agent = S.HybridSAC.build(
+        S.HybridSACConfig(hidden=(64, 64), batch_size=8, auxbc=True, bc_alpha=0.0, actor_lr=3e-3),
+        env.observation_size,
+        env.action_size,
+        lo,
+        hi,
+    )
     state = agent.init(jax.random.key(0))
-    batch = S.HybridBatch(replay.sample_slices(dataset, jax.random.key(1), 8, 3),
-                          replay.sample_slices(dataset, jax.random.key(2), 64, 3))
+    batch = S.HybridBatch(
+        replay.sample_slices(dataset, jax.random.key(1), 8, 3), replay.sample_slices(dataset, jax.random.key(2), 64, 3)
+    )
     _, aux0 = agent.actor_objective(state.actor_params, state, batch, jax.random.key(3))
     step = jax.jit(agent.actor_step)
     for i in range(60):
@@ -188,14 +202,22 @@ def test_aux_bc_pulls_the_actor_to_the_demos(env, dataset):
 def test_rollouts_fill_the_offline_ring_only(env):
     tr = small_trainer(env)
     seed = tr.init_seed(jax.random.key(0), replay.init_buffer(500, 50, 6, 2))
-    out = jax.jit(lambda s: S.collect_rollouts(tr, s, num_steps=4 * 120, capacity=500))(seed)
+    out = jax.jit(lambda s: offline_data.collect_rollouts(tr, s, num_steps=4 * 120, capacity=500))(seed)
     assert int(out.offline.count) == 8  # 2 whole episodes x 4 envs; the third is unfinished
     assert int(out.buffer.count) == 0  # not online steps
     np.testing.assert_array_equal(out.env_state.obs, seed.env_state.obs)
 
 
-PREFILL_VS_SAC = dict(hidden=(64, 64), batch_size=64, num_envs=16, learning_starts=256, eval_every=512,
-                      eval_envs=12, eval_steps=50, buffer_capacity=20_000)
+PREFILL_VS_SAC = dict(
+    hidden=(64, 64),
+    batch_size=64,
+    num_envs=16,
+    learning_starts=256,
+    eval_every=512,
+    eval_envs=12,
+    eval_steps=50,
+    buffer_capacity=20_000,
+)
 
 
 @pytest.mark.slow  # ~5 min on one CPU core: 1,536 steps of two variants, prefill at UTD 5 with 5 critics
@@ -208,8 +230,18 @@ def test_prefill_beats_sac_on_expert_demos(env, dataset):
         _, _, curves = variants.run(name, env, keys, steps, dataset, **PREFILL_VS_SAC)
         for s in range(2):
             for k, step in enumerate(np.asarray(curves.env_step)):
-                rows.append(dict(variant=name, task="PointReach", robot="-", seed=s, env_step=int(step),
-                                 eval_success=float(curves.success[s, k]), eval_return=0.0, diverged=False))
+                rows.append(
+                    dict(
+                        variant=name,
+                        task="PointReach",
+                        robot="-",
+                        seed=s,
+                        env_step=int(step),
+                        eval_success=float(curves.success[s, k]),
+                        eval_return=0.0,
+                        diverged=False,
+                    )
+                )
     auc = metrics.mean_auc(metrics.auc_table(pd.DataFrame(rows))).set_index("variant")["auc"]
     print("success AUC", auc.to_dict())
     assert auc["demos-prefill-none-none"] > auc["none-none-none-none"]

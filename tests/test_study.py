@@ -8,13 +8,27 @@ import pytest
 
 from experiments import arm as arm_cli
 from experiments import costs, study
-from experiments.common import CliError, RunStopped
+from experiments.errors import CliError, RunStopped
 
 SAC = "none-none-none-none"
 
 
-TOY_ARGS = ["--no-tensorboard", "--eval-every", "500", "--learning-starts", "250", "--eval-envs", "2",
-            "--eval-steps", "10", "--hidden", "16", "16", "--batch-size", "16"]
+TOY_ARGS = [
+    "--no-tensorboard",
+    "--eval-every",
+    "500",
+    "--learning-starts",
+    "250",
+    "--eval-envs",
+    "2",
+    "--eval-steps",
+    "10",
+    "--hidden",
+    "16",
+    "16",
+    "--batch-size",
+    "16",
+]
 
 
 def write_study(tmp_path, **over):
@@ -29,24 +43,30 @@ def write_study(tmp_path, **over):
 
 
 def test_load_study_and_queue_order(tmp_path):
-    s = study.load_study(write_study(tmp_path, settings=["PickCube-panda", "PushCube-xarm6"],
-                                     variants=[SAC, "demos-prefill-bc-none"]))
-    assert [a.label for a in s.arms()] == ["PickCube-panda/none-none-none-none",
-                                           "PickCube-panda/demos-prefill-bc-none",
-                                           "PushCube-xarm6/none-none-none-none",
-                                           "PushCube-xarm6/demos-prefill-bc-none"]
+    s = study.load_study(
+        write_study(tmp_path, settings=["PickCube-panda", "PushCube-xarm6"], variants=[SAC, "demos-prefill-bc-none"])
+    )
+    assert [a.label for a in s.arms()] == [
+        "PickCube-panda/none-none-none-none",
+        "PickCube-panda/demos-prefill-bc-none",
+        "PushCube-xarm6/none-none-none-none",
+        "PushCube-xarm6/demos-prefill-bc-none",
+    ]
     assert s.matmul_precision == "tensorfloat32"
 
 
-@pytest.mark.parametrize("over, message", [
-    (dict(variants=["not-a-variant"]), "variant 'not-a-variant'"),
-    (dict(settings=["PickCube-ur5"]), "unknown robot"),
-    (dict(seeds=0), "seeds must be a positive integer"),
-    (dict(colour="red"), "unknown key(s) colour"),
-    (dict(variants=[SAC, SAC]), "listed twice"),
-    (dict(variants="some"), "variants must be a list of variant names or \"all\""),
-    (dict(matmul_precision="fp8"), "matmul_precision must be one of"),
-])
+@pytest.mark.parametrize(
+    "over, message",
+    [
+        (dict(variants=["not-a-variant"]), "variant 'not-a-variant'"),
+        (dict(settings=["PickCube-ur5"]), "unknown robot"),
+        (dict(seeds=0), "seeds must be a positive integer"),
+        (dict(colour="red"), "unknown key(s) colour"),
+        (dict(variants=[SAC, SAC]), "listed twice"),
+        (dict(variants="some"), 'variants must be a list of variant names or "all"'),
+        (dict(matmul_precision="fp8"), "matmul_precision must be one of"),
+    ],
+)
 def test_bad_study_files_fail_in_one_line(tmp_path, over, message):
     with pytest.raises(CliError, match=message.replace("(", r"\(").replace(")", r"\)")):
         study.load_study(write_study(tmp_path, **over))
@@ -65,8 +85,9 @@ def test_the_committed_study_parses_and_pins_its_demos():
 
 
 def test_status_tells_done_stale_and_missing(tmp_path):
-    s = study.load_study(write_study(tmp_path, variants=[SAC, "demos-prefill-none-none", "demos-auxbc-none-none"],
-                                     demos="demos/x.h5"))
+    s = study.load_study(
+        write_study(tmp_path, variants=[SAC, "demos-prefill-none-none", "demos-auxbc-none-none"], demos="demos/x.h5")
+    )
     ledger = tmp_path / "results"
     done, stale, _ = s.arms()
     for a, identity in ((done, done.identity()), (stale, {**stale.identity(), "steps": 999})):
@@ -102,8 +123,16 @@ def test_update_rate_interpolates_in_log_seeds_and_scales_unmeasured_shapes():
 
 
 def test_estimates_grow_with_steps_and_prefill_costs_most(tmp_path):
-    s = study.load_study(write_study(tmp_path, settings=["PickCube-panda"], steps=24960, train_args=[],
-                                     variants=[SAC, "demos-prefill-none-none"], demos="demos/x.h5"))
+    s = study.load_study(
+        write_study(
+            tmp_path,
+            settings=["PickCube-panda"],
+            steps=24960,
+            train_args=[],
+            variants=[SAC, "demos-prefill-none-none"],
+            demos="demos/x.h5",
+        )
+    )
     sac_arm, prefill_arm = s.arms()
     e_sac = costs.estimate(sac_arm, s, RECORDS, 0.7, {})
     e_pre = costs.estimate(prefill_arm, s, RECORDS, 0.7, {})
@@ -119,9 +148,16 @@ def test_estimates_grow_with_steps_and_prefill_costs_most(tmp_path):
 
 
 def test_next_with_a_budget_skips_arms_over_it_and_continues_a_started_one(tmp_path, monkeypatch, capsys):
-    s = study.load_study(write_study(tmp_path, settings=["PickCube-panda"], steps=24960, train_args=[],
-                                     variants=[SAC, "demos-prefill-none-none", "demos-auxbc-none-none"],
-                                     demos="demos/x.h5"))
+    s = study.load_study(
+        write_study(
+            tmp_path,
+            settings=["PickCube-panda"],
+            steps=24960,
+            train_args=[],
+            variants=[SAC, "demos-prefill-none-none", "demos-auxbc-none-none"],
+            demos="demos/x.h5",
+        )
+    )
     monkeypatch.setattr(costs, "load_records", lambda device, precision: RECORDS)
     runs, ledger = tmp_path / "runs", tmp_path / "results"
     sac, prefill, auxbc = queue = s.arms()
@@ -195,8 +231,9 @@ def test_report_lists_a_studys_filed_and_missing_arms(tmp_path):
     table, meta = study.arm_paths(filed, ledger)
     table.parent.mkdir(parents=True)
     rows = ["variant,task,robot,seed,env_step,eval_success,eval_return,diverged"]
-    rows += [f"{SAC},PointReach,panda,{seed},{step},{0.5 * (step > 0)},1.0,False"
-             for seed in (0, 1) for step in (0, 1000)]
+    rows += [
+        f"{SAC},PointReach,panda,{seed},{step},{0.5 * (step > 0)},1.0,False" for seed in (0, 1) for step in (0, 1000)
+    ]
     table.write_text("\n".join(rows) + "\n")
     meta.write_text(json.dumps({"arm": filed.identity(), "auc_success_per_seed": [250.0, 250.0], "wall_s": 60}))
     out = tmp_path / "report"
@@ -242,8 +279,9 @@ def test_the_compile_cache_serves_a_second_process(tmp_path):
     cache = tmp_path / "jax_cache"
 
     def run():
-        return subprocess.run([sys.executable, "-c", CACHE_PROBE, str(cache)], capture_output=True, text=True,
-                              check=True, cwd=study.REPO).stdout.split()
+        return subprocess.run(
+            [sys.executable, "-c", CACHE_PROBE, str(cache)], capture_output=True, text=True, check=True, cwd=study.REPO
+        ).stdout.split()
 
     first = run()
     assert any(cache.iterdir())
@@ -258,14 +296,32 @@ def test_ranking_text_orders_filed_arms_and_states_the_paper_claim():
     from experiments.study import ranking_text
 
     def table(rows):
-        return pd.DataFrame([{"arm": f"PushCube-panda/{v}", "state": s, "auc_mean": a,
-                              "auc_frac": None if a is None else a / 100} for v, s, a in rows])
+        return pd.DataFrame(
+            [
+                {"arm": f"PushCube-panda/{v}", "state": s, "auc_mean": a, "auc_frac": None if a is None else a / 100}
+                for v, s, a in rows
+            ]
+        )
 
-    t = ranking_text(table([("none-none-none-none", "filed", 30.0), ("none-none-bc-none", "filed", 55.0),
-                            ("none-none-none-ibrl", "missing", None)]))
+    t = ranking_text(
+        table(
+            [
+                ("none-none-none-none", "filed", 30.0),
+                ("none-none-bc-none", "filed", 55.0),
+                ("none-none-none-ibrl", "missing", None),
+            ]
+        )
+    )
     assert t.index("`none-none-bc-none` (0.550)") < t.index("`none-none-none-none` (0.300)")
     assert "ibrl" not in t and "SAC is last of 2" in t and "demos-prefill-bc-none` (the paper" in t
-    t = ranking_text(table([("none-none-none-none", "filed", 60.0), ("none-none-bc-none", "filed", 55.0),
-                            ("demos-prefill-bc-none", "filed", 20.0)]))
+    t = ranking_text(
+        table(
+            [
+                ("none-none-none-none", "filed", 60.0),
+                ("none-none-bc-none", "filed", 55.0),
+                ("demos-prefill-bc-none", "filed", 20.0),
+            ]
+        )
+    )
     assert "SAC ranks 1 of 3: the paper has it last" in t and "`demos-prefill-bc-none` ranks 3 of 3" in t
     assert ranking_text(table([("none-none-none-none", "missing", None)])) == "No arm is filed yet."

@@ -11,11 +11,18 @@ from flax import struct
 
 import envs
 from rdrl_jax.agents import SAC, TD3, SACConfig, TD3Config
-from rdrl_jax.run import train
-from rdrl_jax.train import TrainConfig, Trainer, action_bounds, make_programs
+from rdrl_jax.driver import train
+from rdrl_jax.loop import TrainConfig, Trainer, action_bounds, make_programs
 
-TINY = TrainConfig(num_envs=8, steps_per_iteration=32, learning_starts=96, eval_every=160, eval_envs=4,
-                   eval_steps=20, buffer_capacity=2_000)
+TINY = TrainConfig(
+    num_envs=8,
+    steps_per_iteration=32,
+    learning_starts=96,
+    eval_every=160,
+    eval_envs=4,
+    eval_steps=20,
+    buffer_capacity=2_000,
+)
 
 
 def make_trainer(algo="sac", cfg=TINY, hidden=(16, 16), batch=32, env_options=None, lr=3e-4):
@@ -30,8 +37,16 @@ def make_trainer(algo="sac", cfg=TINY, hidden=(16, 16), batch=32, env_options=No
 
 
 # The learning checks: a stated success rate within a CPU budget (~2 minutes each on 2 cores).
-LEARN = TrainConfig(num_envs=16, steps_per_iteration=64, utd=1.0, learning_starts=500, eval_every=1_000,
-                    eval_envs=12, eval_steps=100, buffer_capacity=20_000)
+LEARN = TrainConfig(
+    num_envs=16,
+    steps_per_iteration=64,
+    utd=1.0,
+    learning_starts=500,
+    eval_every=1_000,
+    eval_envs=12,
+    eval_steps=100,
+    buffer_capacity=20_000,
+)
 LEARN_STEPS = 5_000  # SAC at batch 64: success 0.92 at 4,000 steps and 0.96 at 5,000 (mean of 2 seeds)
 LEARN_THRESHOLD = 0.6  # mean over 2 seeds of the best of the last two evaluations
 
@@ -41,8 +56,9 @@ LEARN_THRESHOLD = 0.6  # mean over 2 seeds of the best of the last two evaluatio
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_learns_point_reach(algo):
-    trainer = make_trainer(algo, LEARN, hidden=(64, 64), batch=64, env_options={"success_radius": 0.1},
-                           lr=1e-3)  # a faster learning rate than the paper's: the toy task must learn in ~2 min
+    trainer = make_trainer(
+        algo, LEARN, hidden=(64, 64), batch=64, env_options={"success_radius": 0.1}, lr=1e-3
+    )  # a faster learning rate than the paper's: the toy task must learn in ~2 min
     t0 = time.time()
     _, _, curves = train(trainer, jax.random.split(jax.random.key(0), 2), LEARN_STEPS)
     wall = time.time() - t0
@@ -61,8 +77,9 @@ def test_bfloat16_hidden_layers_learn_point_reach_as_float32_does():
     for dtype in ("float32", "bfloat16"):
         env = envs.make("PointReach", success_radius=0.1)
         low, high = action_bounds(env)
-        conf = SACConfig(hidden=(64, 64), batch_size=64, horizon=3, actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3,
-                         compute_dtype=dtype)
+        conf = SACConfig(
+            hidden=(64, 64), batch_size=64, horizon=3, actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, compute_dtype=dtype
+        )
         trainer = Trainer(env, SAC.build(conf, env.observation_size, env.action_size, low, high), LEARN)
         _, _, curves = train(trainer, jax.random.split(jax.random.key(1), 3), LEARN_STEPS)
         succ = np.asarray(curves.success)
@@ -104,8 +121,9 @@ def test_vmapped_seeds_equal_separate_runs(default_programs):
     for i in range(3):
         alone, ret_alone = run(slice(i, i + 1))
         np.testing.assert_allclose(ret_alone[0], ret[i], rtol=1e-4, atol=1e-4)
-        for x, y in zip(jax.tree.leaves(alone.agent.critic_params), jax.tree.leaves(together.agent.critic_params),
-                        strict=True):
+        for x, y in zip(
+            jax.tree.leaves(alone.agent.critic_params), jax.tree.leaves(together.agent.critic_params), strict=True
+        ):
             np.testing.assert_allclose(x[0], y[i], rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(alone.buffer.action[0], together.buffer.action[i], atol=1e-5)  # rounding
 
@@ -131,8 +149,9 @@ def test_nan_seed_is_marked_diverged_and_frozen_others_go_on(default_programs):
     trainer, init, chunk, _ = default_programs
     keys = jax.random.split(jax.random.key(3), 3)
     clean = init(keys)
-    poisoned = clean.replace(agent=clean.agent.replace(critic_params=jax.tree.map(
-        lambda x: x.at[1].set(jnp.nan), clean.agent.critic_params)))
+    poisoned = clean.replace(
+        agent=clean.agent.replace(critic_params=jax.tree.map(lambda x: x.at[1].set(jnp.nan), clean.agent.critic_params))
+    )
     clock = trainer.init_clock()
     clock = chunk(clean, clock, CHUNK)[1]  # past learning_starts
     out_clean, _, _ = chunk(clean, clock, CHUNK)
@@ -199,7 +218,7 @@ def first_actions(warmup: str):
     seeds, clock, _ = chunk(init(jax.random.split(jax.random.key(0), 2)), trainer.init_clock(), 1)
     assert int(clock.env_step) < TINY.learning_starts  # still warming up: no update yet
     assert int(seeds.agent.steps[0]) == 0
-    return np.asarray(seeds.staging.action[:, :, :TINY.steps_per_env])
+    return np.asarray(seeds.staging.action[:, :, : TINY.steps_per_env])
 
 
 def test_policy_warmup_acts_with_the_policy_from_step_0():
@@ -217,7 +236,7 @@ def test_uniform_warmup_is_kept_as_an_option():
 
 @pytest.mark.parametrize("jit", [False, True])
 def test_policy_acts_rule_under_jit_and_vmap(jit):
-    from rdrl_jax.train import policy_acts
+    from rdrl_jax.loop import policy_acts
 
     for warmup, want in (("policy", [True, True]), ("uniform", [False, True])):
         fn = jax.vmap(lambda learning, w=warmup: policy_acts(w, learning))
@@ -233,8 +252,8 @@ def test_policy_acts_rule_under_jit_and_vmap(jit):
 def test_no_train_metrics_before_the_first_update(tmp_path):
     """Before ``learning_starts`` a chunk's metrics are ``skip_learning``'s NaN placeholders: the driver reports
     None (and 0 updates), so the logger writes no train scalar, and never a NaN one."""
-    from experiments.common import RunLogger
-    from rdrl_jax import run as driver
+    from experiments.run_log import RunLogger
+    from rdrl_jax import driver
 
     cfg = dataclasses.replace(TINY, learning_starts=200)  # chunks of 5 iterations x 32 steps end at 160, 320
     trainer = make_trainer(cfg=cfg)
@@ -330,7 +349,7 @@ def test_evaluation_records_success_once_and_at_end(stay, at_end):
 
 def test_run_once_programs_compile_at_llvm_level_0_on_the_cpu(default_programs):
     """Initialisation compiles with ``RUN_ONCE_CPU_OPTIONS`` on the CPU, on top of the env's own options."""
-    from rdrl_jax.train import RUN_ONCE_CPU_OPTIONS, compiler_options
+    from rdrl_jax.loop import RUN_ONCE_CPU_OPTIONS, compiler_options
 
     if jax.default_backend() != "cpu":
         pytest.skip("the options are for the CPU backend only")
@@ -347,6 +366,7 @@ def test_run_once_programs_compile_at_llvm_level_0_on_the_cpu(default_programs):
     keys = jax.random.split(jax.random.key(4), 3)
     fresh = init(keys)
     default = jax.jit(jax.vmap(trainer.init_seed))(keys)
+
     def data(x):
         return np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
 

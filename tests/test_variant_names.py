@@ -37,15 +37,18 @@ def test_strategies():
     assert parse("demos-prefill-none-resrl").strategies == {"A", "C"}
 
 
-@pytest.mark.parametrize("name, why", [
-    ("demos-none-bc-none", "if and only if"),
-    ("none-prefill-bc-none", "if and only if"),
-    ("rollout-prefill-none-none", "rollout"),
-    ("none-none-bc-resrl", "resrl"),
-    ("demos-auxbc-mcq-cheq", "cheq"),
-    ("demos-prefil-bc-none", "unknown"),
-    ("sac", "unknown"),
-])
+@pytest.mark.parametrize(
+    "name, why",
+    [
+        ("demos-none-bc-none", "if and only if"),
+        ("none-prefill-bc-none", "if and only if"),
+        ("rollout-prefill-none-none", "rollout"),
+        ("none-none-bc-resrl", "resrl"),
+        ("demos-auxbc-mcq-cheq", "cheq"),
+        ("demos-prefil-bc-none", "unknown"),
+        ("sac", "unknown"),
+    ],
+)
 def test_invalid_names_raise_with_reason_and_hint(name, why):
     with pytest.raises(ValueError, match=why) as info:
         parse(name)

@@ -12,9 +12,22 @@ from rdrl_jax.variant_names import SAC
 
 SEEDS = 2
 STEPS = 256
-TINY = dict(hidden=(16,), batch_size=16, num_envs=4, learning_starts=128, eval_every=128, eval_envs=2,
-            eval_steps=10, buffer_capacity=2_000, resrl_burn_in=192, offline_capacity=1_000, rollout_steps=200,
-            pretrain_steps=16, prior_steps=16, pretrain_eval_every=16)
+TINY = dict(
+    hidden=(16,),
+    batch_size=16,
+    num_envs=4,
+    learning_starts=128,
+    eval_every=128,
+    eval_envs=2,
+    eval_steps=10,
+    buffer_capacity=2_000,
+    resrl_burn_in=192,
+    offline_capacity=1_000,
+    rollout_steps=200,
+    pretrain_steps=16,
+    prior_steps=16,
+    pretrain_eval_every=16,
+)
 
 # Every mixer, usage and data source, in four programs (two of them stacking two variants). The pretraining
 # methods left out here (MCQ, CQL-H) are run by tests/test_pretrain.py and, in the grid, by the slow test below.
@@ -41,8 +54,7 @@ def expert_dataset(env, key, episodes=16, gamma=0.8):
 
     state, (obs, act, rew) = jax.lax.scan(step, state, None, length=env.episode_length)
     obs = jnp.concatenate([obs, state.obs[None]], 0).swapaxes(0, 1)
-    buf = replay.init_buffer(episodes * env.episode_length, env.episode_length, env.observation_size,
-                             env.action_size)
+    buf = replay.init_buffer(episodes * env.episode_length, env.episode_length, env.observation_size, env.action_size)
     return replay.add_episodes(buf, obs, act.swapaxes(0, 1), rew.swapaxes(0, 1), gamma)
 
 
@@ -65,11 +77,15 @@ def run_grouped(names, env, dataset, **overrides):
     for configs in groups:
         trainer = variants.build(configs[0], env)
         states = [variants.prepare(c, env, keys, dataset, trainer=trainer, cache=cache)[1] for c in configs]
-        seeds, _, curves = variants.train(trainer, jnp.concatenate([keys] * len(configs)), STEPS,
-                                          initial=variants.concat_seeds(states))
+        seeds, _, curves = variants.train(
+            trainer, jnp.concatenate([keys] * len(configs)), STEPS, initial=variants.concat_seeds(states)
+        )
         for i, c in enumerate(configs):
-            results[c.name] = (curves.success[i * SEEDS:(i + 1) * SEEDS], curves.diverged[i * SEEDS:(i + 1) * SEEDS],
-                               jax.tree.map(lambda x: x[i * SEEDS:(i + 1) * SEEDS], seeds))
+            results[c.name] = (
+                curves.success[i * SEEDS : (i + 1) * SEEDS],
+                curves.diverged[i * SEEDS : (i + 1) * SEEDS],
+                jax.tree.map(lambda x: x[i * SEEDS : (i + 1) * SEEDS], seeds),
+            )
     return results, len(groups)
 
 
@@ -104,7 +120,8 @@ def test_config_mapping():
     assert res.agent.actor_burn_in_updates == 234 * 64
     assert variants.make_config("demos-auxbc-none-none", bc_lambda="abs").agent.bc_lambda == "abs"
     assert variants.program_key(variants.make_config("rollout-prefill-mcq-ibrl")) == variants.program_key(
-        variants.make_config("demos-prefill-cql-h-ibrl"))
+        variants.make_config("demos-prefill-cql-h-ibrl")
+    )
     with pytest.raises(ValueError, match="nearest valid"):
         variants.make_config("rollout-prefill-none-none")
 
@@ -119,8 +136,15 @@ def test_each_use_reads_its_dataset_and_prefill_pretrains_its_critic_count(env, 
     traj = data.from_buffer(dataset)
     traj.rewards = [r * w for r, w in zip(traj.rewards, np.linspace(0.2, 1.0, traj.num_episodes))]  # spread returns
     sets = variants.demo_sets(traj, gamma=0.8, episode_length=env.episode_length, max_transitions=500)
-    assert sets.filters == {"online": "all", "bc": "top15", "bc_gauss": "top10", "cql_h": "all", "cql_rho": "all",
-                            "calql": "all", "mcq": "all"}
+    assert sets.filters == {
+        "online": "all",
+        "bc": "top15",
+        "bc_gauss": "top10",
+        "cql_h": "all",
+        "cql_rho": "all",
+        "calql": "all",
+        "mcq": "all",
+    }
     assert int(sets.buffer("cql_h").count) == 10  # 500 transitions: the file's last 10 of 16 episodes
     np.testing.assert_array_equal(sets.buffer("cql_h").obs, dataset.obs[6:16])
     for f, frac in (("top15", 0.85), ("top10", 0.9)):
@@ -141,12 +165,16 @@ def test_each_use_reads_its_dataset_and_prefill_pretrains_its_critic_count(env, 
     assert set(calls) == {"cql_h", "bc"}
     assert calls["cql_h"][0] is sets.buffer("cql_h") and calls["bc"][0] is sets.buffer("bc")
     assert calls["cql_h"][1] == 5 and calls["bc"][1] is None  # the online count; BC trains no critic
-    for online, pre in zip(jax.tree.leaves(seeds.agent.critic_params),
-                           jax.tree.leaves(calls["cql_h"][2].selected.critic_params), strict=True):
+    for online, pre in zip(
+        jax.tree.leaves(seeds.agent.critic_params),
+        jax.tree.leaves(calls["cql_h"][2].selected.critic_params),
+        strict=True,
+    ):
         assert online.shape[:2] == (SEEDS, 5)
         np.testing.assert_array_equal(online, pre)  # all five critics are the pretrained ones
-    for online, pre in zip(jax.tree.leaves(seeds.agent.prior_params),
-                           jax.tree.leaves(calls["bc"][2].selected.actor_params), strict=True):
+    for online, pre in zip(
+        jax.tree.leaves(seeds.agent.prior_params), jax.tree.leaves(calls["bc"][2].selected.actor_params), strict=True
+    ):
         np.testing.assert_array_equal(online, pre)
     assert int(seeds.offline.count[0]) == 10  # the demos ring: the unfiltered, capped set
     used = sets.used(variants.demo_uses(config))
@@ -171,8 +199,9 @@ def test_mcq_finetunes_the_bc_policy_with_the_mcq_critics(env, dataset, monkeypa
 
     def fake(method, env, ds, keys, steps, **kw):
         extra = {"num_critics": kw["num_critics"]} if "num_critics" in kw else {}
-        agent = make_offline_agent(method, env.observation_size, env.action_size, -jnp.ones(2), jnp.ones(2),
-                                   hidden=kw["hidden"], **extra)
+        agent = make_offline_agent(
+            method, env.observation_size, env.action_size, -jnp.ones(2), jnp.ones(2), hidden=kw["hidden"], **extra
+        )
         made[method] = jax.vmap(agent.init)(jax.random.split(jax.random.key(len(made) + 3), keys.shape[0]))
         return made[method]
 
@@ -184,12 +213,14 @@ def test_mcq_finetunes_the_bc_policy_with_the_mcq_critics(env, dataset, monkeypa
         config = variants.make_config("none-none-mcq-none", algo=algo, mcq_policy=policy, **TINY)
         _, seeds = variants.prepare(config, env, keys, dataset, cache={})
         assert set(made) == {"mcq"} | ({actor_from} if actor_from else set())
-        for online, pre in zip(jax.tree.leaves(seeds.agent.critic_params), jax.tree.leaves(made["mcq"].critic_params),
-                               strict=True):
+        for online, pre in zip(
+            jax.tree.leaves(seeds.agent.critic_params), jax.tree.leaves(made["mcq"].critic_params), strict=True
+        ):
             np.testing.assert_array_equal(online, pre)
         if actor_from:
-            for online, pre in zip(jax.tree.leaves(seeds.agent.actor_params),
-                                   jax.tree.leaves(made[actor_from].actor_params), strict=True):
+            for online, pre in zip(
+                jax.tree.leaves(seeds.agent.actor_params), jax.tree.leaves(made[actor_from].actor_params), strict=True
+            ):
                 np.testing.assert_array_equal(online, pre)
         assert variants.demo_uses(config) == ["mcq"] + ([actor_from] if actor_from and actor_from != "mcq" else [])
     with pytest.raises(ValueError, match="mcq_policy"):
@@ -221,8 +252,9 @@ def test_representative_variants_form_four_programs():
     assert got == sorted(sorted(g) for g in REPRESENTATIVE.values())
 
 
-@pytest.mark.parametrize("group", [pytest.param(g, marks=pytest.mark.slow) if g in SLOW_GROUPS else g
-                                   for g in REPRESENTATIVE])
+@pytest.mark.parametrize(
+    "group", [pytest.param(g, marks=pytest.mark.slow) if g in SLOW_GROUPS else g for g in REPRESENTATIVE]
+)
 def test_representative_variants_run(env, dataset, group):
     names = REPRESENTATIVE[group]
     results, n_programs = run_grouped(names, env, dataset)

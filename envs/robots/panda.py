@@ -22,23 +22,75 @@ from envs.robots.base import RobotSpec, fmt, normalized_to_range, rpy_to_quat
 
 # name, parent, origin xyz, origin rpy, axis, (lower, upper), inertial com, mass, (ixx iyy izz ixy ixz iyz)
 _ARM = [
-    ("panda_link1", (0, 0, 0.333), (0, 0, 0), (-2.8973, 2.8973),
-     (0.003875, 0.002081, -0.04762), 4.970684, (0.70337, 0.70661, 0.009117, -0.000139, 0.006772, 0.019169)),
-    ("panda_link2", (0, 0, 0), (-np.pi / 2, 0, 0), (-1.7628, 1.7628),
-     (-0.003141, -0.02872, 0.003495), 0.646926, (0.007962, 0.02811, 0.025995, -0.003925, 0.010254, 0.000704)),
-    ("panda_link3", (0, -0.316, 0), (np.pi / 2, 0, 0), (-2.8973, 2.8973),
-     (2.7518e-02, 3.9252e-02, -6.6502e-02), 3.228604, (0.037242, 0.036155, 0.01083, -0.004761, -0.011396, -0.012805)),
-    ("panda_link4", (0.0825, 0, 0), (np.pi / 2, 0, 0), (-3.0718, -0.0698),
-     (-5.317e-02, 1.04419e-01, 2.7454e-02), 3.587895, (0.025853, 0.019552, 0.028323, 0.007796, -0.001332, 0.008641)),
-    ("panda_link5", (-0.0825, 0.384, 0), (-np.pi / 2, 0, 0), (-2.8973, 2.8973),
-     (-1.1953e-02, 4.1065e-02, -3.8437e-02), 1.225946, (0.035549, 0.029474, 0.008627, -0.002117, -0.004037, 0.000229)),
-    ("panda_link6", (0, 0, 0), (np.pi / 2, 0, 0), (-0.0175, 3.7525),
-     (6.0149e-02, -1.4117e-02, -1.0517e-02), 1.666555, (0.001964, 0.004354, 0.005433, 0.000109, -0.001158, 0.000341)),
-    ("panda_link7", (0.088, 0, 0), (np.pi / 2, 0, 0), (-2.8973, 2.8973),
-     (1.0517e-02, -4.252e-03, 6.1597e-02), 0.735522, (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741)),
+    (
+        "panda_link1",
+        (0, 0, 0.333),
+        (0, 0, 0),
+        (-2.8973, 2.8973),
+        (0.003875, 0.002081, -0.04762),
+        4.970684,
+        (0.70337, 0.70661, 0.009117, -0.000139, 0.006772, 0.019169),
+    ),
+    (
+        "panda_link2",
+        (0, 0, 0),
+        (-np.pi / 2, 0, 0),
+        (-1.7628, 1.7628),
+        (-0.003141, -0.02872, 0.003495),
+        0.646926,
+        (0.007962, 0.02811, 0.025995, -0.003925, 0.010254, 0.000704),
+    ),
+    (
+        "panda_link3",
+        (0, -0.316, 0),
+        (np.pi / 2, 0, 0),
+        (-2.8973, 2.8973),
+        (2.7518e-02, 3.9252e-02, -6.6502e-02),
+        3.228604,
+        (0.037242, 0.036155, 0.01083, -0.004761, -0.011396, -0.012805),
+    ),
+    (
+        "panda_link4",
+        (0.0825, 0, 0),
+        (np.pi / 2, 0, 0),
+        (-3.0718, -0.0698),
+        (-5.317e-02, 1.04419e-01, 2.7454e-02),
+        3.587895,
+        (0.025853, 0.019552, 0.028323, 0.007796, -0.001332, 0.008641),
+    ),
+    (
+        "panda_link5",
+        (-0.0825, 0.384, 0),
+        (-np.pi / 2, 0, 0),
+        (-2.8973, 2.8973),
+        (-1.1953e-02, 4.1065e-02, -3.8437e-02),
+        1.225946,
+        (0.035549, 0.029474, 0.008627, -0.002117, -0.004037, 0.000229),
+    ),
+    (
+        "panda_link6",
+        (0, 0, 0),
+        (np.pi / 2, 0, 0),
+        (-0.0175, 3.7525),
+        (6.0149e-02, -1.4117e-02, -1.0517e-02),
+        1.666555,
+        (0.001964, 0.004354, 0.005433, 0.000109, -0.001158, 0.000341),
+    ),
+    (
+        "panda_link7",
+        (0.088, 0, 0),
+        (np.pi / 2, 0, 0),
+        (-2.8973, 2.8973),
+        (1.0517e-02, -4.252e-03, 6.1597e-02),
+        0.735522,
+        (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741),
+    ),
 ]
-_LINK0_INERTIAL = ((-0.041018, -0.00014, 0.049974), 0.629769,
-                   (0.00315, 0.00388, 0.004285, 8.2904e-07, 0.00015, 8.2299e-06))
+_LINK0_INERTIAL = (
+    (-0.041018, -0.00014, 0.049974),
+    0.629769,
+    (0.00315, 0.00388, 0.004285, 8.2904e-07, 0.00015, 8.2299e-06),
+)
 _HAND_INERTIAL = ((-0.01, 0, 0.03), 0.73, (0.001, 0.0025, 0.0017, 0, 0, 0))
 _FINGER_INERTIAL = ((0, 0, 0), 0.015, (2.375e-06, 2.375e-06, 7.5e-07, 0, 0, 0))
 LINK8_Z = 0.107  # panda_joint8 (fixed)
@@ -73,8 +125,7 @@ GRIPPER_LOW, GRIPPER_HIGH = -0.01, 0.04
 
 def _inertial(com, mass, inertia) -> str:
     ixx, iyy, izz, ixy, ixz, iyz = inertia
-    return (f'<inertial pos="{fmt(com)}" mass="{mass:.10g}" '
-            f'fullinertia="{fmt((ixx, iyy, izz, ixy, ixz, iyz))}"/>')
+    return f'<inertial pos="{fmt(com)}" mass="{mass:.10g}" fullinertia="{fmt((ixx, iyy, izz, ixy, ixz, iyz))}"/>'
 
 
 def _finger(side: str) -> str:
@@ -95,7 +146,7 @@ def _finger(side: str) -> str:
         )
     return (
         f'<body name="{name}" pos="0 0 {FINGER_Z}" gravcomp="1">'
-        f'{_inertial(*_FINGER_INERTIAL)}'
+        f"{_inertial(*_FINGER_INERTIAL)}"
         f'<joint name="{jname}" type="slide" axis="0 {s:g} 0" range="{fmt(FINGER_RANGE)}" limited="true" '
         f'solimplimit="{fmt(FINGER_SOLIMPLIMIT)}"/>'
         + "".join(geoms)
@@ -111,7 +162,7 @@ def mjcf_body() -> str:
     for i, (name, xyz, rpy, rng, com, mass, inertia) in enumerate(_ARM):
         xml += (
             f'<body name="{name}" pos="{fmt(xyz)}" quat="{fmt(rpy_to_quat(rpy))}" gravcomp="1">'
-            f'{_inertial(com, mass, inertia)}'
+            f"{_inertial(com, mass, inertia)}"
             f'<joint name="panda_joint{i + 1}" type="hinge" axis="0 0 1" range="{fmt(rng)}" limited="true"/>'
         )
         close += "</body>"
@@ -122,7 +173,8 @@ def mjcf_body() -> str:
         '<geom name="panda_hand_capsule" type="capsule" fromto="0 -0.075 0.035 0 0.075 0.035" size="0.031" '
         'mass="0" contype="0" conaffinity="0" group="3"/>'
         f'<site name="panda_hand_tcp" pos="0 0 {TCP_Z}" size="0.005"/>'
-        + _finger("left") + _finger("right")
+        + _finger("left")
+        + _finger("right")
         + "</body></body>"
     )
     return xml + close
@@ -166,8 +218,11 @@ PANDA = RobotSpec(
     noise_mask=(1.0,) * 7 + (0.0, 0.0),
     base_pos=(-0.615, 0.0, 0.0),
     gripper_width=2 * FINGER_RANGE[1],
-    link_bodies=(("panda_link0",) + tuple(a[0] for a in _ARM)
-                 + ("panda_link8", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
+    link_bodies=(
+        ("panda_link0",)
+        + tuple(a[0] for a in _ARM)
+        + ("panda_link8", "panda_hand", "panda_leftfinger", "panda_rightfinger")
+    ),
     extra_sites=("panda_hand_tcp", "panda_leftfinger_pad", "panda_rightfinger_pad"),
     # the implicit drives enter the mass matrix the contact solver sees (``envs.tasks.drives.JointDrives.armature``):
     # with "resolve" the contact solve saw bare 15 g fingers under an explicit ~30 N drive force, and the

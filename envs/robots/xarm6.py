@@ -90,24 +90,75 @@ PHYSICS_DEFAULTS = (("cone", "elliptic"), ("table_solimp", TABLE_SOLIMP))
 # name, origin xyz, origin rpy, (lower, upper) or None for the +-2 pi joints, inertial com, mass,
 # (ixx iyy izz ixy ixz iyz)
 _ARM = [
-    ("link1", (0, 0, 0.267), (0, 0, 0), None,
-     (-0.002, 0.02692, -0.01332), 2.16, (0.00539427, 0.0048979, 0.00311573, 1.095e-05, 1.635e-06, 0.000793)),
-    ("link2", (0, 0, 0), (-1.5708, 0, 0), (-2.059, 2.0944),
-     (0.03531, -0.21398, 0.03386), 1.71, (0.0248674, 0.00485548, 0.02387827, -0.00430651, -0.00067797, 0.00457245)),
-    ("link3", (0.0535, -0.2845, 0), (0, 0, 0), (-3.8, 0.19198),
-     (0.06781, 0.10749, 0.01457), 1.384, (0.0053694, 0.0032423, 0.00501731, 0.0014185, -0.00092094, -0.00169178)),
-    ("link4", (0.0775, 0.3425, 0), (-1.5708, 0, 0), None,
-     (-0.00021, 0.02578, -0.02538), 1.115, (0.00439263, 0.0040077, 0.00110321, 5.028e-05, 1.374e-05, 0.00045338)),
-    ("link5", (0, 0, 0), (1.5708, 0, 0), (-1.69297, 3.14159265359),
-     (0.05428, 0.01781, 0.00543), 1.275, (0.001202758, 0.0022876, 0.0026866, 0.000492428, -0.00039147, -1.235e-04)),
-    ("link6", (0.076, 0.097, 0), (-1.5708, 0, 0), None,
-     (0, 0.00064, -0.00952), 0.1096, (4.5293e-05, 4.8111e-05, 7.9715e-05, 0, 0, 0)),
+    (
+        "link1",
+        (0, 0, 0.267),
+        (0, 0, 0),
+        None,
+        (-0.002, 0.02692, -0.01332),
+        2.16,
+        (0.00539427, 0.0048979, 0.00311573, 1.095e-05, 1.635e-06, 0.000793),
+    ),
+    (
+        "link2",
+        (0, 0, 0),
+        (-1.5708, 0, 0),
+        (-2.059, 2.0944),
+        (0.03531, -0.21398, 0.03386),
+        1.71,
+        (0.0248674, 0.00485548, 0.02387827, -0.00430651, -0.00067797, 0.00457245),
+    ),
+    (
+        "link3",
+        (0.0535, -0.2845, 0),
+        (0, 0, 0),
+        (-3.8, 0.19198),
+        (0.06781, 0.10749, 0.01457),
+        1.384,
+        (0.0053694, 0.0032423, 0.00501731, 0.0014185, -0.00092094, -0.00169178),
+    ),
+    (
+        "link4",
+        (0.0775, 0.3425, 0),
+        (-1.5708, 0, 0),
+        None,
+        (-0.00021, 0.02578, -0.02538),
+        1.115,
+        (0.00439263, 0.0040077, 0.00110321, 5.028e-05, 1.374e-05, 0.00045338),
+    ),
+    (
+        "link5",
+        (0, 0, 0),
+        (1.5708, 0, 0),
+        (-1.69297, 3.14159265359),
+        (0.05428, 0.01781, 0.00543),
+        1.275,
+        (0.001202758, 0.0022876, 0.0026866, 0.000492428, -0.00039147, -1.235e-04),
+    ),
+    (
+        "link6",
+        (0.076, 0.097, 0),
+        (-1.5708, 0, 0),
+        None,
+        (0, 0.00064, -0.00952),
+        0.1096,
+        (4.5293e-05, 4.8111e-05, 7.9715e-05, 0, 0, 0),
+    ),
 ]
-ARM_JOINT_LIMITS = ((-2 * np.pi, 2 * np.pi), (-2.059, 2.0944), (-3.8, 0.19198),
-                    (-2 * np.pi, 2 * np.pi), (-1.69297, np.pi), (-2 * np.pi, 2 * np.pi))
+ARM_JOINT_LIMITS = (
+    (-2 * np.pi, 2 * np.pi),
+    (-2.059, 2.0944),
+    (-3.8, 0.19198),
+    (-2 * np.pi, 2 * np.pi),
+    (-1.69297, np.pi),
+    (-2 * np.pi, 2 * np.pi),
+)
 _BASE_INERTIAL = ((0.0, 0.0, 0.09103), 2.7, (0.00494875, 0.00494174, 0.002219, -3.5e-06, 1.25e-05, 1.67e-06))
-_GRIPPER_BASE_INERTIAL = ((8.625e-08, -4.6583e-06, 0.03145), 0.22652,
-                          (0.00020005, 0.00017832, 0.00013478, -4.2442e-10, -2.9069e-10, -3.4402e-08))
+_GRIPPER_BASE_INERTIAL = (
+    (8.625e-08, -4.6583e-06, 0.03145),
+    0.22652,
+    (0.00020005, 0.00017832, 0.00013478, -4.2442e-10, -2.9069e-10, -3.4402e-08),
+)
 EEF_Z = 0.15  # eef_joint: robotiq_arg2f_base_link -> eef
 
 # Robotiq 2F-85, right side (the left side is the same chain rotated by pi about the base z axis and with
@@ -146,12 +197,20 @@ _PAD_INERTIA = (1e-6, 1e-6, 1e-6, 0.0, 0.0, 0.0)
 # ---- joint bookkeeping ------------------------------------------------------------------------------------------
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 7))
 MS_JOINT_NAMES = ARM_JOINTS + (
-    "left_outer_knuckle_joint", "left_inner_knuckle_joint", "right_outer_knuckle_joint",
-    "right_inner_knuckle_joint", "left_inner_finger_joint", "right_inner_finger_joint",
+    "left_outer_knuckle_joint",
+    "left_inner_knuckle_joint",
+    "right_outer_knuckle_joint",
+    "right_inner_knuckle_joint",
+    "left_inner_finger_joint",
+    "right_inner_finger_joint",
 )
 JOINT_NAMES = ARM_JOINTS + (  # MJCF (depth-first) order
-    "left_outer_knuckle_joint", "left_inner_finger_joint", "left_inner_knuckle_joint",
-    "right_outer_knuckle_joint", "right_inner_finger_joint", "right_inner_knuckle_joint",
+    "left_outer_knuckle_joint",
+    "left_inner_finger_joint",
+    "left_inner_knuckle_joint",
+    "right_outer_knuckle_joint",
+    "right_inner_finger_joint",
+    "right_inner_knuckle_joint",
 )
 MS_JOINT_ORDER = tuple(MS_JOINT_NAMES.index(n) for n in JOINT_NAMES)  # MJCF i -> ManiSkill index
 GRIPPER_DRIVEN = tuple(JOINT_NAMES.index(n) for n in ("left_outer_knuckle_joint", "right_outer_knuckle_joint"))
@@ -161,10 +220,22 @@ REST_QPOS_MS = (0.0, 0.22, -1.23, 0.0, 1.01, 0.0) + (0.0,) * 6
 REST_QPOS = tuple(REST_QPOS_MS[i] for i in MS_JOINT_ORDER)
 QPOS_NOISE = 0.02
 
-LINK_BODIES = ("link_base",) + tuple(a[0] for a in _ARM) + (
-    "robotiq_arg2f_base_link",
-    "left_outer_knuckle", "left_outer_finger", "left_inner_finger", "left_inner_finger_pad", "left_inner_knuckle",
-    "right_outer_knuckle", "right_outer_finger", "right_inner_finger", "right_inner_finger_pad", "right_inner_knuckle",
+LINK_BODIES = (
+    ("link_base",)
+    + tuple(a[0] for a in _ARM)
+    + (
+        "robotiq_arg2f_base_link",
+        "left_outer_knuckle",
+        "left_outer_finger",
+        "left_inner_finger",
+        "left_inner_finger_pad",
+        "left_inner_knuckle",
+        "right_outer_knuckle",
+        "right_outer_finger",
+        "right_inner_finger",
+        "right_inner_finger_pad",
+        "right_inner_knuckle",
+    )
 )
 FINGER_PADS = ("left_inner_finger_pad", "right_inner_finger_pad")
 TCP_SITE = "eef"
@@ -208,8 +279,7 @@ def _physical(inertia):
 
 def _inertial(com, mass, inertia) -> str:
     ixx, iyy, izz, ixy, ixz, iyz = _physical(inertia)
-    return (f'<inertial pos="{fmt(com)}" mass="{mass:.10g}" '
-            f'fullinertia="{fmt((ixx, iyy, izz, ixy, ixz, iyz))}"/>')
+    return f'<inertial pos="{fmt(com)}" mass="{mass:.10g}" fullinertia="{fmt((ixx, iyy, izz, ixy, ixz, iyz))}"/>'
 
 
 _NOCOL = 'contype="0" conaffinity="0"'
@@ -267,7 +337,7 @@ def mjcf_body() -> str:
         lim = f'range="{fmt(rng)}" limited="true"' if rng is not None else 'limited="false"'
         xml += (
             f'<body name="{name}" pos="{fmt(xyz)}" quat="{fmt(rpy_to_quat(rpy))}" gravcomp="1">'
-            f'{_inertial(com, mass, inertia)}'
+            f"{_inertial(com, mass, inertia)}"
             f'<joint name="joint{i + 1}" axis="0 0 1" {lim}/>'
         )
         close += "</body>"
@@ -279,7 +349,8 @@ def mjcf_body() -> str:
         + _inertial(*_GRIPPER_BASE_INERTIAL)
         + _geom("robotiq_base_col", "capsule", fromto="0 -0.004 0.046 0 0.004 0.046", size="0.04", rgba="0.1 0.1 0.1 1")
         + f'<site name="{TCP_SITE}" pos="0 0 {EEF_Z}" size="0.005"/>'
-        + _side("left") + _side("right")
+        + _side("left")
+        + _side("right")
         + "</body>"
     )
     return xml + close
@@ -327,8 +398,10 @@ def _drive(per_joint):
 # lab/notes/xarm6_gripper.md
 LINKAGE_DRIVE = LinkageDrive(
     sides=tuple(
-        tuple((JOINT_NAMES.index(f"{s}_{n}_joint"), c)
-              for n, c in (("outer_knuckle", 1.0), ("inner_finger", -1.0), ("inner_knuckle", 1.0)))
+        tuple(
+            (JOINT_NAMES.index(f"{s}_{n}_joint"), c)
+            for n, c in (("outer_knuckle", 1.0), ("inner_finger", -1.0), ("inner_knuckle", 1.0))
+        )
         for s in ("left", "right")
     ),
     friction=GRIPPER_FRICTION,
@@ -359,8 +432,13 @@ def _spec_kwargs():
         # what can touch a cube or the table in these tasks: palm, inner and outer fingers.  The knuckle,
         # link5 and link6 capsules stay in the MJCF without contact pairs (each pair costs every substep
         # in MJX; they sit behind the fingers, and the demo-replay gate runs without them).
-        gripper_geoms=("robotiq_base_col", "left_inner_finger_col", "right_inner_finger_col",
-                       "left_outer_finger_col", "right_outer_finger_col"),
+        gripper_geoms=(
+            "robotiq_base_col",
+            "left_inner_finger_col",
+            "right_inner_finger_col",
+            "left_outer_finger_col",
+            "right_outer_finger_col",
+        ),
         rest_qpos=REST_QPOS,
         qpos_noise=QPOS_NOISE,
         noise_mask=(1.0,) * 12,  # scene_builder adds noise to all 12 joints and does not overwrite the gripper
@@ -370,11 +448,19 @@ def _spec_kwargs():
         link_bodies=LINK_BODIES,
         extra_sites=(TCP_SITE,) + FINGER_PADS,
     )
-    optional = dict(mjcf_equality=mjcf_equality, mjcf_asset=mjcf_asset, ungrasp_fn=ungrasp_fraction,
-                    static_reward_dofs=12,
-                    drive_scheme="armature", action_low=(-ARM_VEL_LIMIT,) * 6 + (GRIPPER_LOW,),
-                    action_high=(ARM_VEL_LIMIT,) * 6 + (GRIPPER_HIGH,), linkage_drive=LINKAGE_DRIVE,
-                    sticky_grasp=True, grasp_drift=GRASP_DRIFT, physics_defaults=PHYSICS_DEFAULTS)
+    optional = dict(
+        mjcf_equality=mjcf_equality,
+        mjcf_asset=mjcf_asset,
+        ungrasp_fn=ungrasp_fraction,
+        static_reward_dofs=12,
+        drive_scheme="armature",
+        action_low=(-ARM_VEL_LIMIT,) * 6 + (GRIPPER_LOW,),
+        action_high=(ARM_VEL_LIMIT,) * 6 + (GRIPPER_HIGH,),
+        linkage_drive=LINKAGE_DRIVE,
+        sticky_grasp=True,
+        grasp_drift=GRASP_DRIFT,
+        physics_defaults=PHYSICS_DEFAULTS,
+    )
     fields = {f.name for f in dataclasses.fields(RobotSpec)}
     kw.update({k: v for k, v in optional.items() if k in fields})
     return kw
@@ -388,7 +474,8 @@ def standalone_xml(timestep: float = 0.01, with_actuators: bool = True) -> str:
     """A robot-only MuJoCo model (base at ``BASE_POS``) for kinematics checks and drive experiments.  Actuators
     (when asked): 6 arm velocity servos (kv = ARM_DAMPING), 2 knuckle motors (ctrl = torque, for a test's drive law)."""
     act = "".join(f'<velocity name="a{j}" joint="{j}" kv="{ARM_DAMPING:g}"/>' for j in ARM_JOINTS) + "".join(
-        f'<motor name="m_{JOINT_NAMES[i]}" joint="{JOINT_NAMES[i]}"/>' for i in GRIPPER_DRIVEN)
+        f'<motor name="m_{JOINT_NAMES[i]}" joint="{JOINT_NAMES[i]}"/>' for i in GRIPPER_DRIVEN
+    )
     act = f"<actuator>{act}</actuator>" if with_actuators else ""
     return (
         '<mujoco model="xarm6_robotiq"><compiler angle="radian" autolimits="true"/>'

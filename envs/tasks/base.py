@@ -76,7 +76,7 @@ class CubeTaskEnv(Env):
     has_goal: bool = True
     max_reward: float = 1.0
     task_name: str = ""
-    # XLA options for programs that step this env on the CPU backend (read by ``rdrl_jax.train.compiler_options``).
+    # XLA options for programs that step this env on the CPU backend (read by ``rdrl_jax.loop.compiler_options``).
     # Why: under vmap, XLA:CPU's fusion pass fuses MJX's kinematic chain (quaternion products down the body
     # tree, shapes [B, 1, 4]) into single loop fusions that recompute every parent per element, so one vmapped
     # step costs ~100x a single-env step even at B = 1. Without the fusion pass a 16-env PickCube step runs at
@@ -130,9 +130,14 @@ class CubeTaskEnv(Env):
         self._rest = jnp.asarray(robot.rest_qpos)
         self._noise_mask = jnp.asarray(robot.noise_mask)
         self._data0 = mjx.make_data(self.sys)
-        self.drives = JointDrives(self.sys, robot, pads=[name(G, gs[0]) for gs in robot.finger_geoms],
-                                  obstacles=[self.cube_geom[c] for c in self.cubes], mj_model=m,
-                                  yield_above=self.physics.loop_yield_above)
+        self.drives = JointDrives(
+            self.sys,
+            robot,
+            pads=[name(G, gs[0]) for gs in robot.finger_geoms],
+            obstacles=[self.cube_geom[c] for c in self.cubes],
+            mj_model=m,
+            yield_above=self.physics.loop_yield_above,
+        )
         self.fk = ChainFK(m, [self.tcp_body, *self.finger_body])
         stick = robot.sticky_grasp and self.physics.sticky_grasp
         drift = robot.grasp_drift is not None and self.physics.grasp_drift
@@ -146,8 +151,10 @@ class CubeTaskEnv(Env):
         if drift and self._drift.shape != (self.nr,):
             raise ValueError(f"grasp_drift needs one torque per robot joint ({self.nr}), got {self._drift.shape}")
         self._tcp_offset = np.array(m.site_pos[self.tcp_site])
-        if (np.any(m.site_quat[self.tcp_site] != np.array([1.0, 0, 0, 0]))
-                or m.site_bodyid[self.tcp_site] != self.tcp_body):
+        if (
+            np.any(m.site_quat[self.tcp_site] != np.array([1.0, 0, 0, 0]))
+            or m.site_bodyid[self.tcp_site] != self.tcp_body
+        ):
             raise ValueError("tcp_site must sit on tcp_body with identity orientation")
 
     # ------------------------------------------------------------------ brax Env API
@@ -161,7 +168,7 @@ class CubeTaskEnv(Env):
 
     @property
     def action_low(self) -> jax.Array:
-        """Lower corner of the action box (``rdrl_jax.train.action_bounds`` reads it)."""
+        """Lower corner of the action box (``rdrl_jax.loop.action_bounds`` reads it)."""
         low = self.robot.action_low
         return -jnp.ones(self.action_size) if low is None else jnp.asarray(low, jnp.float32)
 
@@ -190,8 +197,9 @@ class CubeTaskEnv(Env):
         """One 20 Hz control step: 5 physics substeps under the drives' targets, then obs/reward."""
         self.robot.check_action(action)
         if action.ndim != 1:
-            raise ValueError(f"step() takes one env's action of shape ({self.action_size},); "
-                             f"vmap for batches, got {action.shape}")
+            raise ValueError(
+                f"step() takes one env's action of shape ({self.action_size},); vmap for batches, got {action.shape}"
+            )
         q_t, v_t = self.robot.action_to_targets(action)
         d = state.pipeline_state
 
@@ -218,8 +226,9 @@ class CubeTaskEnv(Env):
         merged.update(info)
         metrics = dict(state.metrics)  # likewise keep metrics that wrappers added (brax's SAC adds "reward")
         metrics.update(self._metrics(info))
-        return state.replace(pipeline_state=d, obs=obs, reward=reward, done=done.astype(jnp.float32),
-                             metrics=metrics, info=merged)
+        return state.replace(
+            pipeline_state=d, obs=obs, reward=reward, done=done.astype(jnp.float32), metrics=metrics, info=merged
+        )
 
     # ------------------------------------------------------------------ physics
     def _substep(self, d: mjx.Data, squeeze: jax.Array, q_t: jax.Array, v_t: jax.Array):
@@ -248,7 +257,7 @@ class CubeTaskEnv(Env):
         qpos = jnp.asarray(self.mj_model.qpos0).at[: self.nr].set(self._rest + noise)
         cube_poses, goal = self._sample_task(k_task)
         for c, pose in cube_poses.items():
-            qpos = qpos.at[self.cube_qadr[c]: self.cube_qadr[c] + 7].set(pose)
+            qpos = qpos.at[self.cube_qadr[c] : self.cube_qadr[c] + 7].set(pose)
         d = self._data0.replace(qpos=qpos, qvel=jnp.zeros(self.sys.nv))
         if self.has_goal:
             d = d.replace(mocap_pos=goal[None, :])
@@ -269,17 +278,18 @@ class CubeTaskEnv(Env):
 
     def cube_pose(self, d: mjx.Data, c: str) -> jax.Array:
         a = self.cube_qadr[c]
-        return d.qpos[a: a + 7]
+        return d.qpos[a : a + 7]
 
     def cube_vel(self, d: mjx.Data, c: str) -> tuple[jax.Array, jax.Array]:
         """(linear, angular) velocity in the world frame (MuJoCo keeps free-joint angular velocity in the
         body frame; ManiSkill reports world frame)."""
         a = self.cube_dadr[c]
         R = quat_to_mat(self.cube_pose(d, c)[3:])
-        return d.qvel[a: a + 3], R @ d.qvel[a + 3: a + 6]
+        return d.qvel[a : a + 3], R @ d.qvel[a + 3 : a + 6]
 
-    def pair_force(self, d: mjx.Data, geoms_a: np.ndarray, geom_b: int, forces: ContactForces | None = None
-                   ) -> jax.Array:
+    def pair_force(
+        self, d: mjx.Data, geoms_a: np.ndarray, geom_b: int, forces: ContactForces | None = None
+    ) -> jax.Array:
         """Net contact force (world frame, N) exerted *on* the geoms ``geoms_a`` by ``geom_b`` during the
         last substep -- ManiSkill's ``get_pairwise_contact_forces(a, b)``.  ``forces``: ``contact_forces(sys, d)``
         where the caller has them already."""
@@ -293,8 +303,14 @@ class CubeTaskEnv(Env):
         sign = jnp.where(in_a1 & (g[:, 0] == geom_b), 1.0, 0.0) - jnp.where(in_a0 & (g[:, 1] == geom_b), 1.0, 0.0)
         return jnp.sum(sign[:, None] * forces.world, axis=0)
 
-    def is_grasping(self, d: mjx.Data, cube: str, min_force: float = 0.5, max_angle: float = 85.0,
-                    forces: ContactForces | None = None) -> jax.Array:
+    def is_grasping(
+        self,
+        d: mjx.Data,
+        cube: str,
+        min_force: float = 0.5,
+        max_angle: float = 85.0,
+        forces: ContactForces | None = None,
+    ) -> jax.Array:
         """ManiSkill's ``Panda.is_grasping``: both fingers push on the cube with >= 0.5 N, each force
         within 85 degrees of that finger's opening direction."""
         if forces is None and d._impl.contact.dim.size:

@@ -59,9 +59,17 @@ class JointDrives:
         if getattr(robot, "linkage_drive", None) is not None:
             if robot.drive_scheme != "armature":
                 raise ValueError("linkage_drive needs drive_scheme='armature'")
-            self.linkage = LinkageServo(robot.linkage_drive, mj_model, self.nr, robot.drive_kp, robot.drive_kd,
-                                        robot.drive_force_limit, pads=pads, obstacles=obstacles,
-                                        yield_above=yield_above)
+            self.linkage = LinkageServo(
+                robot.linkage_drive,
+                mj_model,
+                self.nr,
+                robot.drive_kp,
+                robot.drive_kd,
+                robot.drive_force_limit,
+                pads=pads,
+                obstacles=obstacles,
+                yield_above=yield_above,
+            )
 
     def substep(self, d: mjx.Data, q_t: jax.Array, v_t: jax.Array, f_ext: jax.Array | None = None) -> mjx.Data:
         """One physics substep of the whole scene under the drives' position / velocity targets.  ``f_ext``: an
@@ -108,8 +116,9 @@ class JointDrives:
                 # the sides' emulated step (w, dq) and the drive settings of the solve that realises it
                 with jax.named_scope("linkage_tgs"):
                     w, extra, dq, f_net, sat = self.linkage.servo(link, q_t, dt, dv_arm)
-                    kp, kd, _, fl, fe, forced, ff = self.linkage.drive(self.kp, self.kd, v_t, self.flim, fexp_fn,
-                                                                       w, extra, f_net, sat)
+                    kp, kd, _, fl, fe, forced, ff = self.linkage.drive(
+                        self.kp, self.kd, v_t, self.flim, fexp_fn, w, extra, f_net, sat
+                    )
                 return (w, dq), DriveSettings(fe, fl, kd + dt * kp, forced, ff)
 
             (w_link, dq_link), base = linkage_drive(None)

@@ -47,6 +47,7 @@ class ContactForces(NamedTuple):
     """Per contact of ``d._impl.contact``, from the last solve (zero where inactive): ``normal`` its normal force
     (N); ``normal_vec`` and ``tangent`` the normal and tangential forces and ``world`` their sum, as world
     vectors acting on ``geom[1]`` (from ``geom[0]``)."""
+
     normal: jax.Array
     normal_vec: jax.Array
     tangent: jax.Array
@@ -151,17 +152,20 @@ class StickyGrasp:
         qpos, qvel = d1.qpos, d1.qvel
         for (geom, a, v, _), mass, inertia in zip(self.cubes, self.mass, self.inertia, strict=True):
             (f_l, f_r), f_t, pinched, others, mu = self._pinch(d1, forces, geom)
-            c0p, c0q = d0.qpos[a:a + 3], d0.qpos[a + 3:a + 7]
+            c0p, c0q = d0.qpos[a : a + 3], d0.qpos[a + 3 : a + 7]
             c1p = h1p + mjx_math.rotate(mjx_math.rotate(c0p - h0p, inv0), h1q)
             c1q = mjx_math.normalize(mjx_math.quat_mul(dq, c0q))
             v_rig = (c1p - c0p) / self.dt
             w_rig = mjx_math.rotate(w_world, mjx_math.quat_inv(c1q))  # free joints keep angular velocity local
-            force = mass * (v_rig - qvel[v:v + 3]) / self.dt
-            torque = jnp.asarray(inertia) * (w_rig - qvel[v + 3:v + 6]) / self.dt
+            force = mass * (v_rig - qvel[v : v + 3]) / self.dt
+            torque = jnp.asarray(inertia) * (w_rig - qvel[v + 3 : v + 6]) / self.dt
             cap = mu * (f_l + f_r)
-            stick = (pinched & ~others & (jnp.linalg.norm(f_t + force) <= cap)
-                     & (jnp.linalg.norm(torque) <= cap * self.radius))
-            qpos = jnp.where(stick, qpos.at[a:a + 3].set(c1p).at[a + 3:a + 7].set(c1q), qpos)
-            qvel = jnp.where(stick, qvel.at[v:v + 3].set(v_rig).at[v + 3:v + 6].set(w_rig), qvel)
+            stick = (
+                pinched
+                & ~others
+                & (jnp.linalg.norm(f_t + force) <= cap)
+                & (jnp.linalg.norm(torque) <= cap * self.radius)
+            )
+            qpos = jnp.where(stick, qpos.at[a : a + 3].set(c1p).at[a + 3 : a + 7].set(c1q), qpos)
+            qvel = jnp.where(stick, qvel.at[v : v + 3].set(v_rig).at[v + 3 : v + 6].set(w_rig), qvel)
         return d1.replace(qpos=qpos, qvel=qvel), self.squeeze(d1, forces)
-

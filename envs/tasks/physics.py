@@ -71,8 +71,9 @@ class TransmittedForce:
         self.bodies = np.array(sorted({b for s in sub for b in s}))
         self.in_sub = np.array([[b in s for b in self.bodies] for s in sub], np.float64)  # [joints, bodies]
         dof_body = np.asarray(m.dof_bodyid)
-        self.anc_dofs = np.array([[dof_body[i] in ancestors(b) for i in range(m.nv)] for b in self.bodies],
-                                 np.float64)  # [bodies, nv]
+        self.anc_dofs = np.array(
+            [[dof_body[i] in ancestors(b) for i in range(m.nv)] for b in self.bodies], np.float64
+        )  # [bodies, nv]
         self.root = np.asarray(m.body_rootid)[self.child]
 
     def __call__(self, d, qacc_u: jax.Array) -> jax.Array:
@@ -90,8 +91,9 @@ class TransmittedForce:
         return jnp.linalg.norm(f[:, 3:], axis=-1) + jnp.linalg.norm(torque, axis=-1)
 
 
-def emulate_side(theta, omega, target, inertia, kp, kd, force_limit, friction_cap, dt, iterations, vel_iterations,
-                 dq_max=None):
+def emulate_side(
+    theta, omega, target, inertia, kp, kd, force_limit, friction_cap, dt, iterations, vel_iterations, dq_max=None
+):
     """PhysX TGS on one linkage dof (all arguments may be arrays of sides).
 
     Per position iteration of h = dt / iterations: friction (stop the joint, impulse <= friction_cap), the
@@ -168,7 +170,7 @@ class PadGaps:
             def support(axis):  # [obstacles]: the obstacle boxes' half extent along a world axis
                 return jnp.sum(self.obst_half * jnp.abs(jnp.einsum("k,okj->oj", axis, Ro)), -1)
 
-            inside = (rel @ n > 0)
+            inside = rel @ n > 0
             for k in (0, 2):
                 a = Rp[i][:, k]
                 inside &= jnp.abs(rel @ a) <= self.pad_half[i, k] + support(a)
@@ -196,8 +198,18 @@ class SideState(NamedTuple):
 class LinkageServo:
     """Per-substep glue between ``LinkageDrive`` and ``envs.tasks.drives.JointDrives.armature`` (built once per env)."""
 
-    def __init__(self, spec: LinkageDrive, m: mujoco.MjModel, nr: int, kp, kd, force_limit, pads=None,
-                 obstacles=(), yield_above: float = 0.0):
+    def __init__(
+        self,
+        spec: LinkageDrive,
+        m: mujoco.MjModel,
+        nr: int,
+        kp,
+        kd,
+        force_limit,
+        pads=None,
+        obstacles=(),
+        yield_above: float = 0.0,
+    ):
         self.spec = spec
         self.yield_above = yield_above
         self.gaps = PadGaps(m, spec, pads, obstacles) if pads is not None and len(obstacles) else None
@@ -237,8 +249,9 @@ class LinkageServo:
         if dv_arm is not None:
             omega = omega - (self.s @ (Mr @ dv_arm)) / inertia
         n, nv = self.spec.iterations, self.spec.velocity_iterations
-        w, dq, sat, j_drive, j_fric, j_spec = emulate_side(theta, omega, q_t[self.driven], inertia, self.kp, self.kd,
-                                                           self.flim, cap, dt, n, nv, dq_max)
+        w, dq, sat, j_drive, j_fric, j_spec = emulate_side(
+            theta, omega, q_t[self.driven], inertia, self.kp, self.kd, self.flim, cap, dt, n, nv, dq_max
+        )
         # the force a saturated side gets: its drive and friction, and the speculative contact only while MuJoCo
         # has no contact of its own there (pad still clear of the obstacle)
         f = j_drive + j_fric + (0.0 if gap is None else jnp.where(gap > 0, j_spec, 0.0))
@@ -274,7 +287,7 @@ class LinkageServo:
         fraction of the emulated motion (~0 for a finger the MuJoCo solve found blocked; 1 when the emulation
         itself ends at rest, e.g. stopped at a cube's surface by the speculative contact)."""
         v = qvel[self.driven]
-        frac = jnp.clip((v * w + scale ** 2) / (w * w + scale ** 2), 0.0, 1.0)
+        frac = jnp.clip((v * w + scale**2) / (w * w + scale**2), 0.0, 1.0)
         return ((frac * (dq - dt * w))[:, None] * self.s).sum(0)
 
     def project(self, qpos, qvel, M):

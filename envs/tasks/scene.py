@@ -114,8 +114,10 @@ class PhysicsOptions:
                 if len(value) not in ((size,) if name == kind else (0, size)):
                     raise ValueError(f"bad physics setting {name}={value!r}: want {size} numbers ({fields})")
         if len(self.gripper_table_solreffriction) not in (0, 2):
-            raise ValueError(f"bad physics setting gripper_table_solreffriction={self.gripper_table_solreffriction!r}: "
-                             "want 2 numbers (timeconst:dampratio, or -stiffness:-damping)")
+            raise ValueError(
+                f"bad physics setting gripper_table_solreffriction={self.gripper_table_solreffriction!r}: "
+                "want 2 numbers (timeconst:dampratio, or -stiffness:-damping)"
+            )
         if not self.loop_yield_above >= 0:
             raise ValueError(f"bad physics setting loop_yield_above={self.loop_yield_above!r}: want radians >= 0")
 
@@ -150,13 +152,23 @@ def parse_physics(text: str) -> dict:
     return out
 
 
-def _pair(g1: str, g2: str, friction: float, condim: int, opts: PhysicsOptions, torsional: float = 0.005,
-          solimp: tuple = (), solref: tuple = (), solreffriction: tuple = ()) -> str:
+def _pair(
+    g1: str,
+    g2: str,
+    friction: float,
+    condim: int,
+    opts: PhysicsOptions,
+    torsional: float = 0.005,
+    solimp: tuple = (),
+    solref: tuple = (),
+    solreffriction: tuple = (),
+) -> str:
     return (
         f'<pair geom1="{g1}" geom2="{g2}" condim="{condim}" '
         f'friction="{fmt((friction, friction, torsional, 1e-4, 1e-4))}" '
         f'solref="{fmt(solref or opts.solref)}" solimp="{fmt(solimp or opts.solimp)}"'
-        + (f' solreffriction="{fmt(solreffriction)}"' if solreffriction else "") + "/>"
+        + (f' solreffriction="{fmt(solreffriction)}"' if solreffriction else "")
+        + "/>"
     )
 
 
@@ -170,20 +182,21 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
         f'contype="0" conaffinity="0" rgba="{"1 0 0 1" if i == 0 else "0 1 0 1"}"/></body>'
         for i, c in enumerate(cubes)
     )
-    goal_body = ('<body name="goal" mocap="true"><site name="goal" size="0.025" rgba="0 1 0 0.3"/></body>'
-                 if goal else "")
+    goal_body = (
+        '<body name="goal" mocap="true"><site name="goal" size="0.025" rgba="0 1 0 0.3"/></body>' if goal else ""
+    )
     pairs = []
     fingers = [g for gs in robot.finger_geoms for g in gs]
     for c in cubes:
-        pairs.append(_pair(c, "table", DEFAULT_FRICTION, 3, opts, solimp=opts.table_solimp,
-                           solref=opts.table_solref))
+        pairs.append(_pair(c, "table", DEFAULT_FRICTION, 3, opts, solimp=opts.table_solimp, solref=opts.table_solref))
         for g in fingers:
-            pairs.append(_pair(g, c, finger_mu, opts.finger_condim, opts, opts.torsional, opts.finger_solimp,
-                               opts.finger_solref))
+            pairs.append(
+                _pair(g, c, finger_mu, opts.finger_condim, opts, opts.torsional, opts.finger_solimp, opts.finger_solref)
+            )
         for g in robot.gripper_geoms:
             pairs.append(_pair(g, c, DEFAULT_FRICTION, 3, opts))
     for i, a in enumerate(cubes):
-        for b in cubes[i + 1:]:
+        for b in cubes[i + 1 :]:
             pairs.append(_pair(a, b, DEFAULT_FRICTION, 3, opts))
     if opts.table_contacts_for_gripper:
         gt = opts.gripper_table_solreffriction
@@ -191,7 +204,7 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
             pairs.append(_pair(g, "table", finger_mu, 3, opts, solreffriction=gt))
         for g in robot.gripper_geoms:
             pairs.append(_pair(g, "table", DEFAULT_FRICTION, 3, opts, solreffriction=gt))
-    return f"""<mujoco model="{robot.name}_{'_'.join(cubes)}">
+    return f"""<mujoco model="{robot.name}_{"_".join(cubes)}">
   <compiler angle="radian" autolimits="true"/>
   {f"<asset>{robot.mjcf_asset()}</asset>" if robot.mjcf_asset else ""}
   <option timestep="{SIM_DT}" integrator="Euler" solver="{opts.solver}" iterations="{opts.iterations}"
@@ -206,16 +219,20 @@ def build_scene_xml(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions
     {goal_body}
   </worldbody>
   {f"<equality>{robot.mjcf_equality()}</equality>" if robot.mjcf_equality else ""}
-  {f'<custom><numeric name="max_contact_points" data="{opts.max_contact_points}"/></custom>'
-   if opts.max_contact_points > 0 else ""}
+  {
+        f'<custom><numeric name="max_contact_points" data="{opts.max_contact_points}"/></custom>'
+        if opts.max_contact_points > 0
+        else ""
+    }
   <contact>
-    {chr(10).join('    ' + p for p in pairs)}
+    {chr(10).join("    " + p for p in pairs)}
   </contact>
 </mujoco>"""
 
 
-def build_model(robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions = PhysicsOptions(),
-                goal: bool = True) -> mujoco.MjModel:
+def build_model(
+    robot: RobotSpec, cubes: Sequence[str], opts: PhysicsOptions = PhysicsOptions(), goal: bool = True
+) -> mujoco.MjModel:
     """Compiles the scene MJCF into a ``mujoco.MjModel`` (MJX takes it from there); ``opts.loop_solimp`` /
     ``loop_solref`` replace the softness of every equality (the robot's closed linkages are the scene's only ones)."""
     m = mujoco.MjModel.from_xml_string(build_scene_xml(robot, cubes, opts, goal))

@@ -42,7 +42,7 @@ def read_actor(path):
     """``(params, meta)``: the npz leaves by '/'-path (``params/`` prefix dropped) and the sidecar's dict."""
     path = pathlib.Path(path)
     with np.load(path, allow_pickle=False) as f:
-        params = {k[len("params/"):] if k.startswith("params/") else k: np.asarray(f[k]) for k in f.files}
+        params = {k[len("params/") :] if k.startswith("params/") else k: np.asarray(f[k]) for k in f.files}
     side = sidecar_path(path)
     meta = json.loads(side.read_text()) if side.exists() else {}
     return params, meta
@@ -76,8 +76,14 @@ class NumpyActor:
         for i in range(n):
             ln = f"MLP_0/LayerNorm_{i}"
             has_ln = i < n - 1 and f"{ln}/scale" in p
-            self.layers.append((p[f"MLP_0/Dense_{i}/kernel"], p[f"MLP_0/Dense_{i}/bias"],
-                                p[f"{ln}/scale"] if has_ln else None, p[f"{ln}/bias"] if has_ln else None))
+            self.layers.append(
+                (
+                    p[f"MLP_0/Dense_{i}/kernel"],
+                    p[f"MLP_0/Dense_{i}/bias"],
+                    p[f"{ln}/scale"] if has_ln else None,
+                    p[f"{ln}/bias"] if has_ln else None,
+                )
+            )
         self.mean = (p["mean/kernel"], p["mean/bias"]) if "mean/kernel" in p else None
         kind = "tanh_gaussian" if self.mean is not None else "deterministic"
         if meta.get("actor", kind) != kind:

@@ -131,8 +131,14 @@ def _grasp_state(seed):
     try:
         env.reset(seed=seed)
         u = env.unwrapped
-        planner = XArm6RobotiqMotionPlanningSolver(env, debug=False, vis=False, base_pose=u.agent.robot.pose,
-                                                   visualize_target_grasp_pose=False, print_env_info=False)
+        planner = XArm6RobotiqMotionPlanningSolver(
+            env,
+            debug=False,
+            vis=False,
+            base_pose=u.agent.robot.pose,
+            visualize_target_grasp_pose=False,
+            print_env_info=False,
+        )
         obb = get_actor_obb(u.cube)
         approaching = np.array([0, 0, -1])
         closing = u.agent.tcp.pose.to_transformation_matrix()[0, :3, 1].cpu().numpy()
@@ -169,17 +175,21 @@ def gen_rollouts(task, kind):
                 continue
         e = _record(task, seed, acts, sd)
         cube = e["actor__" + ("cubeA" if task == "StackCube-v1" else "cube")][:, :3]
-        print(f"  {kind} {task} seed {seed}: min tcp z {e['tcp_pose'][:, 2].min():.3f}, cube moved "
-              f"{np.abs(cube - cube[0]).max():.2e}, gripper qpos range {e['qpos'][:, 8].min():.3f}.."
-              f"{e['qpos'][:, 8].max():.3f}, grasped steps {int(e.get('is_grasped', np.zeros(1)).sum())}", flush=True)
+        print(
+            f"  {kind} {task} seed {seed}: min tcp z {e['tcp_pose'][:, 2].min():.3f}, cube moved "
+            f"{np.abs(cube - cube[0]).max():.2e}, gripper qpos range {e['qpos'][:, 8].min():.3f}.."
+            f"{e['qpos'][:, 8].max():.3f}, grasped steps {int(e.get('is_grasped', np.zeros(1)).sum())}",
+            flush=True,
+        )
         eps.append(e)
         seeds.append(seed)
         seed += 1
     env = G.make_env(task, ROBOT)
     meta = G.common_meta(env.unwrapped, task, ROBOT)
     env.close()
-    meta.update(seed=np.array(seeds, np.int64), kind=np.array(kind), max_episode_steps=np.int32(50),
-                split=np.array(SPLIT))
+    meta.update(
+        seed=np.array(seeds, np.int64), kind=np.array(kind), max_episode_steps=np.int32(50), split=np.array(SPLIT)
+    )
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_{kind}.npz", G.stack_episodes(eps, meta))
 
 
@@ -204,18 +214,28 @@ def gen_demos(task, n_success=24, max_tries=120, max_steps=400, time_budget=6 * 
             eps.append(keep)
             seeds.append(seed)
             plan_T.append(n_plan)
-        print(f"  demo {task} seed {seed}: {status} ({time.time() - t1:.0f} s; kept {len(eps)}/{n_success} of "
-              f"{len(statuses)} tried)", flush=True)
+        print(
+            f"  demo {task} seed {seed}: {status} ({time.time() - t1:.0f} s; kept {len(eps)}/{n_success} of "
+            f"{len(statuses)} tried)",
+            flush=True,
+        )
         seed += 1
     env = G.make_env(task, ROBOT)
     meta = G.common_meta(env.unwrapped, task, ROBOT)
     env.close()
     st = np.array(statuses)
-    meta.update(seed=np.array(seeds, np.int64), kind=np.array("demo"), planner_T=np.array(plan_T, np.int32),
-                n_tried=np.int32(len(st)), n_planner_failed=np.int32((st == "planner_failed").sum()),
-                n_conversion_failed=np.int32((st == "conversion_failed").sum()),
-                n_too_long=np.int32((st == "too_long").sum()), max_demo_steps=np.int32(max_steps),
-                max_episode_steps=np.int32(1000), split=np.array(SPLIT))
+    meta.update(
+        seed=np.array(seeds, np.int64),
+        kind=np.array("demo"),
+        planner_T=np.array(plan_T, np.int32),
+        n_tried=np.int32(len(st)),
+        n_planner_failed=np.int32((st == "planner_failed").sum()),
+        n_conversion_failed=np.int32((st == "conversion_failed").sum()),
+        n_too_long=np.int32((st == "too_long").sum()),
+        max_demo_steps=np.int32(max_steps),
+        max_episode_steps=np.int32(1000),
+        split=np.array(SPLIT),
+    )
     out = G.stack_episodes(eps, meta, compact=True)
     save(f"{G.TASK_SHORT[task]}_{ROBOT}_demo.npz", out)
 
@@ -241,8 +261,10 @@ def add_tracks(task):
                 env.step(torch.as_tensor(d["actions"][e, t - 1])[None])
             err = float(np.abs(G.np1(u.agent.robot.get_qpos()) - d["qpos"][e, t]).max())
             if err > 1e-5:
-                raise RuntimeError(f"{path.name} episode {e} step {t}: replayed qpos differs from the stored one by "
-                                   f"{err:.3g}; not writing tracks")
+                raise RuntimeError(
+                    f"{path.name} episode {e} step {t}: replayed qpos differs from the stored one by "
+                    f"{err:.3g}; not writing tracks"
+                )
             for n in names:
                 tracks[n][e, t] = G.pose7(u.scene.actors[n].pose)
         env.close()
@@ -257,13 +279,22 @@ def main(argv=None):
     ap.add_argument("--n-demos", type=int, default=24)
     ap.add_argument("--max-tries", type=int, default=120)
     ap.add_argument("--set", default="holdout", metavar="NAME", help="the set's name (default %(default)s)")
-    ap.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
-                    help="where its files go (default: envs/validation/NAME)")
-    ap.add_argument("--seed-offset", type=int, default=0,
-                    help="added to every base seed (default 0: the holdout set's seeds 3000-5999)")
-    ap.add_argument("--robot", default="xarm6", choices=["xarm6", "panda"],
-                    help="xarm6 (default; every kind) or panda (demos and tracks only: the gripper kinds drive the "
-                         "Robotiq's range)")
+    ap.add_argument(
+        "--out-dir", type=Path, default=None, metavar="DIR", help="where its files go (default: envs/validation/NAME)"
+    )
+    ap.add_argument(
+        "--seed-offset",
+        type=int,
+        default=0,
+        help="added to every base seed (default 0: the holdout set's seeds 3000-5999)",
+    )
+    ap.add_argument(
+        "--robot",
+        default="xarm6",
+        choices=["xarm6", "panda"],
+        help="xarm6 (default; every kind) or panda (demos and tracks only: the gripper kinds drive the "
+        "Robotiq's range)",
+    )
     a = ap.parse_args(argv)
     global OUT, ROBOT, SPLIT
     OUT, ROBOT, SPLIT = (a.out_dir or HERE / a.set).resolve(), a.robot, a.set
@@ -272,10 +303,17 @@ def main(argv=None):
     for k in SEEDS:
         SEEDS[k] += a.seed_offset
     torch.set_num_threads(1)
-    kinds = {"gsweep": ["gsweep"], "gstep": ["gstep"], "gcube": ["gcube"], "rollouts": ["gsweep", "gstep", "gcube"],
-             "all": ["gsweep", "gstep", "gcube"], "demos": [], "tracks": []}[a.what]
+    kinds = {
+        "gsweep": ["gsweep"],
+        "gstep": ["gstep"],
+        "gcube": ["gcube"],
+        "rollouts": ["gsweep", "gstep", "gcube"],
+        "all": ["gsweep", "gstep", "gcube"],
+        "demos": [],
+        "tracks": [],
+    }[a.what]
     for kind in kinds:
-        for task in (a.tasks if kind == "gsweep" else ["PickCube-v1"]):
+        for task in a.tasks if kind == "gsweep" else ["PickCube-v1"]:
             gen_rollouts(task, kind)
     if a.what in ("demos", "all"):
         for task in a.tasks:

@@ -34,8 +34,25 @@ import sys
 # maniskill_record first: it points MS_ASSET_DIR at the shared assets before ManiSkill is imported
 # isort: off
 from maniskill_record import (  # noqa: F401  (REPO, TASK_SHORT, goal_pos, Recorder: used by the scripts as G.<name>)
-    FIXTURES, REPO, ROBOTS, TASK_SHORT, TASKS, Recorder, common_meta, goal_pos, joint_names, link_names,
-    make_env, mani_skill, np, np1, pose7, sapien, save, stack_episodes, torch,
+    FIXTURES,
+    REPO,
+    ROBOTS,
+    TASK_SHORT,
+    TASKS,
+    Recorder,
+    common_meta,
+    goal_pos,
+    joint_names,
+    link_names,
+    make_env,
+    mani_skill,
+    np,
+    np1,
+    pose7,
+    sapien,
+    save,
+    stack_episodes,
+    torch,
 )
 from maniskill_constants import gen_constants
 from maniskill_planner import gen_demos, plan_and_convert  # noqa: F401  (plan_and_convert: G.plan_and_convert)
@@ -99,12 +116,23 @@ def gen_fk(robot, n=200, seed=0):
         "sapien_version": np.array(sapien.__version__),
     }
     named = {
-        "panda": {"tcp": "panda_hand_tcp", "hand": "panda_hand", "left_finger": "panda_leftfinger",
-                  "right_finger": "panda_rightfinger", "left_finger_pad": "panda_leftfinger_pad",
-                  "right_finger_pad": "panda_rightfinger_pad"},
-        "xarm6": {"tcp": "eef", "hand": "robotiq_arg2f_base_link", "left_finger": "left_inner_finger_pad",
-                  "right_finger": "right_inner_finger_pad", "left_inner_finger": "left_inner_finger",
-                  "right_inner_finger": "right_inner_finger", "link6": "link6"},
+        "panda": {
+            "tcp": "panda_hand_tcp",
+            "hand": "panda_hand",
+            "left_finger": "panda_leftfinger",
+            "right_finger": "panda_rightfinger",
+            "left_finger_pad": "panda_leftfinger_pad",
+            "right_finger_pad": "panda_rightfinger_pad",
+        },
+        "xarm6": {
+            "tcp": "eef",
+            "hand": "robotiq_arg2f_base_link",
+            "left_finger": "left_inner_finger_pad",
+            "right_finger": "right_inner_finger_pad",
+            "left_inner_finger": "left_inner_finger",
+            "right_inner_finger": "right_inner_finger",
+            "link6": "link6",
+        },
     }[robot]
     for key, lname in named.items():
         d[key + "_pose"] = poses[:, ln.index(lname)]
@@ -156,8 +184,10 @@ def gen_rollouts(task, robot, kind):
         e = rec.episode()
         if kind == "sweep":
             cube0 = e["actor__" + ("cubeA" if task == "StackCube-v1" else "cube")][:, :3]
-            print(f"  sweep {task} {robot} ep{ep}: min tcp z {e['tcp_pose'][:, 2].min():.3f}, "
-                  f"cube moved {np.abs(cube0 - cube0[0]).max():.2e}")
+            print(
+                f"  sweep {task} {robot} ep{ep}: min tcp z {e['tcp_pose'][:, 2].min():.3f}, "
+                f"cube moved {np.abs(cube0 - cube0[0]).max():.2e}"
+            )
         eps.append(e)
         seeds.append(seed)
         if ep < n_eps - 1:
@@ -219,8 +249,7 @@ def main(argv=None):
                     gen_rollouts(task, robot, kind)
         if args.what in ("demos", "all"):
             for task in args.tasks:
-                gen_demos(task, robot, n_success=args.n_demos, max_tries=args.max_tries,
-                          max_steps=args.max_demo_steps)
+                gen_demos(task, robot, n_success=args.n_demos, max_tries=args.max_tries, max_steps=args.max_demo_steps)
 
 
 if __name__ == "__main__":

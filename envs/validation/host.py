@@ -32,5 +32,8 @@ def host_info(cpuinfo: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> dict:
             fields.setdefault(key.strip(), value.strip())  # the first processor's
     except OSError:
         pass
-    return {"cpu": fields.get("model name") or platform.processor() or "unknown",
-            "isa": widest_isa(fields.get("flags", "").split()), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    return {
+        "cpu": fields.get("model name") or platform.processor() or "unknown",
+        "isa": widest_isa(fields.get("flags", "").split()),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }

@@ -31,13 +31,11 @@ def jsonable(x):
 
 
 def material_dict(m):
-    return {"static_friction": m.static_friction, "dynamic_friction": m.dynamic_friction,
-            "restitution": m.restitution}
+    return {"static_friction": m.static_friction, "dynamic_friction": m.dynamic_friction, "restitution": m.restitution}
 
 
 def shape_dict(s):
-    d = {"type": type(s).__name__, "local_pose": jsonable(s.local_pose),
-         "material": material_dict(s.physical_material)}
+    d = {"type": type(s).__name__, "local_pose": jsonable(s.local_pose), "material": material_dict(s.physical_material)}
     for attr in ("half_size", "radius", "half_length", "scale"):
         if hasattr(s, attr):
             d[attr] = jsonable(getattr(s, attr))
@@ -67,8 +65,12 @@ def body_dict(b):
 
 
 def gen_constants(robot):
-    out = {"robot": robot, "robot_uids": ROBOTS[robot], "maniskill_version": mani_skill.__version__,
-           "sapien_version": sapien.__version__}
+    out = {
+        "robot": robot,
+        "robot_uids": ROBOTS[robot],
+        "maniskill_version": mani_skill.__version__,
+        "sapien_version": sapien.__version__,
+    }
     env = make_env("PickCube-v1", robot)
     env.reset(seed=0)
     u = env.unwrapped
@@ -82,17 +84,34 @@ def gen_constants(robot):
     out["root_pose_after_reset"] = jsonable(np1(art.pose.raw_pose))
     out["keyframes"] = {k: {"qpos": jsonable(v.qpos), "pose": jsonable(v.pose)} for k, v in a.keyframes.items()}
     out["ee_link_name"] = a.ee_link_name
-    out["balance_passive_force_note"] = ("ManiSkill's CombinedController default balance_passive_force=True is "
-                                         "implemented on CPU by disabling gravity on every robot link")
+    out["balance_passive_force_note"] = (
+        "ManiSkill's CombinedController default balance_passive_force=True is "
+        "implemented on CPU by disabling gravity on every robot link"
+    )
     out["robot_links_gravity_disabled"] = [bool(link._objs[0].disable_gravity) for link in art.get_links()]
     # controllers
     ctrl = {}
     for uid, c in a.controller.controllers.items():
         cfg = c.config
-        cd = {"class": type(c).__name__, "joint_names": [j.name for j in c.joints],
-              "active_joint_indices": jsonable(c.active_joint_indices)}
-        for f in ("lower", "upper", "stiffness", "damping", "force_limit", "friction", "normalize_action",
-                  "use_delta", "use_target", "interpolate", "drive_mode", "mimic"):
+        cd = {
+            "class": type(c).__name__,
+            "joint_names": [j.name for j in c.joints],
+            "active_joint_indices": jsonable(c.active_joint_indices),
+        }
+        for f in (
+            "lower",
+            "upper",
+            "stiffness",
+            "damping",
+            "force_limit",
+            "friction",
+            "normalize_action",
+            "use_delta",
+            "use_target",
+            "interpolate",
+            "drive_mode",
+            "mimic",
+        ):
             if hasattr(cfg, f):
                 cd[f] = jsonable(getattr(cfg, f))
         cd["action_low"] = jsonable(c.single_action_space.low)
@@ -114,19 +133,33 @@ def gen_constants(robot):
     for j in art.get_active_joints():
         pj = j._objs[0]
         joints[j.name] = {
-            "type": pj.type, "stiffness": pj.stiffness, "damping": pj.damping, "force_limit": pj.force_limit,
-            "friction": pj.friction, "armature": jsonable(pj.armature), "drive_mode": str(pj.drive_mode),
-            "limits": jsonable(pj.limit), "parent_link": lname(pj.parent_link),
-            "child_link": lname(pj.child_link), "pose_in_parent": jsonable(pj.pose_in_parent),
+            "type": pj.type,
+            "stiffness": pj.stiffness,
+            "damping": pj.damping,
+            "force_limit": pj.force_limit,
+            "friction": pj.friction,
+            "armature": jsonable(pj.armature),
+            "drive_mode": str(pj.drive_mode),
+            "limits": jsonable(pj.limit),
+            "parent_link": lname(pj.parent_link),
+            "child_link": lname(pj.child_link),
+            "pose_in_parent": jsonable(pj.pose_in_parent),
             "pose_in_child": jsonable(pj.pose_in_child),
         }
     out["active_joints"] = joints
     all_j = []
     for j in art.get_joints():
         pj = j._objs[0]
-        all_j.append({"name": j.name, "type": pj.type, "parent_link": lname(pj.parent_link),
-                      "child_link": lname(pj.child_link), "pose_in_parent": jsonable(pj.pose_in_parent),
-                      "pose_in_child": jsonable(pj.pose_in_child)})
+        all_j.append(
+            {
+                "name": j.name,
+                "type": pj.type,
+                "parent_link": lname(pj.parent_link),
+                "child_link": lname(pj.child_link),
+                "pose_in_parent": jsonable(pj.pose_in_parent),
+                "pose_in_child": jsonable(pj.pose_in_child),
+            }
+        )
     out["all_joints"] = all_j
     out["links"] = {link.name: body_dict(link._objs[0]) for link in art.get_links()}
     out["articulation_solver"] = {}
@@ -135,9 +168,11 @@ def gen_constants(robot):
         if hasattr(pa, attr):
             out["articulation_solver"][attr] = jsonable(getattr(pa, attr))
     if robot == "xarm6":
-        out["robotiq_closed_loop_note"] = ("the inner finger pad is tied to the inner knuckle by two PhysX drives "
-                                           "(scene.create_drive) with all linear limits 0, created in "
-                                           "XArm6Robotiq._after_loading_articulation; see the p_f/p_p offsets there")
+        out["robotiq_closed_loop_note"] = (
+            "the inner finger pad is tied to the inner knuckle by two PhysX drives "
+            "(scene.create_drive) with all linear limits 0, created in "
+            "XArm6Robotiq._after_loading_articulation; see the p_f/p_p offsets there"
+        )
     env.close()
     # task objects
     tasks = {}
@@ -152,15 +187,27 @@ def gen_constants(robot):
             if comp is not None:
                 ad["collision_shapes"] = [shape_dict(s) for s in comp.collision_shapes]
                 if hasattr(comp, "mass"):
-                    ad.update({"mass": comp.mass, "inertia_diag": jsonable(comp.inertia),
-                               "cmass_local_pose": jsonable(comp.cmass_local_pose)})
+                    ad.update(
+                        {
+                            "mass": comp.mass,
+                            "inertia_diag": jsonable(comp.inertia),
+                            "cmass_local_pose": jsonable(comp.cmass_local_pose),
+                        }
+                    )
                 for attr in ("linear_damping", "angular_damping", "disable_gravity"):
                     if hasattr(comp, attr):
                         ad[attr] = jsonable(getattr(comp, attr))
             ad["pose_after_reset_seed0"] = jsonable(np1(actor.pose.raw_pose))
             td["actor__" + name] = ad
-        for attr in ("cube_half_size", "goal_thresh", "goal_radius", "cube_spawn_half_size", "cube_spawn_center",
-                     "max_goal_height", "robot_init_qpos_noise"):
+        for attr in (
+            "cube_half_size",
+            "goal_thresh",
+            "goal_radius",
+            "cube_spawn_half_size",
+            "cube_spawn_center",
+            "max_goal_height",
+            "robot_init_qpos_noise",
+        ):
             if hasattr(u, attr):
                 td[attr] = jsonable(getattr(u, attr))
         td["reward_normalizer"] = {"PickCube-v1": 5, "PushCube-v1": 4, "StackCube-v1": 8}[task]
@@ -169,8 +216,9 @@ def gen_constants(robot):
     out["tasks"] = tasks
     try:
         m = u.scene.px.default_physical_material if hasattr(u.scene.px, "default_physical_material") else None
-        out["default_material"] = (material_dict(m) if m is not None
-                                   else jsonable(u.sim_config.default_materials_config.dict()))
+        out["default_material"] = (
+            material_dict(m) if m is not None else jsonable(u.sim_config.default_materials_config.dict())
+        )
     except Exception:
         out["default_material"] = jsonable(u.sim_config.default_materials_config.dict())
     FIXTURES.mkdir(parents=True, exist_ok=True)

@@ -80,8 +80,9 @@ def planner_limits(vel=None, acc=None):
         B.setup_planner = original
 
 
-def plan_and_convert(task, robot, seed, plan_env=None, max_episode_steps=1000, minimal=False, vel=None, acc=None,
-                     within=None):
+def plan_and_convert(
+    task, robot, seed, plan_env=None, max_episode_steps=1000, minimal=False, vel=None, acc=None, within=None
+):
     """One reset seed: ManiSkill's planner solution in a ``pd_joint_pos`` env, converted to ``pd_joint_vel`` with
     ManiSkill's converter in fresh envs reset with the same seed, every ``pd_joint_vel`` step recorded.
 
@@ -122,8 +123,9 @@ def plan_and_convert(task, robot, seed, plan_env=None, max_episode_steps=1000, m
     # convert exactly as mani_skill.trajectory.replay_trajectory -c pd_joint_vel does (from_pd_joint_pos),
     # recording every pd_joint_vel step
     ori = make_env(task, robot, control_mode="pd_joint_pos", max_episode_steps=max_episode_steps)
-    tgt = StepRecorder(make_env(task, robot, control_mode="pd_joint_vel", max_episode_steps=max_episode_steps), task,
-                       minimal)
+    tgt = StepRecorder(
+        make_env(task, robot, control_mode="pd_joint_vel", max_episode_steps=max_episode_steps), task, minimal
+    )
     ori.reset(seed=seed)
     tgt.reset(seed=seed)
     s_ori = ori.unwrapped.get_state()
@@ -159,8 +161,11 @@ def gen_demos(task, robot, n_success=10, max_tries=40, time_budget=900, max_step
             continue
         plan_ok += 1
         ok = status == "ok"
-        print(f"  seed {seed}: planned {n_plan} steps -> pd_joint_vel {len(ep['actions'])} steps, "
-              f"success {ok} (any {bool(ep['success'].any())})", flush=True)
+        print(
+            f"  seed {seed}: planned {n_plan} steps -> pd_joint_vel {len(ep['actions'])} steps, "
+            f"success {ok} (any {bool(ep['success'].any())})",
+            flush=True,
+        )
         if not ok:
             continue
         if len(ep["actions"]) > max_steps:  # rare planner detours (up to 2000 steps) would bloat the padded file
@@ -184,8 +189,10 @@ def gen_demos(task, robot, n_success=10, max_tries=40, time_budget=900, max_step
         max_episode_steps=np.int32(1000),
     )
     plan_env.close()
-    print(f"{task} {robot}: {len(eps)} successful converted demos of {tried} seeds ({plan_ok} planner successes, "
-          f"{n_too_long} dropped as too long)")
+    print(
+        f"{task} {robot}: {len(eps)} successful converted demos of {tried} seeds ({plan_ok} planner successes, "
+        f"{n_too_long} dropped as too long)"
+    )
     if eps:
         save(f"{TASK_SHORT[task]}_{robot}_demo.npz", stack_episodes(eps, meta))
     return len(eps), tried, plan_ok

@@ -27,6 +27,7 @@ TASKS = ["PickCube-v1", "PushCube-v1", "StackCube-v1"]
 TASK_SHORT = {"PickCube-v1": "PickCube", "PushCube-v1": "PushCube", "StackCube-v1": "StackCube"}
 CUBE_NAME = {"PickCube-v1": "cube", "PushCube-v1": "obj", "StackCube-v1": "cubeA"}
 
+
 def np1(x):
     """torch [1, ...] (or scalar) -> numpy without the batch axis."""
     if isinstance(x, torch.Tensor):

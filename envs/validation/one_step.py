@@ -42,12 +42,12 @@ def errors(runner: parity.Runner, fx, maniskill=None, modes=MODES):
     or None for ``orig`` against the recording."""
     n_arm = runner.env.robot.arm_dofs
     out = {}
-    for m in (modes if maniskill is not None else ("orig",)):
+    for m in modes if maniskill is not None else ("orig",):
         errs = []
         for e in range(fx["actions"].shape[0]):
             T = int(fx["T"][e])
             acts = arm_command(m, np.nan_to_num(fx["actions"][e, :T]), fx["qvel"][e, :T], n_arm)
-            ref = fx["qpos"][e, 1:T + 1] if maniskill is None else maniskill[f"{m}{e}"]
+            ref = fx["qpos"][e, 1 : T + 1] if maniskill is None else maniskill[f"{m}{e}"]
             errs.append(one_step(runner, fx, e, acts) - ref)
         out[m] = errs
     return out
@@ -70,11 +70,15 @@ def main(argv=None):
         g = [np.abs(x[:, n_arm:]).max(1) for x in errs]
         a = max(float(np.abs(x[:, :n_arm]).max()) for x in errs)
         bad = [(e, t) for e, ge in enumerate(g) for t in np.nonzero(ge > args.tol)[0]]
-        print(f"{m}: gripper one-step error max {max(float(x.max()) for x in g):.3f} rad, "
-              f"> {args.tol} at {len(bad)} of {sum(len(x) for x in g)} steps; arm max {a:.4f} rad")
+        print(
+            f"{m}: gripper one-step error max {max(float(x.max()) for x in g):.3f} rad, "
+            f"> {args.tol} at {len(bad)} of {sum(len(x) for x in g)} steps; arm max {a:.4f} rad"
+        )
         for e, t in bad:
-            print(f"   episode {e} step {t}: gripper q {np.round(fx['qpos'][e, t, n_arm:], 3)}, "
-                  f"v {np.round(fx['qvel'][e, t, n_arm:], 1)}, command {fx['actions'][e, t, -1]:.3f}")
+            print(
+                f"   episode {e} step {t}: gripper q {np.round(fx['qpos'][e, t, n_arm:], 3)}, "
+                f"v {np.round(fx['qvel'][e, t, n_arm:], 1)}, command {fx['actions'][e, t, -1]:.3f}"
+            )
 
 
 if __name__ == "__main__":

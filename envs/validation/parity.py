@@ -43,8 +43,14 @@ def per_joint_tracking(q: np.ndarray, ref: np.ndarray, names, floor: float = 0.0
     motion = np.maximum(np.nanmax(ref, 1) - np.nanmin(ref, 1), floor)
     rel = err / motion
     worst = np.nanargmax(rel, axis=0)
-    return {str(n): {"max_abs": float(np.nanmax(err[:, j])), "motion": float(motion[worst[j], j]),
-                     "max_rel": float(rel[worst[j], j])} for j, n in enumerate(names)}
+    return {
+        str(n): {
+            "max_abs": float(np.nanmax(err[:, j])),
+            "motion": float(motion[worst[j], j]),
+            "max_rel": float(rel[worst[j], j]),
+        }
+        for j, n in enumerate(names)
+    }
 
 
 def state_dicts(fx, env, e=None, t=None):
@@ -138,10 +144,12 @@ class Runner:
                 # ManiSkill's own reward can be non-finite (xarm6 StackCube: ungrasp / 0); compare where finite
                 rm = m & np.isfinite(ref_rew[idx])
                 dense = np.asarray(dense)[:k]
-                errs["maniskill_inf_reward"] = (errs.get("maniskill_inf_reward", 0)
-                                                + int((m & np.isinf(ref_rew[idx])).sum()))
-                errs["our_reward_nonfinite"] = (errs.get("our_reward_nonfinite", 0)
-                                                + int((m & ~np.isfinite(dense)).sum()))
+                errs["maniskill_inf_reward"] = errs.get("maniskill_inf_reward", 0) + int(
+                    (m & np.isinf(ref_rew[idx])).sum()
+                )
+                errs["our_reward_nonfinite"] = errs.get("our_reward_nonfinite", 0) + int(
+                    (m & ~np.isfinite(dense)).sum()
+                )
                 rew_err = np.abs(dense[rm] - ref_rew[idx][rm]).max(initial=0)
                 errs["reward_dense"] = max(errs["reward_dense"], float(rew_err))
                 succ = (np.asarray(s.info["success"])[:k][m] > 0.5).astype(int)
@@ -165,7 +173,7 @@ class Runner:
         E = fx["obs"].shape[0]
         qs, succ, grasp, cubes = [], [], [], []
         adr = [env.cube_qadr[c] for c in env.cubes]  # each cube's free joint: position first
-        cube_xyz = lambda s: np.stack([np.asarray(s.pipeline_state.qpos[:, a:a + 3]) for a in adr], 1)  # noqa: E731
+        cube_xyz = lambda s: np.stack([np.asarray(s.pipeline_state.qpos[:, a : a + 3]) for a in adr], 1)  # noqa: E731
         for lo in range(0, E, BATCH):
             idx = np.arange(lo, min(lo + BATCH, E))
             T = int(fx["T"][idx].max())
@@ -201,10 +209,13 @@ class Runner:
         rel = np.nanmax(err, axis=1) / motion
         names = [str(n) for n in fx["joint_names"]]
         rows = per_joint_tracking(q, ref, names)
-        return {"max_abs_rad": float(np.nanmax(err)), "max_rel": float(np.nanmax(rel)),
-                "gripper_max_abs_m": float(np.nanmax(np.abs(q - ref)[..., n_arm:])),
-                "gripper_max_rel": max(rows[n]["max_rel"] for n in names[n_arm:]),
-                "per_joint": rows}
+        return {
+            "max_abs_rad": float(np.nanmax(err)),
+            "max_rel": float(np.nanmax(rel)),
+            "gripper_max_abs_m": float(np.nanmax(np.abs(q - ref)[..., n_arm:])),
+            "gripper_max_rel": max(rows[n]["max_rel"] for n in names[n_arm:]),
+            "per_joint": rows,
+        }
 
     def demo_replay(self):
         """Motion-planned demos (converted to pd_joint_vel) replayed open-loop in MJX."""
@@ -218,9 +229,14 @@ class Runner:
         if gkey is not None:
             ag = [np.mean((grasp[e, : T[e]] > 0.5) == fx[gkey][e, : T[e]]) for e in range(E)]
             agree = float(np.mean(ag))
-        out = {"demos": E, "success_any": float(any_succ.mean()), "success_final": float(end_succ.mean()),
-               "grasp_flag_agreement": agree, "succeeded_any": int(any_succ.sum()),
-               "success_final_per_demo": end_succ.tolist()}
+        out = {
+            "demos": E,
+            "success_any": float(any_succ.mean()),
+            "success_final": float(end_succ.mean()),
+            "grasp_flag_agreement": agree,
+            "succeeded_any": int(any_succ.sum()),
+            "success_final_per_demo": end_succ.tolist(),
+        }
         if all(f"track__{c}" in fx for c in self.env.cubes):
             out["cube_track"] = cube_track(fx, self.cube_xyz, self.env.cubes)
         if gkey is not None:
@@ -228,7 +244,7 @@ class Runner:
             control_dt = self.env.substeps * float(self.env.sys.opt.timestep)
             drift = command_drift(fx, v_cmd, self.env.robot.arm_dofs, control_dt)
             keep = [e for e in range(E) if e not in drift["episodes_drifting"]]
-            drift["success_final_where_maniskill_follows"] = (float(end_succ[keep].mean()) if keep else None)
+            drift["success_final_where_maniskill_follows"] = float(end_succ[keep].mean()) if keep else None
             out["maniskill_command_drift"] = drift
             if "cube_track" in out:
                 # the grasped cube is the task's first (PickCube's cube, StackCube's cubeA)
@@ -247,15 +263,14 @@ def held_steady_steps(fx, v_cmd: np.ndarray, e: int, arm_dofs: int, control_dt: 
     steps where ManiSkill's ``is_grasped`` holds and the command equals the step before's (within ``steady_tol``:
     while the drive accelerates, MJX's and PhysX's drives both lag the command, and that transient is modelled)."""
     n = int(fx["T"][e])
-    q = np.asarray(fx["qpos"])[e, :n + 1, :arm_dofs]
+    q = np.asarray(fx["qpos"])[e, : n + 1, :arm_dofs]
     held = np.asarray(fx["is_grasped"])[e, :n] > 0.5 if "is_grasped" in fx else np.zeros(n, bool)
     cmd = v_cmd[e, :n, :arm_dofs]
     steady = np.r_[False, np.abs(np.diff(cmd, axis=0)).max(-1, initial=0) < steady_tol]
     return (q[1:] - q[:-1]) / control_dt, cmd, held & steady
 
 
-def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: float = 0.01,
-                  steady_tol: float = 1e-3):
+def command_drift(fx, v_cmd: np.ndarray, arm_dofs: int, control_dt: float, tol: float = 0.01, steady_tol: float = 1e-3):
     """How far ManiSkill's *own* arm leaves its velocity command while it holds the cube, from the recording alone.
 
     ``pd_joint_vel`` drives the arm with a 1000 N m s/rad damper, so in free space PhysX's arm joints move at the
@@ -298,22 +313,31 @@ def held_cube_slip(fx, robot_q, cube_xyz, tcp_frame, cube: str, index: int = 0, 
 
     rows = []
     for e, n in enumerate(fx["T"]):
-        held = np.flatnonzero(np.asarray(fx["is_grasped"][e, :int(n)]) > 0.5)
+        held = np.flatnonzero(np.asarray(fx["is_grasped"][e, : int(n)]) > 0.5)
         if len(held) == 0 or held[-1] <= held[0] + settle:
             rows.append(None)
             continue
         a, b = held[0] + settle + 1, held[-1] + 1  # states after those steps
         ms = in_tcp(fx["qpos"][e, b], fx[name][e, b, :3]) - in_tcp(fx["qpos"][e, a], fx[name][e, a, :3])
         mj = in_tcp(robot_q[e, b], cube_xyz[e, b, index]) - in_tcp(robot_q[e, a], cube_xyz[e, a, index])
-        rows.append({"held_steps": int(b - a), "maniskill_m": [float(x) for x in ms],
-                     "replay_m": [float(x) for x in mj], "maniskill_norm_m": float(np.linalg.norm(ms)),
-                     "replay_norm_m": float(np.linalg.norm(mj))})
+        rows.append(
+            {
+                "held_steps": int(b - a),
+                "maniskill_m": [float(x) for x in ms],
+                "replay_m": [float(x) for x in mj],
+                "maniskill_norm_m": float(np.linalg.norm(ms)),
+                "replay_norm_m": float(np.linalg.norm(mj)),
+            }
+        )
     done = [r for r in rows if r is not None]
     if not done:
         return {"episodes": rows}
-    return {"episodes": rows, "maniskill_worst_m": max(r["maniskill_norm_m"] for r in done),
-            "replay_median_m": float(np.median([r["replay_norm_m"] for r in done])),
-            "replay_worst_m": max(r["replay_norm_m"] for r in done)}
+    return {
+        "episodes": rows,
+        "maniskill_worst_m": max(r["maniskill_norm_m"] for r in done),
+        "replay_median_m": float(np.median([r["replay_norm_m"] for r in done])),
+        "replay_worst_m": max(r["replay_norm_m"] for r in done),
+    }
 
 
 def cube_track(fx, cube_xyz, cubes, tol: float = 0.01):
@@ -332,5 +356,10 @@ def cube_track(fx, cube_xyz, cubes, tol: float = 0.01):
         left = np.flatnonzero(err > tol)
         rows.append({"max_err_m": float(err.max()), "left_at_step": int(left[0]) if len(left) else None})
     worst = np.array([r["max_err_m"] for r in rows])
-    return {"tol_m": tol, "within_tol": float(np.mean(worst <= tol)), "median_max_err_m": float(np.median(worst)),
-            "worst_max_err_m": float(worst.max()), "episodes": rows}
+    return {
+        "tol_m": tol,
+        "within_tol": float(np.mean(worst <= tol)),
+        "median_max_err_m": float(np.median(worst)),
+        "worst_max_err_m": float(worst.max()),
+        "episodes": rows,
+    }

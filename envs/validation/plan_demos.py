@@ -90,35 +90,61 @@ def main(argv=None) -> int:
     seed = args.seed
     while len(kept) < args.episodes and len(tried) < args.max_tries:
         t1 = time.time()
-        status, ep, _, n_plan = G.plan_and_convert(task, args.robot, seed, minimal=True, vel=args.planner_vel,
-                                                   acc=args.planner_acc, within=limit or math.inf)
+        status, ep, _, n_plan = G.plan_and_convert(
+            task, args.robot, seed, minimal=True, vel=args.planner_vel, acc=args.planner_acc, within=limit or math.inf
+        )
         tried.append((seed, status, n_plan))
         if status == "ok":
             ep["seed"], ep["planner_T"] = seed, n_plan
             kept.append(ep)
         steps = "" if ep is None else f", {len(ep['actions'])} pd_joint_vel steps"
-        print(f"[kept {len(kept)}/{args.episodes}, tried {len(tried)}] seed {seed}: {status}{steps} "
-              f"({time.time() - t1:.1f} s; {len(kept) / max(time.time() - t0, 1e-9) * 60:.1f} kept/min)",
-              file=sys.stderr, flush=True)
+        print(
+            f"[kept {len(kept)}/{args.episodes}, tried {len(tried)}] seed {seed}: {status}{steps} "
+            f"({time.time() - t1:.1f} s; {len(kept) / max(time.time() - t0, 1e-9) * 60:.1f} kept/min)",
+            file=sys.stderr,
+            flush=True,
+        )
         seed += 1
     wall = time.time() - t0
     meta = {
-        "env_id": task, "robot": args.robot, "robot_uids": G.ROBOTS[args.robot],
-        "env_kwargs": {"obs_mode": "state", "control_mode": "pd_joint_vel", "sim_backend": "cpu",
-                       "robot_uids": G.ROBOTS[args.robot], "reward_mode": "normalized_dense", "render_mode": None},
-        "max_episode_steps": 1000, "obs_dim": obs_dim, "action_dim": act_dim,
+        "env_id": task,
+        "robot": args.robot,
+        "robot_uids": G.ROBOTS[args.robot],
+        "env_kwargs": {
+            "obs_mode": "state",
+            "control_mode": "pd_joint_vel",
+            "sim_backend": "cpu",
+            "robot_uids": G.ROBOTS[args.robot],
+            "reward_mode": "normalized_dense",
+            "render_mode": None,
+        },
+        "max_episode_steps": 1000,
+        "obs_dim": obs_dim,
+        "action_dim": act_dim,
         "planner": f"mani_skill.examples.motionplanning.{'panda' if args.robot == 'panda' else 'xarm6'}.solutions"
-                   f".solve{args.task}",
+        f".solve{args.task}",
         "planner_joint_vel_limit": 0.9 if args.planner_vel is None else args.planner_vel,
         "planner_joint_acc_limit": 0.9 if args.planner_acc is None else args.planner_acc,
-        "max_steps": limit, "first_seed": args.seed, "kept": len(kept), "tried": len(tried), "wall_s": wall,
-        "versions": {"mani_skill": mani_skill.__version__, "sapien": sapien.__version__, "mplib": mplib.__version__,
-                     "numpy": np.__version__, "torch": torch.__version__, "python": sys.version.split()[0]},
+        "max_steps": limit,
+        "first_seed": args.seed,
+        "kept": len(kept),
+        "tried": len(tried),
+        "wall_s": wall,
+        "versions": {
+            "mani_skill": mani_skill.__version__,
+            "sapien": sapien.__version__,
+            "mplib": mplib.__version__,
+            "numpy": np.__version__,
+            "torch": torch.__version__,
+            "python": sys.version.split()[0],
+        },
     }
-    out = {"meta": np.array(json.dumps(meta)),
-           "tried_seed": np.array([t[0] for t in tried], np.int64),
-           "tried_status": np.array([t[1] for t in tried]),
-           "tried_planner_T": np.array([t[2] for t in tried], np.int32)}
+    out = {
+        "meta": np.array(json.dumps(meta)),
+        "tried_seed": np.array([t[0] for t in tried], np.int64),
+        "tried_status": np.array([t[1] for t in tried]),
+        "tried_planner_T": np.array([t[2] for t in tried], np.int32),
+    }
     if kept:
         out["T"] = np.array([len(ep["actions"]) for ep in kept], np.int32)
         out["seed"] = np.array([ep["seed"] for ep in kept], np.int64)
@@ -131,7 +157,7 @@ def main(argv=None) -> int:
         for k in kept[0]:
             for prefix, group in (("actor__", "actors"), ("articulation__", "articulations")):
                 if k.startswith(prefix):
-                    out[f"state__{group}__{k[len(prefix):]}"] = concat(kept, k)
+                    out[f"state__{group}__{k[len(prefix) :]}"] = concat(kept, k)
     tmp = args.out + ".tmp.npz"
     np.savez(tmp, **out)
     os.replace(tmp, args.out)

@@ -49,8 +49,9 @@ WORKER = HERE / "sim_to_sim_worker.py"
 # fresh: fixtures 1-202, demos 0-1,020, held-out sets 3,000-37,026 (set_names.py, lab/validation/sets.py)
 SEED_BASE = 100_000
 USED_SEEDS_BELOW = 40_000
-MS_VENV_HELP = ("python3 -m venv .venv-ms && WITH_MPLIB_NUMPY1=1 bash ../shared/tools/install-maniskill-cpu.sh "
-                ".venv-ms/bin/python")
+MS_VENV_HELP = (
+    "python3 -m venv .venv-ms && WITH_MPLIB_NUMPY1=1 bash ../shared/tools/install-maniskill-cpu.sh .venv-ms/bin/python"
+)
 
 
 class Error(Exception):
@@ -67,20 +68,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=50, help="episode length (default 50, the one training uses)")
     p.add_argument("--out", required=True, help="the report (.json)")
     p.add_argument("--batch", type=int, default=25, help="MJX episodes stepped together (default 25)")
-    p.add_argument("--physics", default="", help="MJX PhysicsOptions overrides for a what-if, e.g. iterations=20 "
-                   "(default: none, the robot's own settings; the report records them)")
-    p.add_argument("--maniskill-python", default=None,
-                   help="ManiSkill's interpreter (default $RDRL_MANISKILL_PYTHON, else .venv-ms/bin/python)")
+    p.add_argument(
+        "--physics",
+        default="",
+        help="MJX PhysicsOptions overrides for a what-if, e.g. iterations=20 "
+        "(default: none, the robot's own settings; the report records them)",
+    )
+    p.add_argument(
+        "--maniskill-python",
+        default=None,
+        help="ManiSkill's interpreter (default $RDRL_MANISKILL_PYTHON, else .venv-ms/bin/python)",
+    )
     return p
 
 
 def maniskill_python(flag) -> str:
-    origin, path = (("--maniskill-python", flag) if flag else
-                    ("$RDRL_MANISKILL_PYTHON", os.environ["RDRL_MANISKILL_PYTHON"])
-                    if os.environ.get("RDRL_MANISKILL_PYTHON") else ("the default", str(REPO / ".venv-ms/bin/python")))
+    origin, path = (
+        ("--maniskill-python", flag)
+        if flag
+        else ("$RDRL_MANISKILL_PYTHON", os.environ["RDRL_MANISKILL_PYTHON"])
+        if os.environ.get("RDRL_MANISKILL_PYTHON")
+        else ("the default", str(REPO / ".venv-ms/bin/python"))
+    )
     if not (os.path.isfile(path) and os.access(path, os.X_OK)):
-        raise Error(f"ManiSkill runs in its own Python, and {origin} {path} is not an executable: build it in "
-                    f"{REPO} with `{MS_VENV_HELP}`, or pass --maniskill-python PATH")
+        raise Error(
+            f"ManiSkill runs in its own Python, and {origin} {path} is not an executable: build it in "
+            f"{REPO} with `{MS_VENV_HELP}`, or pass --maniskill-python PATH"
+        )
     return path
 
 
@@ -101,8 +115,12 @@ def check_inputs(a, env) -> dict:
         raise Error(f"--actor {actor}: no such file")
     if not actor_numpy.sidecar_path(actor).is_file():
         raise Error(f"--actor {actor}: its sidecar {actor_numpy.sidecar_path(actor)} (network sizes) is missing")
-    for flag, v, lo in (("--episodes", a.episodes, 1), ("--steps", a.steps, 1), ("--batch", a.batch, 1),
-                        ("--seed", a.seed, 0)):
+    for flag, v, lo in (
+        ("--episodes", a.episodes, 1),
+        ("--steps", a.steps, 1),
+        ("--batch", a.batch, 1),
+        ("--seed", a.seed, 0),
+    ):
         if v < lo:
             raise Error(f"{flag} must be at least {lo}, got {v}")
     try:
@@ -110,30 +128,52 @@ def check_inputs(a, env) -> dict:
     except (OSError, ValueError, KeyError) as e:
         raise Error(f"--actor {actor}: {e}") from None
     name = f"{a.task}-{a.robot}"
-    for what, have, want in (("observations", numpy_actor.obs_size, env.observation_size),
-                             ("actions", numpy_actor.action_size, env.action_size)):
+    for what, have, want in (
+        ("observations", numpy_actor.obs_size, env.observation_size),
+        ("actions", numpy_actor.action_size, env.action_size),
+    ):
         if have != want:
-            raise Error(f"--actor {actor} takes {have} {what} but {name} has {want}: an actor of another "
-                        "task or robot?")
+            raise Error(
+                f"--actor {actor} takes {have} {what} but {name} has {want}: an actor of another task or robot?"
+            )
     meta = numpy_actor.meta
     for key, want in (("task", a.task), ("robot", a.robot)):
         if meta.get(key) not in (None, want):
             raise Error(f"--actor {actor} was trained on {key} {meta[key]!r}, not {want!r}")
     if a.seed < USED_SEEDS_BELOW:
-        print(f"sim_to_sim: warning: seeds below {USED_SEEDS_BELOW} overlap the fixtures, held-out sets or demos; "
-              f"the default {SEED_BASE} is fresh", file=sys.stderr)
+        print(
+            f"sim_to_sim: warning: seeds below {USED_SEEDS_BELOW} overlap the fixtures, held-out sets or demos; "
+            f"the default {SEED_BASE} is fresh",
+            file=sys.stderr,
+        )
     return meta
 
 
 def run_maniskill(py: str, a, seeds, tmp: str) -> dict:
     raw = os.path.join(tmp, "maniskill.npz")
-    cmd = [py, str(WORKER), "--task", a.task, "--robot", a.robot, "--actor", str(pathlib.Path(a.actor).resolve()),
-           "--steps", str(a.steps), "--out", raw, "--seeds", *map(str, seeds)]
+    cmd = [
+        py,
+        str(WORKER),
+        "--task",
+        a.task,
+        "--robot",
+        a.robot,
+        "--actor",
+        str(pathlib.Path(a.actor).resolve()),
+        "--steps",
+        str(a.steps),
+        "--out",
+        raw,
+        "--seeds",
+        *map(str, seeds),
+    ]
     print(f"sim_to_sim: {len(seeds)} episodes in ManiSkill ({py})", file=sys.stderr, flush=True)
     rc = subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode  # its progress lines come on stderr
     if rc == 3:
-        raise Error(f"{py} cannot import ManiSkill (see above): build the ManiSkill venv with `{MS_VENV_HELP}`, "
-                    "or pass --maniskill-python PATH")
+        raise Error(
+            f"{py} cannot import ManiSkill (see above): build the ManiSkill venv with `{MS_VENV_HELP}`, "
+            "or pass --maniskill-python PATH"
+        )
     if rc != 0:
         raise Error(f"the ManiSkill worker failed with exit status {rc} (its messages are above); nothing written")
     with np.load(raw, allow_pickle=False) as f:
@@ -188,8 +228,11 @@ def run_mjx(env, policy, raw: dict, steps: int, batch: int) -> dict:
         ms_obs = raw["obs"][idx, :steps].reshape(-1, raw["obs"].shape[-1])
         out["policy_on_ms_obs"].append(np.asarray(act(ms_obs)).reshape(batch, steps, -1)[:k])
         done = np.concatenate(out["success"])[:, -1]
-        print(f"  MJX: {lo + k}/{E} episodes, success at the end {done.mean():.2f} ({time.time() - t0:.0f} s)",
-              file=sys.stderr, flush=True)
+        print(
+            f"  MJX: {lo + k}/{E} episodes, success at the end {done.mean():.2f} ({time.time() - t0:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
     res = {key: np.concatenate(v) for key, v in out.items() if key != "actors"}
     res["actors"] = {n: np.concatenate([c[n] for c in out["actors"]]) for n in out["actors"][0]}
     return res
@@ -206,16 +249,27 @@ def report(a, argv, meta, raw, mj, walls, env) -> dict:
     mj_dist = S.cube_to_goal(a.task, mj["actors"])
     diff = S.paired_difference(ms_end, mj_end)
     # how far the two closed loops drift apart: per episode, the worst joint's worst |q_mjx - q_ms| over the steps
-    q_gap = np.abs(mj["qpos"] - raw["obs"][:, 1:, :mj["qpos"].shape[-1]]).max((1, 2))
+    q_gap = np.abs(mj["qpos"] - raw["obs"][:, 1:, : mj["qpos"].shape[-1]]).max((1, 2))
     return {
-        "task": a.task, "robot": a.robot, "episodes": int(len(ms_end)), "steps": a.steps,
-        "actor": {"path": str(a.actor), "sha256": hashlib.sha256(pathlib.Path(a.actor).read_bytes()).hexdigest(),
-                  "meta": meta},
+        "task": a.task,
+        "robot": a.robot,
+        "episodes": int(len(ms_end)),
+        "steps": a.steps,
+        "actor": {
+            "path": str(a.actor),
+            "sha256": hashlib.sha256(pathlib.Path(a.actor).read_bytes()).hexdigest(),
+            "meta": meta,
+        },
         "seeds": {"first": int(raw["seed"][0]), "last": int(raw["seed"][-1]), "all": raw["seed"].tolist()},
         "command": shlex.join(["python", "-m", "envs.validation.sim_to_sim", *argv]),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "host": {**host_info(), "cpus": os.cpu_count(), "jax": jax.__version__, "jax_device": str(jax.devices()[0]),
-                 "maniskill_side": ms_meta["versions"]},
+        "host": {
+            **host_info(),
+            "cpus": os.cpu_count(),
+            "jax": jax.__version__,
+            "jax_device": str(jax.devices()[0]),
+            "maniskill_side": ms_meta["versions"],
+        },
         "maniskill_env": {"env_id": ms_meta["env_id"], **ms_meta["env_kwargs"]},
         "mjx_physics": {"overrides": a.physics, "options": env.physics.as_dict()},
         "maniskill": S.summary(raw["success"], raw["reward"], ms_dist),
@@ -223,32 +277,47 @@ def report(a, argv, meta, raw, mj, walls, env) -> dict:
         "success_at_end_difference": diff,  # ManiSkill - MJX, points
         "success_once_difference": S.paired_difference(raw["success"].any(1), mj["success"].any(1)),
         "gate": S.gate(diff),
-        "checks": {"initial_obs_max_abs_diff": float(np.abs(mj["obs0"] - raw["obs"][:, 0]).max()),
-                   "jax_policy_vs_numpy_actions_max_abs": float(np.abs(mj["policy_on_ms_obs"] - raw["actions"]).max()),
-                   "closed_loop_qpos_gap_median": float(np.median(q_gap)),
-                   "closed_loop_qpos_gap_max": float(q_gap.max())},
-        "per_episode": {"seed": raw["seed"].tolist(), "maniskill_success_end": ms_end.tolist(),
-                        "mjx_success_end": mj_end.tolist(), "maniskill_final_dist_m": ms_dist.round(5).tolist(),
-                        "mjx_final_dist_m": mj_dist.round(5).tolist(), "qpos_gap": q_gap.round(5).tolist()},
+        "checks": {
+            "initial_obs_max_abs_diff": float(np.abs(mj["obs0"] - raw["obs"][:, 0]).max()),
+            "jax_policy_vs_numpy_actions_max_abs": float(np.abs(mj["policy_on_ms_obs"] - raw["actions"]).max()),
+            "closed_loop_qpos_gap_median": float(np.median(q_gap)),
+            "closed_loop_qpos_gap_max": float(q_gap.max()),
+        },
+        "per_episode": {
+            "seed": raw["seed"].tolist(),
+            "maniskill_success_end": ms_end.tolist(),
+            "mjx_success_end": mj_end.tolist(),
+            "maniskill_final_dist_m": ms_dist.round(5).tolist(),
+            "mjx_final_dist_m": mj_dist.round(5).tolist(),
+            "qpos_gap": q_gap.round(5).tolist(),
+        },
         "wall_s": walls,
     }
 
 
 def print_table(r: dict) -> None:
-    print(f"{r['task']}-{r['robot']}, {r['episodes']} episodes of {r['steps']} steps, seeds "
-          f"{r['seeds']['first']}-{r['seeds']['last']}")
+    print(
+        f"{r['task']}-{r['robot']}, {r['episodes']} episodes of {r['steps']} steps, seeds "
+        f"{r['seeds']['first']}-{r['seeds']['last']}"
+    )
     print(f"  {'':<10}{'success end':>12}{'success once':>13}{'return':>9}{'final dist m':>13}")
     for sim in ("maniskill", "mjx"):
         s = r[sim]
-        print(f"  {sim:<10}{s['success_at_end']:12.3f}{s['success_once']:13.3f}{s['mean_return']:9.2f}"
-              f"{s['mean_final_cube_to_goal_m']:13.4f}")
+        print(
+            f"  {sim:<10}{s['success_at_end']:12.3f}{s['success_once']:13.3f}{s['mean_return']:9.2f}"
+            f"{s['mean_final_cube_to_goal_m']:13.4f}"
+        )
     d, g, c = r["success_at_end_difference"], r["gate"], r["checks"]
-    print(f"  success at the end, ManiSkill - MJX: {d['points']:+.1f} points, 90 % [{d['normal_90'][0]:+.1f}, "
-          f"{d['normal_90'][1]:+.1f}] (bootstrap [{d['bootstrap_90'][0]:+.1f}, {d['bootstrap_90'][1]:+.1f}]), "
-          f"{d['episodes_disagreeing']} episodes disagree; gate {'PASS' if g['passes'] else 'FAIL'}")
-    print(f"  checks: initial obs max |diff| {c['initial_obs_max_abs_diff']:.1e}, JAX policy vs numpy actions "
-          f"{c['jax_policy_vs_numpy_actions_max_abs']:.1e}, closed-loop joint gap median "
-          f"{c['closed_loop_qpos_gap_median']:.3f} max {c['closed_loop_qpos_gap_max']:.3f}; wall {r['wall_s']}")
+    print(
+        f"  success at the end, ManiSkill - MJX: {d['points']:+.1f} points, 90 % [{d['normal_90'][0]:+.1f}, "
+        f"{d['normal_90'][1]:+.1f}] (bootstrap [{d['bootstrap_90'][0]:+.1f}, {d['bootstrap_90'][1]:+.1f}]), "
+        f"{d['episodes_disagreeing']} episodes disagree; gate {'PASS' if g['passes'] else 'FAIL'}"
+    )
+    print(
+        f"  checks: initial obs max |diff| {c['initial_obs_max_abs_diff']:.1e}, JAX policy vs numpy actions "
+        f"{c['jax_policy_vs_numpy_actions_max_abs']:.1e}, closed-loop joint gap median "
+        f"{c['closed_loop_qpos_gap_median']:.3f} max {c['closed_loop_qpos_gap_max']:.3f}; wall {r['wall_s']}"
+    )
 
 
 def main(argv=None) -> int:

@@ -33,24 +33,36 @@ def paired_difference(ms, mjx, level: float = LEVEL, n_boot: int = 10000, seed: 
     rng = np.random.default_rng(seed)  # a fixed seed: the report is reproducible
     boot = d[rng.integers(0, n, size=(n_boot, n))].mean(1)
     lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2])
-    return {"points": mean, "se_points": se, "normal_90": [mean - Z90 * se, mean + Z90 * se],
-            "bootstrap_90": [float(lo), float(hi)], "bootstrap_resamples": n_boot,
-            "episodes_disagreeing": int(np.count_nonzero(d)), "episodes": n}
+    return {
+        "points": mean,
+        "se_points": se,
+        "normal_90": [mean - Z90 * se, mean + Z90 * se],
+        "bootstrap_90": [float(lo), float(hi)],
+        "bootstrap_resamples": n_boot,
+        "episodes_disagreeing": int(np.count_nonzero(d)),
+        "episodes": n,
+    }
 
 
 def gate(diff: dict, points: float = GATE_POINTS) -> dict:
     """The verdict: the normal interval's middle (the mean paired difference) within ``points``."""
     middle = 0.5 * (diff["normal_90"][0] + diff["normal_90"][1])
-    return {"rule": f"|success at the end, ManiSkill - MJX| <= {points:g} points at the 90 % interval's middle",
-            "middle_points": middle, "passes": bool(abs(middle) <= points)}
+    return {
+        "rule": f"|success at the end, ManiSkill - MJX| <= {points:g} points at the 90 % interval's middle",
+        "middle_points": middle,
+        "passes": bool(abs(middle) <= points),
+    }
 
 
 def summary(success, reward, final_dist) -> dict:
     """One simulator's row: success [E, T] per step, reward [E, T], final cube-to-goal distance [E]."""
     success = np.asarray(success, bool)
-    return {"success_at_end": float(success[:, -1].mean()), "success_once": float(success.any(1).mean()),
-            "mean_return": float(np.asarray(reward, np.float64).sum(1).mean()),
-            "mean_final_cube_to_goal_m": float(np.mean(final_dist))}
+    return {
+        "success_at_end": float(success[:, -1].mean()),
+        "success_once": float(success.any(1).mean()),
+        "mean_return": float(np.asarray(reward, np.float64).sum(1).mean()),
+        "mean_final_cube_to_goal_m": float(np.mean(final_dist)),
+    }
 
 
 # The distance each task's success is judged on, from a ManiSkill-style state dict's actor poses ([..., 13]):

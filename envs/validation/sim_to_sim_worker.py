@@ -68,8 +68,7 @@ def main(argv=None) -> int:
         env = R.make_env(task, args.robot, max_episode_steps=args.steps)
         u = env.unwrapped
         obs, _ = env.reset(seed=seed)
-        ep = {"obs": [R.np1(obs)], "actions": [], "reward": [], "success": [],
-              "state0": u.get_state_dict()}
+        ep = {"obs": [R.np1(obs)], "actions": [], "reward": [], "success": [], "state0": u.get_state_dict()}
         for _ in range(args.steps):
             a = policy(ep["obs"][-1])
             obs, reward, _, _, info = env.step(torch.as_tensor(a[None]))
@@ -82,21 +81,41 @@ def main(argv=None) -> int:
         eps.append(ep)
         if (i + 1) % 10 == 0 or i + 1 == len(args.seeds):
             done = np.array([e["success"][-1] for e in eps])
-            print(f"  ManiSkill: {i + 1}/{len(args.seeds)} episodes, success at the end {done.mean():.2f} "
-                  f"({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+            print(
+                f"  ManiSkill: {i + 1}/{len(args.seeds)} episodes, success at the end {done.mean():.2f} "
+                f"({time.time() - t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
     out = {"seed": np.array(args.seeds, np.int64)}
     for k, dt in (("obs", np.float32), ("actions", np.float32), ("reward", np.float32), ("success", bool)):
         out[k] = np.array([e[k] for e in eps], dt)
     for which in ("state0", "stateT"):
         for group in ("actors", "articulations"):
             for name in eps[0][which][group]:
-                out[f"{which}__{group}__{name}"] = np.stack([R.np1(e[which][group][name]) for e in eps]
-                                                            ).astype(np.float32)
-    meta = {"env_id": task, "robot_uids": R.ROBOTS[args.robot], "steps": args.steps, "wall_s": time.time() - t0,
-            "env_kwargs": {"obs_mode": "state", "control_mode": "pd_joint_vel", "sim_backend": "cpu",
-                           "reward_mode": "normalized_dense", "max_episode_steps": args.steps},
-            "versions": {"mani_skill": R.mani_skill.__version__, "sapien": R.sapien.__version__,
-                         "numpy": np.__version__, "torch": torch.__version__, "python": sys.version.split()[0]}}
+                out[f"{which}__{group}__{name}"] = np.stack([R.np1(e[which][group][name]) for e in eps]).astype(
+                    np.float32
+                )
+    meta = {
+        "env_id": task,
+        "robot_uids": R.ROBOTS[args.robot],
+        "steps": args.steps,
+        "wall_s": time.time() - t0,
+        "env_kwargs": {
+            "obs_mode": "state",
+            "control_mode": "pd_joint_vel",
+            "sim_backend": "cpu",
+            "reward_mode": "normalized_dense",
+            "max_episode_steps": args.steps,
+        },
+        "versions": {
+            "mani_skill": R.mani_skill.__version__,
+            "sapien": R.sapien.__version__,
+            "numpy": np.__version__,
+            "torch": torch.__version__,
+            "python": sys.version.split()[0],
+        },
+    }
     out["meta"] = np.array(json.dumps(meta))
     tmp = args.out + ".tmp.npz"
     np.savez(tmp, **out)

@@ -26,7 +26,11 @@ def test_inside_primitive_box_and_capsule_poses():
     # a box of half sizes (1, 2, 3) cm turned the same way and moved by +1 cm along y spans y -2 .. 4 cm, z +-2 cm
     box_pts = np.array([[0, 0.035, 0.015], [0, -0.025, 0], [0, 0, 0.025], [0.011, 0, 0]])
     assert cf.inside_primitive(box_pts, "box", (0.01, 0.02, 0.03), (0, 0.01, 0), q).tolist() == [
-        True, False, False, False]
+        True,
+        False,
+        False,
+        False,
+    ]
     with pytest.raises(ValueError, match="unsupported primitive"):
         cf.inside_primitive(pts, "ellipsoid", (1, 1, 1), (0, 0, 0), q)
 
@@ -54,8 +58,9 @@ def test_coverage_of_a_hull_by_itself_and_by_half_of_it():
     same = cf.coverage(v, lambda p: cf.inside_primitive(p, "box", half, pos, (1, 0, 0, 0)))
     assert same["iou"] > 0.99 and same["missed_m3"] < 0.02 * same["hull_m3"]
     np.testing.assert_allclose(same["hull_m3"], np.prod(2 * half), rtol=0.1)
-    lower = cf.coverage(v, lambda p: cf.inside_primitive(p, "box", half * [1, 1, 0.5], pos - [0, 0, 0.015],
-                                                         (1, 0, 0, 0)))
+    lower = cf.coverage(
+        v, lambda p: cf.inside_primitive(p, "box", half * [1, 1, 0.5], pos - [0, 0, 0.015], (1, 0, 0, 0))
+    )
     assert 0.45 < lower["iou"] < 0.55 and lower["added_m3"] < 0.02 * lower["hull_m3"]
 
 

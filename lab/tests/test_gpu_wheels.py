@@ -27,8 +27,9 @@ def _closure(roots):
             continue
         seen.add(name)
         try:
-            stack += [re.split(r"[ ;<>=!~\[(]", r, maxsplit=1)[0] for r in md.requires(name) or []
-                      if "extra ==" not in r]
+            stack += [
+                re.split(r"[ ;<>=!~\[(]", r, maxsplit=1)[0] for r in md.requires(name) or [] if "extra ==" not in r
+            ]
         except md.PackageNotFoundError:
             pass
     return seen
@@ -67,17 +68,24 @@ print("refused (optional imports):", sorted(refused))
 def test_gpu_job_imports_with_only_the_image_and_the_listed_wheels(tmp_path):
     listed = {_norm(n) for n in _wheel_list()}
     allowed = _closure(IMAGE) | set(TORCH_NEEDS) | listed | {"rdrl-jax"}
-    proc = subprocess.run([sys.executable, "-c", _CHILD, ",".join(sorted(allowed)),
-                           str(tmp_path / "run")], cwd=REPO, capture_output=True,
-                          text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, ",".join(sorted(allowed)), str(tmp_path / "run")],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "missing" in proc.stdout  # `rdrl plan` printed its table of missing arms
     assert list((tmp_path / "run" / "tb").iterdir()) and (tmp_path / "run" / "curves.csv").exists()
 
 
 def test_every_listed_wheel_is_locked_and_needed():
-    locked = {_norm(line.split("==")[0]) for line in (REPO / "constraints.txt").read_text().splitlines()
-              if "==" in line and not line.startswith("#")}
+    locked = {
+        _norm(line.split("==")[0])
+        for line in (REPO / "constraints.txt").read_text().splitlines()
+        if "==" in line and not line.startswith("#")
+    }
     listed = [_norm(n) for n in _wheel_list()]
     assert set(listed) <= locked
     # None of them is already on the image: a wheel carried for nothing costs the 64 MiB carry limit.

@@ -20,7 +20,7 @@ def test_no_two_sets_share_a_reset_seed():
                         seeds.setdefault(name, set()).update(int(x) for x in np.ravel(f["seed"]))
         names = sorted(seeds)
         for i, a in enumerate(names):
-            for b in names[i + 1:]:
+            for b in names[i + 1 :]:
                 assert not seeds[a] & seeds[b], (task, robot, a, b, sorted(seeds[a] & seeds[b])[:5])
                 compared += 1
     assert compared >= 3 * 6 + 3 * 3  # xarm6: fixtures and four held-out sets per task; panda: fixtures, holdout2, 3
@@ -37,7 +37,7 @@ def test_lab_demo_tracks_start_at_the_recorded_state_and_end_with_the_episode(he
             assert track.shape[:2] == fx["qpos"].shape[:2]
             np.testing.assert_allclose(track[:, 0], fx[f"actor__{c}"][:, 0, :7], atol=1e-6)
             for e, T in enumerate(fx["T"]):  # finite through the episode's last state, NaN after it
-                assert np.isfinite(track[e, : T + 1]).all() and np.isnan(track[e, T + 1:]).all()
+                assert np.isfinite(track[e, : T + 1]).all() and np.isnan(track[e, T + 1 :]).all()
 
 
 def test_maniskill_arm_actions_command_maniskills_own_arm_velocity_only_on_held_steady_steps():
@@ -100,8 +100,11 @@ def test_contact_rows_list_only_forceful_contacts_on_the_geom_deepest_first():
     force = np.array([5.0, 12.0, 0.0, 99.0, 2.4])  # the third is inactive; the fourth does not touch the cube
     normal = np.tile([0.0, 0.0, 1.0], (5, 1))
     rows = contact_rows(names, g1, g2, dist, force, normal, geom=2)
-    assert rows == ["table-cube d=-30.0mm F=2N n=(0.00,0.00,1.00)", "pad-cube d=-4.0mm F=12N n=(0.00,0.00,1.00)",
-                    "table-cube d=-1.0mm F=5N n=(0.00,0.00,1.00)"]
+    assert rows == [
+        "table-cube d=-30.0mm F=2N n=(0.00,0.00,1.00)",
+        "pad-cube d=-4.0mm F=12N n=(0.00,0.00,1.00)",
+        "table-cube d=-1.0mm F=5N n=(0.00,0.00,1.00)",
+    ]
     assert contact_rows(names, g1, g2, dist, force, normal, geom=2, min_force=10.0) == [rows[1]]
 
 
@@ -128,11 +131,15 @@ def test_touch_kind_tells_pads_on_top_from_pushes_behind_and_finger_sides():
     up, along_x, diagonal = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.8, 0.6])
     assert touch_kind([]) == "none"
     assert touch_kind([("left_inner_finger_pad", -0.0006, up), ("right_inner_finger_pad", 0.0, along_x)]) == "top"
-    assert touch_kind([("left_inner_finger_pad", 0.0, along_x), ("right_inner_finger_pad", 0.0, -along_x)]) \
+    assert (
+        touch_kind([("left_inner_finger_pad", 0.0, along_x), ("right_inner_finger_pad", 0.0, -along_x)])
         == "pads behind"
+    )
     assert touch_kind([("right_inner_finger_col", -0.0003, diagonal)]) == "finger side"
-    assert touch_kind([("right_inner_finger_col", 0.001, along_x), ("left_inner_finger_pad", 0.0, along_x)]) \
+    assert (
+        touch_kind([("right_inner_finger_col", 0.001, along_x), ("left_inner_finger_pad", 0.0, along_x)])
         == "finger side"
+    )
 
 
 @pytest.mark.slow
@@ -150,8 +157,13 @@ def test_first_touch_finds_the_pads_on_top_of_demo_22_and_behind_the_cube_in_dem
 def test_loop_offsets_measure_how_far_each_four_bar_leaves_its_manifold():
     from lab.validation.linkage_offsets import loop_offsets
 
-    names = ["j1", "left_outer_knuckle_joint", "right_outer_knuckle_joint", "left_inner_finger_joint",
-             "right_inner_finger_joint"]
+    names = [
+        "j1",
+        "left_outer_knuckle_joint",
+        "right_outer_knuckle_joint",
+        "left_inner_finger_joint",
+        "right_inner_finger_joint",
+    ]
     q = np.zeros((2, 4, 5))
     q[:, :, 1:3] = 0.5
     q[:, :, 3:5] = -0.5  # on the manifold: inner finger = -outer knuckle

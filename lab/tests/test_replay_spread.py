@@ -40,12 +40,19 @@ def test_compare_rejects_mismatched_or_empty_inputs():
 
 
 def test_load_reads_both_tools_files_and_drops_the_unperturbed_replay(tmp_path):
-    ms = {"task": "PushCube", "replays": [
-        {"seed": None, "success_end": [True, True]},
-        {"seed": 0, "success_end": [True, False]},
-        {"seed": 1, "success_end": [False, False]}]}
-    mjx = {"task": "PushCube", "perturbed": True, "replays": [
-        {"success_final_per_demo": [False, True]}, {"success_final_per_demo": [True, True]}]}
+    ms = {
+        "task": "PushCube",
+        "replays": [
+            {"seed": None, "success_end": [True, True]},
+            {"seed": 0, "success_end": [True, False]},
+            {"seed": 1, "success_end": [False, False]},
+        ],
+    }
+    mjx = {
+        "task": "PushCube",
+        "perturbed": True,
+        "replays": [{"success_final_per_demo": [False, True]}, {"success_final_per_demo": [True, True]}],
+    }
     (tmp_path / "ms.json").write_text(json.dumps(ms))
     (tmp_path / "mjx.json").write_text(json.dumps(mjx))
     assert rs.load(tmp_path / "ms.json").tolist() == [[True, False], [False, False]]
@@ -60,8 +67,9 @@ def test_main_pools_several_mjx_files(tmp_path, capsys):
     ms = {"replays": [{"seed": None, "success_end": [True] * 3}, {"seed": 0, "success_end": [True, True, False]}]}
     (tmp_path / "ms.json").write_text(json.dumps(ms))
     for i, row in enumerate(([True, False, False], [False, False, True])):
-        (tmp_path / f"mjx{i}.json").write_text(json.dumps({"perturbed": True,
-                                                           "replays": [{"success_final_per_demo": row}]}))
+        (tmp_path / f"mjx{i}.json").write_text(
+            json.dumps({"perturbed": True, "replays": [{"success_final_per_demo": row}]})
+        )
     rs.main([str(tmp_path / "ms.json"), str(tmp_path / "mjx0.json"), str(tmp_path / "mjx1.json")])
     out = capsys.readouterr().out
     assert "ManiSkill [2], MJX [1, 1]" in out and "lost by MJX (PhysX >= 0.75, MJX <= 0.25): [1]" in out

@@ -69,8 +69,12 @@ def coverage(vertices: np.ndarray, inside_geom, margin: float = 0.01, n: int = G
     misses and the volume it adds (m^3), on a grid over the hull's bounds grown by ``margin``."""
     pts, cell = _grid(vertices.min(0) - margin, vertices.max(0) + margin, n)
     h, g = inside_hull(pts, vertices), inside_geom(pts)
-    return {"iou": float((h & g).sum() / max((h | g).sum(), 1)), "hull_m3": float(h.sum() * cell),
-            "missed_m3": float((h & ~g).sum() * cell), "added_m3": float((g & ~h).sum() * cell)}
+    return {
+        "iou": float((h & g).sum() / max((h | g).sum(), 1)),
+        "hull_m3": float(h.sum() * cell),
+        "missed_m3": float((h & ~g).sum() * cell),
+        "added_m3": float((g & ~h).sum() * cell),
+    }
 
 
 def primitive_bounds(kind: str, size, pos, quat) -> tuple[np.ndarray, np.ndarray]:
@@ -121,17 +125,31 @@ def fit_box(vertices: np.ndarray, inscribed: bool = False, n: int = 40, starts: 
     x0s = [[c[1], c[2], a0, f0 * half[0], f0 * half[1], f0 * half[2]] for a0 in np.linspace(-0.6, 0.6, starts)]
     if inscribed:
         scale = float(half.max())  # volume in units of the hull's size, so SLSQP's tolerances mean something
+
         def inside(p):  # >= 0 where every corner is on the inner side of every facet
             return -_facet_distances(_box_corners(*_box_about_x(p)), eq).ravel() / scale
 
-        runs = [minimize(lambda p: -np.prod(np.abs(p[3:])) / scale ** 3, x0, method="SLSQP",
-                         constraints=[{"type": "ineq", "fun": inside}], options={"maxiter": 500, "ftol": 1e-12})
-                for x0 in x0s]
+        runs = [
+            minimize(
+                lambda p: -np.prod(np.abs(p[3:])) / scale**3,
+                x0,
+                method="SLSQP",
+                constraints=[{"type": "ineq", "fun": inside}],
+                options={"maxiter": 500, "ftol": 1e-12},
+            )
+            for x0 in x0s
+        ]
         best = min((r for r in runs if inside(r.x).min() > -1e-6), key=lambda r: r.fun).x
     else:
-        best = min((minimize(lambda p: -iou(p), x0, method="Nelder-Mead",
-                             options={"maxiter": 3000, "xatol": 1e-5, "fatol": 1e-6}) for x0 in x0s),
-                   key=lambda r: r.fun).x
+        best = min(
+            (
+                minimize(
+                    lambda p: -iou(p), x0, method="Nelder-Mead", options={"maxiter": 3000, "xatol": 1e-5, "fatol": 1e-6}
+                )
+                for x0 in x0s
+            ),
+            key=lambda r: r.fun,
+        ).x
     size, pos, quat = _box_about_x(best)
     return {"size": size.tolist(), "pos": list(pos), "quat": list(quat)}, float(iou(best))
 
@@ -141,15 +159,19 @@ def model_geoms(model, names):
     ``size`` is its vertices in the geom frame (MuJoCo recentres a mesh and moves the geom's pose to match)."""
     import mujoco
 
-    kinds = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
-             int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere", int(mujoco.mjtGeom.mjGEOM_MESH): "mesh"}
+    kinds = {
+        int(mujoco.mjtGeom.mjGEOM_BOX): "box",
+        int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
+        int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
+        int(mujoco.mjtGeom.mjGEOM_MESH): "mesh",
+    }
     out = {}
     for name in names:
         g = model.geom(name)
         kind, size = kinds.get(int(g.type[0]), str(g.type[0])), g.size.copy()
         if kind == "mesh":
             adr, n = model.mesh_vertadr[g.dataid[0]], model.mesh_vertnum[g.dataid[0]]
-            size = model.mesh_vert[adr:adr + n].astype(np.float64)
+            size = model.mesh_vert[adr : adr + n].astype(np.float64)
         out[name] = (kind, size, g.pos.copy(), g.quat.copy(), model.body(int(g.bodyid[0])).name)
     return out
 
@@ -157,8 +179,12 @@ def model_geoms(model, names):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("hulls", help="the .npz maniskill_hulls.py wrote")
-    p.add_argument("--sides", default="right", choices=["left", "right", "both"],
-                   help="which Robotiq side to report (the two sides' shapes are mirror images)")
+    p.add_argument(
+        "--sides",
+        default="right",
+        choices=["left", "right", "both"],
+        help="which Robotiq side to report (the two sides' shapes are mirror images)",
+    )
     a = p.parse_args(argv)
     from envs.robots import xarm6
     from envs.tasks import scene
@@ -176,17 +202,23 @@ def main(argv=None):
         v = hulls[body]
         cov = coverage(v, lambda pts: inside_primitive(pts, kind, size, pos, quat))
         lo, hi = primitive_bounds(kind, size, pos, quat)
-        reach = " ".join(f"{sign}{ax} {1000 * d:+.1f}" for ax, dl, dh in zip("xyz", v.min(0) - lo, hi - v.max(0))
-                         for sign, d in (("-", dl), ("+", dh)))
+        reach = " ".join(
+            f"{sign}{ax} {1000 * d:+.1f}"
+            for ax, dl, dh in zip("xyz", v.min(0) - lo, hi - v.max(0))
+            for sign, d in (("-", dl), ("+", dh))
+        )
         box, iou = fit_box(v)
         ibox, iiou = fit_box(v, inscribed=True)
-        print(f"{name} ({kind} on {body}): IoU {cov['iou']:.3f}, hull {1e6 * cov['hull_m3']:.1f} cm^3, "
-              f"missed {1e6 * cov['missed_m3']:.1f}, added {1e6 * cov['added_m3']:.1f}; bounds past the hull's "
-              f"(mm): {reach}\n"
-              f"  best box about x: IoU {iou:.3f}, half size {np.round(box['size'], 5).tolist()}, "
-              f"pos {np.round(box['pos'], 5).tolist()}, quat {np.round(box['quat'], 6).tolist()}\n"
-              f"  largest box inside the hull: IoU {iiou:.3f}, half size {np.round(ibox['size'], 5).tolist()}, "
-              f"pos {np.round(ibox['pos'], 5).tolist()}, quat {np.round(ibox['quat'], 6).tolist()}", flush=True)
+        print(
+            f"{name} ({kind} on {body}): IoU {cov['iou']:.3f}, hull {1e6 * cov['hull_m3']:.1f} cm^3, "
+            f"missed {1e6 * cov['missed_m3']:.1f}, added {1e6 * cov['added_m3']:.1f}; bounds past the hull's "
+            f"(mm): {reach}\n"
+            f"  best box about x: IoU {iou:.3f}, half size {np.round(box['size'], 5).tolist()}, "
+            f"pos {np.round(box['pos'], 5).tolist()}, quat {np.round(box['quat'], 6).tolist()}\n"
+            f"  largest box inside the hull: IoU {iiou:.3f}, half size {np.round(ibox['size'], 5).tolist()}, "
+            f"pos {np.round(ibox['pos'], 5).tolist()}, quat {np.round(ibox['quat'], 6).tolist()}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -16,8 +16,10 @@ import argparse
 
 import numpy as np
 
-SIDES = (("left_outer_knuckle_joint", "left_inner_finger_joint"),
-         ("right_outer_knuckle_joint", "right_inner_finger_joint"))
+SIDES = (
+    ("left_outer_knuckle_joint", "left_inner_finger_joint"),
+    ("right_outer_knuckle_joint", "right_inner_finger_joint"),
+)
 
 
 def loop_offsets(qpos: np.ndarray, joint_names, T) -> np.ndarray:
@@ -34,7 +36,7 @@ def loop_offsets(qpos: np.ndarray, joint_names, T) -> np.ndarray:
         raise ValueError(f"qpos {qpos.shape}: want [E={len(T)}, T+1, {len(names)}]")
     out = np.zeros(qpos.shape[0])
     for e, n in enumerate(np.asarray(T, dtype=int)):
-        q = qpos[e, :n + 1]
+        q = qpos[e, : n + 1]
         out[e] = max(np.abs(q[:, names.index(o)] + q[:, names.index(i)]).max() for o, i in SIDES)
     return out
 

@@ -105,12 +105,26 @@ def main(argv=None):
     p.add_argument("--perturb", type=int, default=4, metavar="K", help="perturbed replays (seeds 0..K-1)")
     p.add_argument("--scale", type=float, default=1e-6, help="std of the initial joint-angle change (rad)")
     p.add_argument("--out", type=Path, help="write the per-demo outcomes here (JSON)")
-    p.add_argument("--set", default="holdout", choices=HELD_OUT,
-                   help="the held-out set whose demos are replayed (default %(default)s)")
-    p.add_argument("--pad-friction", type=float, default=None, metavar="MU",
-                   help="the pads' friction coefficient for these replays (default: ManiSkill's, 2.0)")
-    p.add_argument("--position-iterations", type=int, default=None, metavar="N",
-                   help="the robot's and the cubes' TGS position iterations (default: ManiSkill's, 15)")
+    p.add_argument(
+        "--set",
+        default="holdout",
+        choices=HELD_OUT,
+        help="the held-out set whose demos are replayed (default %(default)s)",
+    )
+    p.add_argument(
+        "--pad-friction",
+        type=float,
+        default=None,
+        metavar="MU",
+        help="the pads' friction coefficient for these replays (default: ManiSkill's, 2.0)",
+    )
+    p.add_argument(
+        "--position-iterations",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the robot's and the cubes' TGS position iterations (default: ManiSkill's, 15)",
+    )
     a = p.parse_args(argv)
     if a.perturb < 0 or not a.scale >= 0:
         p.error("--perturb takes a count >= 0 and --scale a size >= 0")
@@ -128,23 +142,43 @@ def main(argv=None):
     for seed in [None, *range(a.perturb)]:
         rng = None if seed is None else np.random.default_rng(seed)
         t0 = time.time()
-        rows = [replay(a.task, d, e, None if rng is None else a.scale * rng.standard_normal(nq), a.pad_friction,
-                       a.position_iterations) for e in range(E)]
+        rows = [
+            replay(
+                a.task,
+                d,
+                e,
+                None if rng is None else a.scale * rng.standard_normal(nq),
+                a.pad_friction,
+                a.position_iterations,
+            )
+            for e in range(E)
+        ]
         end, ever, pos, goal, loop = (np.array(x) for x in zip(*rows))
         dist_mm = 1000 * np.linalg.norm(pos - rec_end, axis=1)
         tag = "unperturbed" if seed is None else f"perturbed (seed {seed}, {a.scale:g} rad)"
         tag += "" if a.pad_friction is None else f", pad friction {a.pad_friction:g}"
         tag += "" if a.position_iterations is None else f", {a.position_iterations} position iterations"
-        print(f"{a.task} ManiSkill replay {tag}: success at the end {end.sum()}/{E}, at some step {ever.sum()}/{E}; "
-              f"cube's final distance from the recording median {np.median(dist_mm):.2f} mm, "
-              f"max {dist_mm.max():.2f} mm; four-bar opening median {np.median(loop):.2f} rad, max {loop.max():.2f} "
-              f"({time.time() - t0:.0f} s)", flush=True)
-        reports.append({"seed": seed, "scale": 0.0 if seed is None else a.scale, "pad_friction": a.pad_friction,
-                        "position_iterations": a.position_iterations,
-                        "success_end": end.tolist(),
-                        "success_any": ever.tolist(), "cube_final_dist_mm": dist_mm.round(3).tolist(),
-                        "cube_final_xyz": pos.round(5).tolist(), "goal_xyz": goal.round(5).tolist(),
-                        "loop_open_max_rad": loop.round(4).tolist()})
+        print(
+            f"{a.task} ManiSkill replay {tag}: success at the end {end.sum()}/{E}, at some step {ever.sum()}/{E}; "
+            f"cube's final distance from the recording median {np.median(dist_mm):.2f} mm, "
+            f"max {dist_mm.max():.2f} mm; four-bar opening median {np.median(loop):.2f} rad, max {loop.max():.2f} "
+            f"({time.time() - t0:.0f} s)",
+            flush=True,
+        )
+        reports.append(
+            {
+                "seed": seed,
+                "scale": 0.0 if seed is None else a.scale,
+                "pad_friction": a.pad_friction,
+                "position_iterations": a.position_iterations,
+                "success_end": end.tolist(),
+                "success_any": ever.tolist(),
+                "cube_final_dist_mm": dist_mm.round(3).tolist(),
+                "cube_final_xyz": pos.round(5).tolist(),
+                "goal_xyz": goal.round(5).tolist(),
+                "loop_open_max_rad": loop.round(4).tolist(),
+            }
+        )
     if a.out:
         a.out.write_text(json.dumps({"task": a.task, "robot": "xarm6", "replays": reports}, indent=1))
 

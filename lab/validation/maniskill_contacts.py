@@ -39,10 +39,13 @@ def main(argv=None):
     p.add_argument("--demo", type=int, required=True)
     p.add_argument("--steps", required=True, metavar="LO:HI", help="report after control steps LO .. HI-1")
     p.add_argument("--min-force", type=float, default=0.05, help="leave out pairs below this force (N)")
-    p.add_argument("--set", default="holdout", choices=HELD_OUT,
-                   help="the held-out demo set")
-    p.add_argument("--body", default="", help="list the contacts on this body instead of the cube's "
-                   "(e.g. table-workspace); each line also gives the Robotiq's loop opening and outer knuckles")
+    p.add_argument("--set", default="holdout", choices=HELD_OUT, help="the held-out demo set")
+    p.add_argument(
+        "--body",
+        default="",
+        help="list the contacts on this body instead of the cube's "
+        "(e.g. table-workspace); each line also gives the Robotiq's loop opening and outer knuckles",
+    )
     a = p.parse_args(argv)
     with np.load(HELD_OUT_SETS[a.set] / f"{a.task}_xarm6_demo.npz", allow_pickle=False) as f:
         d = {k: f[k] for k in ("seed", "T", "actions", "max_episode_steps")}
@@ -81,10 +84,16 @@ def main(argv=None):
         loop = ""
         if a.body:  # the four-bar's opening (inner finger + outer knuckle: 0 on the manifold) and the knuckles
             q = G.np1(robot.get_qpos())
-            loop = " ".join(f"{o.split('_')[0]} loop {q[joint[i]] + q[joint[o]]:+.3f} knuckle {q[joint[o]]:.3f}"
-                            for o, i in SIDES) + " "
-        print(f"t={t} {cube_name} z={1000 * pos[2]:.1f}mm x={1000 * pos[0]:.1f}mm {loop}| " + "; ".join(rows),
-              flush=True)
+            loop = (
+                " ".join(
+                    f"{o.split('_')[0]} loop {q[joint[i]] + q[joint[o]]:+.3f} knuckle {q[joint[o]]:.3f}"
+                    for o, i in SIDES
+                )
+                + " "
+            )
+        print(
+            f"t={t} {cube_name} z={1000 * pos[2]:.1f}mm x={1000 * pos[0]:.1f}mm {loop}| " + "; ".join(rows), flush=True
+        )
     env.close()
 
 

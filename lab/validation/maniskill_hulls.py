@@ -55,8 +55,11 @@ def main(argv=None):
     a.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(a.out, **shapes)
     for k, v in shapes.items():
-        desc = f"box half {np.round(v, 4)}" if k.endswith(":box") else \
-            f"{len(v)} vertices, {np.round(v.min(0), 4)} .. {np.round(v.max(0), 4)}"
+        desc = (
+            f"box half {np.round(v, 4)}"
+            if k.endswith(":box")
+            else f"{len(v)} vertices, {np.round(v.min(0), 4)} .. {np.round(v.max(0), 4)}"
+        )
         print(f"{k}: {desc}")
     print(f"wrote {a.out}")
 

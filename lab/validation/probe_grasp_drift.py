@@ -89,8 +89,12 @@ def probe(task, episode, change, at_step=200, until_step=262, cube="cubeA"):
     dev = np.array(dev)
     held = bool(u.agent.is_grasping(cube_actor)[0])
     env.close()
-    return {"change": change, "mean_dev_rad_s": [round(float(x), 5) for x in dev.mean(0)],
-            "max_abs_dev_rad_s": [round(float(x), 5) for x in np.abs(dev).max(0)], "still_grasped": held}
+    return {
+        "change": change,
+        "mean_dev_rad_s": [round(float(x), 5) for x in dev.mean(0)],
+        "max_abs_dev_rad_s": [round(float(x), 5) for x in np.abs(dev).max(0)],
+        "still_grasped": held,
+    }
 
 
 def main(argv=None):
@@ -103,8 +107,11 @@ def main(argv=None):
     a = p.parse_args(argv)
     for c in a.change:
         r = probe(a.task, a.episode, c, a.at_step, a.until_step)
-        print(f"{c:>24}: mean (v - v_cmd) per arm joint {r['mean_dev_rad_s']} rad/s, worst "
-              f"{r['max_abs_dev_rad_s']}, still grasped: {r['still_grasped']}", flush=True)
+        print(
+            f"{c:>24}: mean (v - v_cmd) per arm joint {r['mean_dev_rad_s']} rad/s, worst "
+            f"{r['max_abs_dev_rad_s']}, still grasped: {r['still_grasped']}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

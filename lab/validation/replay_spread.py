@@ -20,8 +20,9 @@ import pathlib
 import numpy as np
 
 
-def compare(ms: np.ndarray, mjx: np.ndarray, *, keep: float = 0.75, lose: float = 0.25, n_boot: int = 10_000,
-            seed: int = 0) -> dict:
+def compare(
+    ms: np.ndarray, mjx: np.ndarray, *, keep: float = 0.75, lose: float = 0.25, n_boot: int = 10_000, seed: int = 0
+) -> dict:
     """``ms`` [K1, E] and ``mjx`` [K2, E]: success at the end of each perturbed replay (rows) of each demo
     (columns).  A demo is *lost* by MJX when PhysX keeps it in at least ``keep`` of its replays and MJX in at most
     ``lose``, *gained* the other way round.  ``gap`` is MJX's mean rate minus PhysX's, with a 90 % percentile
@@ -34,13 +35,18 @@ def compare(ms: np.ndarray, mjx: np.ndarray, *, keep: float = 0.75, lose: float 
     idx = np.random.default_rng(seed).integers(0, len(diff), (n_boot, len(diff)))
     lo, hi = np.percentile(diff[idx].mean(1), [5, 95])
     return {
-        "demos": int(ms.shape[1]), "replays": [int(ms.shape[0]), int(mjx.shape[0])],
-        "maniskill_counts": ms.sum(1).tolist(), "mjx_counts": mjx.sum(1).tolist(),
-        "maniskill_rate": float(p_ms.mean()), "mjx_rate": float(p_mjx.mean()),
-        "gap": float(diff.mean()), "gap_90ci": [float(lo), float(hi)],
+        "demos": int(ms.shape[1]),
+        "replays": [int(ms.shape[0]), int(mjx.shape[0])],
+        "maniskill_counts": ms.sum(1).tolist(),
+        "mjx_counts": mjx.sum(1).tolist(),
+        "maniskill_rate": float(p_ms.mean()),
+        "mjx_rate": float(p_mjx.mean()),
+        "gap": float(diff.mean()),
+        "gap_90ci": [float(lo), float(hi)],
         "lost": np.nonzero((p_ms >= keep) & (p_mjx <= lose))[0].tolist(),
         "gained": np.nonzero((p_mjx >= keep) & (p_ms <= lose))[0].tolist(),
-        "p_maniskill": p_ms.round(3).tolist(), "p_mjx": p_mjx.round(3).tolist(),
+        "p_maniskill": p_ms.round(3).tolist(),
+        "p_mjx": p_mjx.round(3).tolist(),
     }
 
 
@@ -66,19 +72,29 @@ def load(path: pathlib.Path, *, perturbed_only: bool = True) -> np.ndarray:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("maniskill", type=pathlib.Path, help="maniskill_chaos.py --out FILE")
-    p.add_argument("mjx", type=pathlib.Path, nargs="+",
-                   help="what_if --perturb K --out FILE; several files (other --first-seed) are pooled")
+    p.add_argument(
+        "mjx",
+        type=pathlib.Path,
+        nargs="+",
+        help="what_if --perturb K --out FILE; several files (other --first-seed) are pooled",
+    )
     a = p.parse_args(argv)
     r = compare(load(a.maniskill), np.concatenate([load(f) for f in a.mjx]))
     E = r["demos"]
-    print(f"{E} demos; successes at the end per perturbed replay: ManiSkill {r['maniskill_counts']}, "
-          f"MJX {r['mjx_counts']}")
-    print(f"mean rate ManiSkill {r['maniskill_rate']:.3f}, MJX {r['mjx_rate']:.3f}; gap {r['gap']:+.3f} "
-          f"(90 % interval {r['gap_90ci'][0]:+.3f} .. {r['gap_90ci'][1]:+.3f}); MJX / ManiSkill "
-          f"{r['mjx_rate'] / max(r['maniskill_rate'], 1e-9):.2f}")
+    print(
+        f"{E} demos; successes at the end per perturbed replay: ManiSkill {r['maniskill_counts']}, "
+        f"MJX {r['mjx_counts']}"
+    )
+    print(
+        f"mean rate ManiSkill {r['maniskill_rate']:.3f}, MJX {r['mjx_rate']:.3f}; gap {r['gap']:+.3f} "
+        f"(90 % interval {r['gap_90ci'][0]:+.3f} .. {r['gap_90ci'][1]:+.3f}); MJX / ManiSkill "
+        f"{r['mjx_rate'] / max(r['maniskill_rate'], 1e-9):.2f}"
+    )
     print(f"lost by MJX (PhysX >= 0.75, MJX <= 0.25): {r['lost']}; gained: {r['gained']}")
-    print("per demo, P(success) ManiSkill / MJX: " + ", ".join(
-        f"{e}:{a_:.2f}/{b:.2f}" for e, (a_, b) in enumerate(zip(r["p_maniskill"], r["p_mjx"]))))
+    print(
+        "per demo, P(success) ManiSkill / MJX: "
+        + ", ".join(f"{e}:{a_:.2f}/{b:.2f}" for e, (a_, b) in enumerate(zip(r["p_maniskill"], r["p_mjx"])))
+    )
 
 
 if __name__ == "__main__":

@@ -108,8 +108,9 @@ def mjx_side(a, raw):
         on_cube = jnp.where(g[:, 1] == cube_geom, 1.0, -1.0)[:, None] * cf.normal_vec  # normal_vec acts on geom[1]
         rc, rt, ct = pair(cube_geom, robot_geoms), pair(table_geom, robot_geoms), pair(cube_geom, np.r_[table_geom])
         fn = lambda m: jnp.sum(jnp.where(m, cf.normal, 0.0))  # noqa: E731
-        return jnp.concatenate([jnp.stack([fn(rc), fn(rt)]), jnp.sum(jnp.where(rc[:, None], on_cube, 0.0), 0),
-                                fn(ct)[None]])
+        return jnp.concatenate(
+            [jnp.stack([fn(rc), fn(rt)]), jnp.sum(jnp.where(rc[:, None], on_cube, 0.0), 0), fn(ct)[None]]
+        )
 
     def step(s, act):  # env.step's physics (Panda: no sticky grasp, no drift) with the force per substep
         (q_t, v_t), d = env.robot.action_to_targets(act), s.pipeline_state
@@ -125,16 +126,26 @@ def mjx_side(a, raw):
 
     def flat(s):  # [25]: robot qpos (ManiSkill's order), tcp xyz, cube pose xyz + wxyz, cube lin + ang velocity
         sd = state_to_maniskill(env, s)
-        return jnp.concatenate([sd["articulations"][env.robot.name][13:13 + env.robot.nq], env.tcp_pose(
-            s.pipeline_state)[:3], sd["actors"][env.cubes[0]]])
+        return jnp.concatenate(
+            [
+                sd["articulations"][env.robot.name][13 : 13 + env.robot.nq],
+                env.tcp_pose(s.pipeline_state)[:3],
+                sd["actors"][env.cubes[0]],
+            ]
+        )
 
     f_step = jax.jit(jax.vmap(step), compiler_options=opts)
     f_from = jax.jit(jax.vmap(lambda sd: state_from_maniskill(env, sd)), compiler_options=opts)
     f_flat = jax.jit(jax.vmap(flat))
     f_pol = jax.jit(jax.vmap(policy))
     f_to = jax.jit(jax.vmap(lambda s: state_to_maniskill(env, s)))
-    sd_at = lambda t: {"actors": {k: raw[f"state__actors__{k}"][:, t] for k in (env.cubes[0], GOAL_ACTOR[a.task])},  # noqa
-                       "articulations": {env.robot.name: raw[f"state__articulations__{env.robot.name}"][:, t]}}
+
+    def sd_at(t):
+        return {
+            "actors": {k: raw[f"state__actors__{k}"][:, t] for k in (env.cubes[0], GOAL_ACTOR[a.task])},
+            "articulations": {env.robot.name: raw[f"state__articulations__{env.robot.name}"][:, t]},
+        }
+
     s, out = f_from(sd_at(0)), {k: [] for k in ("loop", "lf", "tf", "tff", "ctl")}
     out["loop"].append(np.asarray(f_flat(s)))
     for t in range(a.steps):
@@ -154,36 +165,54 @@ def first(mask):  # 1-based first True along the last axis, None if never
 
 def one_step_table(pred, ref, prev, force, pred_force, nq):
     """Errors of ``pred`` [E, T, 25] against ``ref`` (the next states) from ``prev``, by the reference's contacts."""
+
     def split(k):  # error [.., 3], |xy move| of ref, error along / across that move, of the xyz at index k
-        move, err = ref[..., k:k + 3] - prev[..., k:k + 3], pred[..., k:k + 3] - ref[..., k:k + 3]
+        move, err = ref[..., k : k + 3] - prev[..., k : k + 3], pred[..., k : k + 3] - ref[..., k : k + 3]
         n = np.linalg.norm(move[..., :2], axis=-1)
         u = move[..., :2] / np.maximum(n, 1e-9)[..., None]
         return err, n, (err[..., :2] * u).sum(-1), u[..., 0] * err[..., 1] - u[..., 1] * err[..., 0]
 
     dq, (cerr, n, along, across), (terr, tn, talong, _) = np.abs(pred - ref)[..., :nq], split(nq + 3), split(nq)
-    dot = np.abs((pred[..., nq + 6:nq + 10] * ref[..., nq + 6:nq + 10]).sum(-1))
+    dot = np.abs((pred[..., nq + 6 : nq + 10] * ref[..., nq + 6 : nq + 10]).sum(-1))
     rot = np.degrees(2 * np.arccos(np.clip(dot, 0, 1)))
     cube, table = force[..., 0].max(-1) > THR, force[..., 1].max(-1) > THR
-    classes = {"free": ~cube & ~table, "cube_only": cube & ~table, "table_only": ~cube & table,
-               "cube_and_table": cube & table, "free_slide": ~cube & (pred_force[..., 0].max(-1) <= THR) & (n > 1e-4)}
+    classes = {
+        "free": ~cube & ~table,
+        "cube_only": cube & ~table,
+        "table_only": ~cube & table,
+        "cube_and_table": cube & table,
+        "free_slide": ~cube & (pred_force[..., 0].max(-1) <= THR) & (n > 1e-4),
+    }
     rows = {}
     for name, m in classes.items():
         mv, tm = m & (n > 1e-4), m & (tn > 1e-4)
-        r = {"steps": int(m.sum()), "arm_joint_err_rad_median": q(dq[..., :7][m].max(-1), 50),
-             "arm_joint_err_rad_p95": q(dq[..., :7][m].max(-1), 95),
-             "tcp_along_mm_mean": q(1e3 * talong[tm], None), "tcp_z_err_mm_mean": q(1e3 * terr[..., 2][m], None),
-             "ref_force_N_median": [q(force[..., i].mean(-1)[m], 50) for i in (0, 1)],
-             "pred_force_N_median": [q(pred_force[..., i].mean(-1)[m], 50) for i in (0, 1)],
-             **{f"cube_pos_err_mm_{k}": q(1e3 * np.linalg.norm(cerr[m], axis=-1), p)
-                for k, p in (("median", 50), ("p95", 95))},
-             "cube_z_err_mm_mean": q(1e3 * cerr[..., 2][m], None), "cube_rot_err_deg_p95": q(rot[m], 95)}
+        r = {
+            "steps": int(m.sum()),
+            "arm_joint_err_rad_median": q(dq[..., :7][m].max(-1), 50),
+            "arm_joint_err_rad_p95": q(dq[..., :7][m].max(-1), 95),
+            "tcp_along_mm_mean": q(1e3 * talong[tm], None),
+            "tcp_z_err_mm_mean": q(1e3 * terr[..., 2][m], None),
+            "ref_force_N_median": [q(force[..., i].mean(-1)[m], 50) for i in (0, 1)],
+            "pred_force_N_median": [q(pred_force[..., i].mean(-1)[m], 50) for i in (0, 1)],
+            **{
+                f"cube_pos_err_mm_{k}": q(1e3 * np.linalg.norm(cerr[m], axis=-1), p)
+                for k, p in (("median", 50), ("p95", 95))
+            },
+            "cube_z_err_mm_mean": q(1e3 * cerr[..., 2][m], None),
+            "cube_rot_err_deg_p95": q(rot[m], 95),
+        }
         if mv.any():
-            r.update({"cube_move_mm_median": q(1e3 * n[mv], 50), "along_mm_mean": q(1e3 * along[mv], None),
-                      "along_mm_sem": float(1e3 * along[mv].std() / np.sqrt(mv.sum())),
-                      "across_mm_mean": q(1e3 * across[mv], None),
-                      "across_abs_mm_median": q(1e3 * np.abs(across[mv]), 50),
-                      "move_ratio_median": q(1 + along[mv] / n[mv], 50),
-                      "frac_pred_further": float((along[mv] > 0).mean())})
+            r.update(
+                {
+                    "cube_move_mm_median": q(1e3 * n[mv], 50),
+                    "along_mm_mean": q(1e3 * along[mv], None),
+                    "along_mm_sem": float(1e3 * along[mv].std() / np.sqrt(mv.sum())),
+                    "across_mm_mean": q(1e3 * across[mv], None),
+                    "across_abs_mm_median": q(1e3 * np.abs(across[mv]), 50),
+                    "move_ratio_median": q(1 + along[mv] / n[mv], 50),
+                    "frac_pred_further": float((along[mv] > 0).mean()),
+                }
+            )
         rows[name] = r
     return rows
 
@@ -215,29 +244,57 @@ def main(argv=None) -> int:
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         raw = dict(np.load(rec))
     loop, lf, tf, tff, ctl, nq = mjx_side(a, raw)  # forces lf, tff: [E, T, substeps, FORCES]
-    ms = np.concatenate([raw["state__articulations__panda"][..., 13:13 + nq], raw["obs"][..., 2 * nq:2 * nq + 3],
-                         raw["state__actors__cube"]], -1)  # the layout of MJX's flat()
+    ms = np.concatenate(
+        [
+            raw["state__articulations__panda"][..., 13 : 13 + nq],
+            raw["obs"][..., 2 * nq : 2 * nq + 3],
+            raw["state__actors__cube"],
+        ],
+        -1,
+    )  # the layout of MJX's flat()
     gq = np.abs(loop[..., :nq] - ms[..., :nq]).max(-1)[:, 1:]
-    gc = np.linalg.norm(loop[..., nq + 3:nq + 6] - ms[..., nq + 3:nq + 6], axis=-1)[:, 1:]
+    gc = np.linalg.norm(loop[..., nq + 3 : nq + 6] - ms[..., nq + 3 : nq + 6], axis=-1)[:, 1:]
     ms_touch, mj_touch = raw["force"][..., 0].max(-1) > THR, lf[..., 0].max(-1) > THR
-    keys = {"joint_gap_1e-3": gq > 1e-3, "joint_gap_1e-2": gq > 1e-2, "cube_gap_1mm": gc > 1e-3,
-            "cube_gap_1cm": gc > 1e-2, "ms_contact": ms_touch, "mjx_contact": mj_touch,
-            "ms_table_contact": raw["force"][..., 1].max(-1) > THR, "mjx_table_contact": lf[..., 1].max(-1) > THR}
-    per = {"seed": raw["seed"].tolist(), **{k: first(v) for k, v in keys.items()},
-           "joint_gap_at_ms_contact": [float(gq[e, c - 1]) if c else None for e, c in enumerate(first(ms_touch))]}
-    d = lambda x: np.linalg.norm(x[:, -1, nq + 3:nq + 5] - raw["state__actors__goal_region"][:, -1, :2], axis=-1)  # noqa
+    keys = {
+        "joint_gap_1e-3": gq > 1e-3,
+        "joint_gap_1e-2": gq > 1e-2,
+        "cube_gap_1mm": gc > 1e-3,
+        "cube_gap_1cm": gc > 1e-2,
+        "ms_contact": ms_touch,
+        "mjx_contact": mj_touch,
+        "ms_table_contact": raw["force"][..., 1].max(-1) > THR,
+        "mjx_table_contact": lf[..., 1].max(-1) > THR,
+    }
+    per = {
+        "seed": raw["seed"].tolist(),
+        **{k: first(v) for k, v in keys.items()},
+        "joint_gap_at_ms_contact": [float(gq[e, c - 1]) if c else None for e, c in enumerate(first(ms_touch))],
+    }
+    d = lambda x: np.linalg.norm(x[:, -1, nq + 3 : nq + 5] - raw["state__actors__goal_region"][:, -1, :2], axis=-1)  # noqa
     per.update(ms_final_dist=d(ms).round(4).tolist(), mjx_final_dist=d(loop).round(4).tolist())
-    rel = {k: [v - c for v, c in zip(per[k], per["ms_contact"]) if v is not None and c is not None]
-           for k in ("joint_gap_1e-3", "joint_gap_1e-2", "cube_gap_1mm", "cube_gap_1cm")}
-    res = {"command": " ".join(["python -m lab.validation.sim_to_sim_trace", *args]),
-           "contact_threshold_N": THR, "per_episode": per,
-           "first_step_minus_ms_first_contact": {k: {"values": v, "median": q(v, 50)} for k, v in rel.items()},
-           "one_step_from_maniskill": one_step_table(tf, ms[:, 1:], ms[:, :-1], raw["force"], tff, nq),
-           "one_step_control_mjx_roundtrip": one_step_table(ctl, loop[:, 1:], loop[:, :-1], lf, lf, nq),
-           "trace": {"ms": ms.round(6).tolist(), "mjx": loop.round(6).tolist(), "teacher_forced": tf.round(6).tolist(),
-                     "forces": FORCES, "ms_force": raw["force"].round(3).tolist(), "mjx_force": lf.round(3).tolist(),
-                     "tf_force": tff.round(3).tolist(), "actions": raw["actions"].round(5).tolist(),
-                     "layout": f"qpos[{nq}], tcp xyz, cube xyz, cube wxyz, cube lin vel, cube ang vel"}}
+    rel = {
+        k: [v - c for v, c in zip(per[k], per["ms_contact"]) if v is not None and c is not None]
+        for k in ("joint_gap_1e-3", "joint_gap_1e-2", "cube_gap_1mm", "cube_gap_1cm")
+    }
+    res = {
+        "command": " ".join(["python -m lab.validation.sim_to_sim_trace", *args]),
+        "contact_threshold_N": THR,
+        "per_episode": per,
+        "first_step_minus_ms_first_contact": {k: {"values": v, "median": q(v, 50)} for k, v in rel.items()},
+        "one_step_from_maniskill": one_step_table(tf, ms[:, 1:], ms[:, :-1], raw["force"], tff, nq),
+        "one_step_control_mjx_roundtrip": one_step_table(ctl, loop[:, 1:], loop[:, :-1], lf, lf, nq),
+        "trace": {
+            "ms": ms.round(6).tolist(),
+            "mjx": loop.round(6).tolist(),
+            "teacher_forced": tf.round(6).tolist(),
+            "forces": FORCES,
+            "ms_force": raw["force"].round(3).tolist(),
+            "mjx_force": lf.round(3).tolist(),
+            "tf_force": tff.round(3).tolist(),
+            "actions": raw["actions"].round(5).tolist(),
+            "layout": f"qpos[{nq}], tcp xyz, cube xyz, cube wxyz, cube lin vel, cube ang vel",
+        },
+    }
     if a.out:
         pathlib.Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         pathlib.Path(a.out).write_text(json.dumps(res) + "\n")

@@ -65,7 +65,7 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = "", root=parity
     opts = {"physics": scene.parse_physics(physics)} if physics else {}
     r = parity.Runner(task, "xarm6", fixtures=root, **opts)
     env, m = r.env, r.env.mj_model
-    sd = jax.tree.map(lambda x: np.asarray(x)[demo:demo + 1, 0], parity.state_dicts(fx, env))
+    sd = jax.tree.map(lambda x: np.asarray(x)[demo : demo + 1, 0], parity.state_dicts(fx, env))
     s, _ = r.from_ms(sd, np.zeros(1, np.float32))
     s = jax.tree.map(lambda x: x[0], s)
     acts = np.nan_to_num(fx["actions"][demo])
@@ -89,10 +89,12 @@ def trace(task: str, demo: int, lo: int, hi: int, physics: str = "", root=parity
             d, squeeze = substep(d, squeeze, q_t, v_t)
             c, f = d._impl.contact, forces(d)
             rows = contact_rows(names, c.geom1, c.geom2, c.dist, f.normal, np.asarray(c.frame)[:, 0], gid)
-            p = np.asarray(d.qpos[adr:adr + 3])
+            p = np.asarray(d.qpos[adr : adr + 3])
             ms = f" ManiSkill z={1000 * ref[t + 1][2]:.1f}mm" if ref is not None else ""
-            yield (f"t={t} k={k} {cube} z={1000 * p[2]:.1f}mm{ms} xy=({1000 * p[0]:.0f},{1000 * p[1]:.0f})mm | "
-                   + "; ".join(rows))
+            yield (
+                f"t={t} k={k} {cube} z={1000 * p[2]:.1f}mm{ms} xy=({1000 * p[0]:.0f},{1000 * p[1]:.0f})mm | "
+                + "; ".join(rows)
+            )
 
 
 def _posed_at_maniskill(task: str, fx=None, root=parity.HOLDOUT):
@@ -110,9 +112,9 @@ def _posed_at_maniskill(task: str, fx=None, root=parity.HOLDOUT):
     d = mujoco.MjData(m)
 
     def pose(demo: int, t: int):
-        sd = jax.tree.map(lambda x: np.array(np.asarray(x)[demo:demo + 1, 0]), base)
+        sd = jax.tree.map(lambda x: np.array(np.asarray(x)[demo : demo + 1, 0]), base)
         q = sd["articulations"][env.robot.name]
-        q[0, 13:13 + nq], q[0, 13 + nq:] = fx["qpos"][demo, t], 0.0
+        q[0, 13 : 13 + nq], q[0, 13 + nq :] = fx["qpos"][demo, t], 0.0
         c = sd["actors"][cube]
         c[0, :7], c[0, 7:] = fx[f"track__{cube}"][demo, t], 0.0
         s, _ = r.from_ms(sd, np.zeros(1, np.float32))
@@ -168,7 +170,7 @@ def first_touch(task: str, within: float = 0.003, moved: float = 1e-3, root=pari
     r, fx, pose = _posed_at_maniskill(task, root=root)
     track = fx[f"track__{r.env.cubes[0]}"][..., :3]
     for demo, T in enumerate(fx["T"]):
-        shift = np.linalg.norm(track[demo, :T + 1] - track[demo, 0], axis=1)
+        shift = np.linalg.norm(track[demo, : T + 1] - track[demo, 0], axis=1)
         t = int(np.argmax(shift > moved)) if (shift > moved).any() else int(T)
         rows = _near_cube(r, pose(demo, t), within)
         yield f"demo {demo} T={T} cube moves at {t}: {touch_kind(rows)} | {_rows_text(rows)}"
@@ -180,12 +182,22 @@ def main(argv=None):
     p.add_argument("--demo", type=int, help="held-out demo index")
     p.add_argument("--steps", metavar="LO:HI", help="control steps LO .. HI-1")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
-    p.add_argument("--at-maniskill-states", action="store_true",
-                   help="no stepping: MuJoCo's distances from the robot's geoms to the cube at ManiSkill's states")
-    p.add_argument("--first-touch", action="store_true",
-                   help="per held-out demo: which geoms touch the cube, and how, when ManiSkill's cube first moves")
-    p.add_argument("--set", default="holdout", choices=sorted(HELD_OUT_SETS),
-                   help="the held-out set whose demos are traced (default %(default)s)")
+    p.add_argument(
+        "--at-maniskill-states",
+        action="store_true",
+        help="no stepping: MuJoCo's distances from the robot's geoms to the cube at ManiSkill's states",
+    )
+    p.add_argument(
+        "--first-touch",
+        action="store_true",
+        help="per held-out demo: which geoms touch the cube, and how, when ManiSkill's cube first moves",
+    )
+    p.add_argument(
+        "--set",
+        default="holdout",
+        choices=sorted(HELD_OUT_SETS),
+        help="the held-out set whose demos are traced (default %(default)s)",
+    )
     p.add_argument("--geom", default="", help="list the contacts on this geom instead of the cube's (e.g. table)")
     a = p.parse_args(argv)
     root = HELD_OUT_SETS[a.set]
@@ -202,8 +214,11 @@ def main(argv=None):
     except ValueError:
         p.error(f"--steps takes LO:HI, got {a.steps!r}")
     try:
-        lines = (maniskill_overlaps(a.task, a.demo, lo, hi, root=root) if a.at_maniskill_states
-                 else trace(a.task, a.demo, lo, hi, a.physics, root, a.geom))
+        lines = (
+            maniskill_overlaps(a.task, a.demo, lo, hi, root=root)
+            if a.at_maniskill_states
+            else trace(a.task, a.demo, lo, hi, a.physics, root, a.geom)
+        )
         for line in lines:
             print(line, flush=True)
     except ValueError as e:

@@ -41,7 +41,7 @@ def maniskill_arm_actions(fx, robot, control_dt: float, steady_tol: float = 1e-3
     v_cmd = parity.velocity_targets(robot, acts)
     for e, T in enumerate(fx["T"]):
         v_ms, _, use = parity.held_steady_steps(fx, v_cmd, e, n, control_dt, steady_tol)
-        acts[e, :int(T), :n] = np.where(use[:, None], (v_ms - zero) / scale, acts[e, :int(T), :n])
+        acts[e, : int(T), :n] = np.where(use[:, None], (v_ms - zero) / scale, acts[e, : int(T), :n])
     return acts
 
 
@@ -52,7 +52,7 @@ def perturbed(fx, robot_name: str, nq: int, scale: float, seed: int):
     key = f"articulation__{robot_name}"
     art = np.array(fx[key], copy=True)
     rng = np.random.default_rng(seed)
-    art[:, 0, 13:13 + nq] += scale * rng.standard_normal((art.shape[0], nq)).astype(art.dtype)
+    art[:, 0, 13 : 13 + nq] += scale * rng.standard_normal((art.shape[0], nq)).astype(art.dtype)
     fx[key] = art
     return fx
 
@@ -61,7 +61,7 @@ def cube_heights(cube_xyz, lo: int, hi: int) -> dict:
     """Per demo, the first cube's lowest and highest centre height (m) over control steps ``lo .. hi-1`` of a
     replay (``cube_xyz`` [E, T+1, n_cubes, 3], NaN-padded): a cube resting on the table sits at 0.02, one the pads
     press into it lower (*What presses PushCube's cube into the table* in the notes)."""
-    z = np.asarray(cube_xyz)[:, lo + 1:hi + 1, 0, 2]
+    z = np.asarray(cube_xyz)[:, lo + 1 : hi + 1, 0, 2]
     return {"steps": [lo, hi], "min_m": np.nanmin(z, 1).tolist(), "max_m": np.nanmax(z, 1).tolist()}
 
 
@@ -105,14 +105,28 @@ def main(argv=None):
     p.add_argument("--task", default="StackCube", choices=["PickCube", "PushCube", "StackCube"])
     p.add_argument("--maniskill-arm", action="store_true")
     p.add_argument("--physics", default="", metavar="NAME=VALUE,...")
-    p.add_argument("--perturb", type=int, default=0, metavar="K",
-                   help="replay K times from initial joint angles moved by --scale rad (the count's spread)")
+    p.add_argument(
+        "--perturb",
+        type=int,
+        default=0,
+        metavar="K",
+        help="replay K times from initial joint angles moved by --scale rad (the count's spread)",
+    )
     p.add_argument("--scale", type=float, default=1e-6)
     p.add_argument("--first-seed", type=int, default=0, help="perturbation seeds start here (more replays later)")
-    p.add_argument("--set", dest="demo_set", choices=sorted(SETS), default="holdout",
-                   help="which demos to replay: the held-out set (default) or the fixtures the port was tuned on")
-    p.add_argument("--heights", metavar="LO:HI", default=None,
-                   help="also print each demo's lowest / highest cube-centre height over control steps LO .. HI-1")
+    p.add_argument(
+        "--set",
+        dest="demo_set",
+        choices=sorted(SETS),
+        default="holdout",
+        help="which demos to replay: the held-out set (default) or the fixtures the port was tuned on",
+    )
+    p.add_argument(
+        "--heights",
+        metavar="LO:HI",
+        default=None,
+        help="also print each demo's lowest / highest cube-centre height over control steps LO .. HI-1",
+    )
     p.add_argument("--out", type=pathlib.Path, default=None, help="write every replay's report here (JSON)")
     a = p.parse_args(argv)
     if a.perturb < 0 or not a.scale >= 0 or a.first_seed < 0:
@@ -128,27 +142,42 @@ def main(argv=None):
         heights = (lo, hi)
     outs = run(a.task, a.maniskill_arm, a.physics, a.perturb, a.scale, heights, a.demo_set, a.first_seed)
     if a.out is not None:
-        meta = {"task": a.task, "set": a.demo_set, "physics": a.physics, "scale": a.scale,
-                "perturbed": bool(a.perturb), "first_seed": a.first_seed, "host": host_info()}
+        meta = {
+            "task": a.task,
+            "set": a.demo_set,
+            "physics": a.physics,
+            "scale": a.scale,
+            "perturbed": bool(a.perturb),
+            "first_seed": a.first_seed,
+            "host": host_info(),
+        }
         a.out.write_text(json.dumps({**meta, "replays": outs}, indent=1))
     nan = float("nan")
     for i, out in enumerate(outs):
         ct, hs = out.get("cube_track", {}), out.get("held_cube_slip", {})
         tag = f" perturbed (seed {a.first_seed + i}, {a.scale:g} rad)" if a.perturb else ""
-        print(f"{a.task} ({a.demo_set}) maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
-              f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
-              f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} "
-              f"mm, worst {1000 * hs.get('replay_worst_m', nan):.1f} mm", flush=True)
+        print(
+            f"{a.task} ({a.demo_set}) maniskill_arm={a.maniskill_arm} {a.physics or 'default physics'}{tag}: "
+            f"success at the end {out['success_final']:.3f} of {out['demos']}, cube within 1 cm "
+            f"{ct.get('within_tol', nan):.3f}, held-cube slip median {1000 * hs.get('replay_median_m', nan):.1f} "
+            f"mm, worst {1000 * hs.get('replay_worst_m', nan):.1f} mm",
+            flush=True,
+        )
         if "cube_heights" in out:
             h = out["cube_heights"]
             lo_mm = " ".join(f"{1000 * z:.1f}" for z in h["min_m"])
             hi_mm = " ".join(f"{1000 * z:.0f}" for z in h["max_m"])
-            print(f"  cube centre over steps {h['steps'][0]}:{h['steps'][1]}, lowest (mm): {lo_mm}\n"
-                  f"  highest (mm): {hi_mm}", flush=True)
+            print(
+                f"  cube centre over steps {h['steps'][0]}:{h['steps'][1]}, lowest (mm): {lo_mm}\n"
+                f"  highest (mm): {hi_mm}",
+                flush=True,
+            )
     if len(outs) > 1:
         counts = sorted(round(o["success_final"] * o["demos"]) for o in outs)
-        print(f"success at the end over {len(outs)} replays: min {counts[0]}, median {counts[len(counts) // 2]}, "
-              f"max {counts[-1]} of {outs[0]['demos']}")
+        print(
+            f"success at the end over {len(outs)} replays: min {counts[0]}, median {counts[len(counts) // 2]}, "
+            f"max {counts[-1]} of {outs[0]['demos']}"
+        )
 
 
 if __name__ == "__main__":

@@ -64,8 +64,12 @@ def offline_config(method: str, **overrides) -> OfflineConfig:
 def _loss_inputs(agent, state: SACState) -> dict:
     """What every offline critic loss reads besides its batch and key: the nets, the target critics, the actor
     (for its sampled actions) and the state's traced discount."""
-    return dict(nets=agent.nets, target_critic_params=state.target_critic_params, actor_params=state.actor_params,
-                gamma=state.hparams["gamma"])
+    return dict(
+        nets=agent.nets,
+        target_critic_params=state.target_critic_params,
+        actor_params=state.actor_params,
+        gamma=state.hparams["gamma"],
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,8 +80,15 @@ class CQLH(SAC):
 
     def critic_objective(self, critic_params, state: SACState, batch, key):
         c = self.config
-        return losses.cql_critic_loss(critic_params, batch, key, **_loss_inputs(self, state), variant=self.variant,
-                                      weight=c.cql_weight, num_actions=c.cql_num_actions)
+        return losses.cql_critic_loss(
+            critic_params,
+            batch,
+            key,
+            **_loss_inputs(self, state),
+            variant=self.variant,
+            weight=c.cql_weight,
+            num_actions=c.cql_num_actions,
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,8 +104,9 @@ class CalQL(SAC):
 
     def critic_objective(self, critic_params, state: SACState, batch, key):
         c = self.config
-        return losses.calql_critic_loss(critic_params, batch, key, **_loss_inputs(self, state), weight=c.cql_weight,
-                                        num_actions=c.cql_num_actions)
+        return losses.calql_critic_loss(
+            critic_params, batch, key, **_loss_inputs(self, state), weight=c.cql_weight, num_actions=c.cql_num_actions
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,12 +114,20 @@ class MCQ(SAC):
     """Monte-Carlo Q regression (TD with probability eps_b) and an entropy-free actor."""
 
     def critic_objective(self, critic_params, state: SACState, batch, key):
-        return losses.mcq_critic_loss(critic_params, batch, key, **_loss_inputs(self, state),
-                                      bootstrap_prob=self.config.mcq_bootstrap_prob)
+        return losses.mcq_critic_loss(
+            critic_params, batch, key, **_loss_inputs(self, state), bootstrap_prob=self.config.mcq_bootstrap_prob
+        )
 
     def actor_objective(self, actor_params, state: SACState, batch, key):
-        return losses.sac_actor_loss(actor_params, batch, key, nets=self.nets, critic_params=state.critic_params,
-                                     log_alpha=state.log_alpha, use_entropy=False)
+        return losses.sac_actor_loss(
+            actor_params,
+            batch,
+            key,
+            nets=self.nets,
+            critic_params=state.critic_params,
+            log_alpha=state.log_alpha,
+            use_entropy=False,
+        )
 
 
 # --- behaviour cloning ------------------------------------------------------------------------------
@@ -123,8 +143,9 @@ class BCGauss(SAC):
 
     def update(self, state: SACState, batch, key):
         grads, aux = jax.grad(self.actor_objective, has_aux=True)(state.actor_params, state, batch, key)
-        params, actor_opt = scaled_step(self.actor_tx, grads, state.actor_opt, state.actor_params,
-                                        state.hparams["actor_lr"])
+        params, actor_opt = scaled_step(
+            self.actor_tx, grads, state.actor_opt, state.actor_params, state.hparams["actor_lr"]
+        )
         return state.replace(actor_params=params, actor_opt=actor_opt, steps=state.steps + 1), aux
 
 
@@ -152,8 +173,9 @@ class BC(BCGauss):
 OFFLINE_AGENTS = {"bc": BC, "bc_gauss": BCGauss, "cql_h": CQLH, "cql_rho": CQLRho, "calql": CalQL, "mcq": MCQ}
 
 
-def make_offline_agent(method: str, obs_size: int, action_size: int, low, high, config: OfflineConfig | None = None,
-                       **overrides):
+def make_offline_agent(
+    method: str, obs_size: int, action_size: int, low, high, config: OfflineConfig | None = None, **overrides
+):
     """The agent of ``method`` for the given shapes; ``config`` defaults to ``offline_config(method, **overrides)``."""
     if method not in OFFLINE_AGENTS:
         raise ValueError(f"unknown offline method {method!r}; valid: {', '.join(METHODS)}")
@@ -164,5 +186,18 @@ def make_offline_agent(method: str, obs_size: int, action_size: int, low, high, 
     return OFFLINE_AGENTS[method].build(config, obs_size, action_size, low, high)
 
 
-__all__ = ["METHODS", "OFFLINE_STEPS", "CQL_ACTOR_LR", "OfflineConfig", "offline_config", "CQLH", "CQLRho", "CalQL",
-           "MCQ", "BC", "BCGauss", "OFFLINE_AGENTS", "make_offline_agent"]
+__all__ = [
+    "METHODS",
+    "OFFLINE_STEPS",
+    "CQL_ACTOR_LR",
+    "OfflineConfig",
+    "offline_config",
+    "CQLH",
+    "CQLRho",
+    "CalQL",
+    "MCQ",
+    "BC",
+    "BCGauss",
+    "OFFLINE_AGENTS",
+    "make_offline_agent",
+]

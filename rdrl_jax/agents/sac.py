@@ -122,8 +122,15 @@ class SAC:
     @classmethod
     def build(cls, config: SACConfig, obs_size: int, action_size: int, low, high) -> SAC:
         # Unit step sizes: the learning rates are applied from state.hparams (see ``scaled_step``).
-        return cls(config, make_nets(config, action_size, low, high), obs_size, action_size,
-                   optax.adam(1.0), optax.adam(1.0), optax.adam(1.0))
+        return cls(
+            config,
+            make_nets(config, action_size, low, high),
+            obs_size,
+            action_size,
+            optax.adam(1.0),
+            optax.adam(1.0),
+            optax.adam(1.0),
+        )
 
     def init_hparams(self) -> dict:
         """The traced hyperparameters of ``config``, as the f32 scalars ``init`` puts in the state."""
@@ -141,10 +148,15 @@ class SAC:
         critic_params = self.nets.critic.init(k_c, obs, act)
         log_alpha = jnp.asarray(jnp.log(self.config.init_alpha), jnp.float32)
         return SACState(
-            actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
-            log_alpha=log_alpha, actor_opt=self.actor_tx.init(actor_params),
-            critic_opt=self.critic_tx.init(critic_params), alpha_opt=self.alpha_tx.init(log_alpha),
-            steps=jnp.zeros((), jnp.int32), hparams=self.init_hparams(),
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_critic_params=critic_params,
+            log_alpha=log_alpha,
+            actor_opt=self.actor_tx.init(actor_params),
+            critic_opt=self.critic_tx.init(critic_params),
+            alpha_opt=self.alpha_tx.init(log_alpha),
+            steps=jnp.zeros((), jnp.int32),
+            hparams=self.init_hparams(),
         )
 
     # --- policies: policy(params, obs, key) -> action --------------------------------------
@@ -159,19 +171,28 @@ class SAC:
     # --- objectives: variants (CQL, IBRL, aux-BC, ...) subclass and override these ---------
     def critic_objective(self, critic_params, state: SACState, batch, key):
         return losses.sac_critic_loss(
-            critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            actor_params=state.actor_params, log_alpha=state.log_alpha, gamma=state.hparams["gamma"],
-            target_subset=self.config.target_subset)
+            critic_params,
+            batch,
+            key,
+            nets=self.nets,
+            target_critic_params=state.target_critic_params,
+            actor_params=state.actor_params,
+            log_alpha=state.log_alpha,
+            gamma=state.hparams["gamma"],
+            target_subset=self.config.target_subset,
+        )
 
     def actor_objective(self, actor_params, state: SACState, batch, key):
-        return losses.sac_actor_loss(actor_params, batch, key, nets=self.nets, critic_params=state.critic_params,
-                                     log_alpha=state.log_alpha)
+        return losses.sac_actor_loss(
+            actor_params, batch, key, nets=self.nets, critic_params=state.critic_params, log_alpha=state.log_alpha
+        )
 
     # --- one gradient step ---------------------------------------------------------------
     def critic_step(self, state: SACState, batch, key):
         grads, aux = jax.grad(self.critic_objective, has_aux=True)(state.critic_params, state, batch, key)
-        params, critic_opt = scaled_step(self.critic_tx, grads, state.critic_opt, state.critic_params,
-                                         state.hparams["critic_lr"])
+        params, critic_opt = scaled_step(
+            self.critic_tx, grads, state.critic_opt, state.critic_params, state.hparams["critic_lr"]
+        )
         return state.replace(critic_params=params, critic_opt=critic_opt), aux
 
     def alpha_log_prob(self, actor_params, state: SACState, batch, key):
@@ -184,17 +205,21 @@ class SAC:
 
     def actor_step(self, state: SACState, batch, key):
         grads, aux = jax.grad(self.actor_objective, has_aux=True)(state.actor_params, state, batch, key)
-        actor_params, actor_opt = scaled_step(self.actor_tx, grads, state.actor_opt, state.actor_params,
-                                              state.hparams["actor_lr"])
+        actor_params, actor_opt = scaled_step(
+            self.actor_tx, grads, state.actor_opt, state.actor_params, state.hparams["actor_lr"]
+        )
         # The reference (``SACAgent.update_actor``) re-samples log pi with the *updated* actor for the temperature
         # loss; the actor objective's key stays ``key``, the re-sample gets a folded one.
         logp = self.alpha_log_prob(actor_params, state, batch, jax.random.fold_in(key, 1))
         g_alpha, alpha_aux = jax.grad(losses.temperature_loss, has_aux=True)(
-            state.log_alpha, logp, target_entropy=self.target_entropy)
-        log_alpha, alpha_opt = scaled_step(self.alpha_tx, g_alpha, state.alpha_opt, state.log_alpha,
-                                           state.hparams["alpha_lr"])
-        return state.replace(actor_params=actor_params, actor_opt=actor_opt, log_alpha=log_alpha,
-                             alpha_opt=alpha_opt), {**aux, **alpha_aux}
+            state.log_alpha, logp, target_entropy=self.target_entropy
+        )
+        log_alpha, alpha_opt = scaled_step(
+            self.alpha_tx, g_alpha, state.alpha_opt, state.log_alpha, state.hparams["alpha_lr"]
+        )
+        return state.replace(
+            actor_params=actor_params, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt
+        ), {**aux, **alpha_aux}
 
     def update(self, state: SACState, batch, key):
         """One critic step, the (possibly delayed) actor + alpha step, then the target update."""

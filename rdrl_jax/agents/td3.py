@@ -48,8 +48,11 @@ class TD3Config(ActorCriticConfig):
     noise_units: str = "absolute"  # noise sigma / clip in action units (reference) | "half_width" of the box
 
     def __post_init__(self):
-        for name, value, valid in (("actor_q", self.actor_q, ACTOR_Q), ("target_update", self.target_update,
-                                   TARGET_UPDATES), ("noise_units", self.noise_units, NOISE_UNITS)):
+        for name, value, valid in (
+            ("actor_q", self.actor_q, ACTOR_Q),
+            ("target_update", self.target_update, TARGET_UPDATES),
+            ("noise_units", self.noise_units, NOISE_UNITS),
+        ):
             if value not in valid:
                 raise ValueError(f"unknown TD3 {name} {value!r}; valid: {', '.join(valid)}")
 
@@ -92,47 +95,73 @@ class TD3:
         obs, act = jnp.zeros((1, self.obs_size)), jnp.zeros((1, self.action_size))
         actor_params = self.nets.actor.init(k_a, obs)
         critic_params = self.nets.critic.init(k_c, obs, act)
-        return TD3State(actor_params, critic_params, actor_params, critic_params,
-                        self.actor_tx.init(actor_params), self.critic_tx.init(critic_params),
-                        jnp.zeros((), jnp.int32), self.init_hparams())
+        return TD3State(
+            actor_params,
+            critic_params,
+            actor_params,
+            critic_params,
+            self.actor_tx.init(actor_params),
+            self.critic_tx.init(critic_params),
+            jnp.zeros((), jnp.int32),
+            self.init_hparams(),
+        )
 
     def eval_policy(self, actor_params, obs, key):
         del key
         return deterministic_action(self.nets, actor_params, obs)
 
     def explore_policy(self, actor_params, obs, key):
-        return exploration_action(self.eval_policy(actor_params, obs, None), key, low=self.nets.low,
-                                  high=self.nets.high, noise=self.config.exploration_noise,
-                                  units=self.config.noise_units)
+        return exploration_action(
+            self.eval_policy(actor_params, obs, None),
+            key,
+            low=self.nets.low,
+            high=self.nets.high,
+            noise=self.config.exploration_noise,
+            units=self.config.noise_units,
+        )
 
     def critic_objective(self, critic_params, state: TD3State, batch, key):
         c = self.config
         return losses.td3_critic_loss(
-            critic_params, batch, key, nets=self.nets, target_critic_params=state.target_critic_params,
-            target_actor_params=state.target_actor_params, gamma=state.hparams["gamma"], noise=c.target_noise,
-            noise_clip=c.noise_clip, target_subset=c.target_subset, noise_units=c.noise_units)
+            critic_params,
+            batch,
+            key,
+            nets=self.nets,
+            target_critic_params=state.target_critic_params,
+            target_actor_params=state.target_actor_params,
+            gamma=state.hparams["gamma"],
+            noise=c.target_noise,
+            noise_clip=c.noise_clip,
+            target_subset=c.target_subset,
+            noise_units=c.noise_units,
+        )
 
     def actor_objective(self, actor_params, state: TD3State, batch, key):
-        return losses.td3_actor_loss(actor_params, batch, key, nets=self.nets, critic_params=state.critic_params,
-                                     actor_q=self.config.actor_q)
+        return losses.td3_actor_loss(
+            actor_params, batch, key, nets=self.nets, critic_params=state.critic_params, actor_q=self.config.actor_q
+        )
 
     def update_targets(self, state: TD3State) -> TD3State:
         """Polyak steps of both targets, the actor's and the critics'."""
         tau = state.hparams["tau"]
-        return state.replace(target_actor_params=losses.polyak(state.target_actor_params, state.actor_params, tau),
-                             target_critic_params=losses.polyak(state.target_critic_params, state.critic_params, tau))
+        return state.replace(
+            target_actor_params=losses.polyak(state.target_actor_params, state.actor_params, tau),
+            target_critic_params=losses.polyak(state.target_critic_params, state.critic_params, tau),
+        )
 
     def critic_step(self, state: TD3State, batch, key):
         grads, aux = jax.grad(self.critic_objective, has_aux=True)(state.critic_params, state, batch, key)
-        params, critic_opt = scaled_step(self.critic_tx, grads, state.critic_opt, state.critic_params,
-                                         state.hparams["critic_lr"])
+        params, critic_opt = scaled_step(
+            self.critic_tx, grads, state.critic_opt, state.critic_params, state.hparams["critic_lr"]
+        )
         return state.replace(critic_params=params, critic_opt=critic_opt), aux
 
     def actor_step(self, state: TD3State, batch, key):
         """The actor step; with ``target_update="with_actor"`` the targets move here too (delayed with it)."""
         grads, aux = jax.grad(self.actor_objective, has_aux=True)(state.actor_params, state, batch, key)
-        actor_params, actor_opt = scaled_step(self.actor_tx, grads, state.actor_opt, state.actor_params,
-                                              state.hparams["actor_lr"])
+        actor_params, actor_opt = scaled_step(
+            self.actor_tx, grads, state.actor_opt, state.actor_params, state.hparams["actor_lr"]
+        )
         state = state.replace(actor_params=actor_params, actor_opt=actor_opt)
         if self.config.target_update == "with_actor":
             state = self.update_targets(state)
@@ -142,8 +171,9 @@ class TD3:
         """Critic step, the delayed actor step (update counter from 1, as the reference), then the targets."""
         k_c, k_a = jax.random.split(key)
         state, c_aux = self.critic_step(state, batch, k_c)
-        state, a_aux = every_k(state.steps + 1, self.config.policy_delay, lambda s: self.actor_step(s, batch, k_a),
-                               state)
+        state, a_aux = every_k(
+            state.steps + 1, self.config.policy_delay, lambda s: self.actor_step(s, batch, k_a), state
+        )
         if self.config.target_update == "every_step":
             state = self.update_targets(state)
         return state.replace(steps=state.steps + 1), {**c_aux, **a_aux}

@@ -48,8 +48,9 @@ class KernelConfig(NamedTuple):
     interpret: bool | None = None  # None: interpret mode unless the default backend is a GPU
 
     def check(self) -> KernelConfig:
-        for name, n in zip(("block_rows", "bwd_block_rows", "max_chunk"), (self.block_rows, self.bwd_block_rows,
-                                                                          self.max_chunk)):
+        for name, n in zip(
+            ("block_rows", "bwd_block_rows", "max_chunk"), (self.block_rows, self.bwd_block_rows, self.max_chunk)
+        ):
             if n < 16 or n & (n - 1):
                 raise ValueError(f"KernelConfig.{name} must be a power of two >= 16, got {n}")
         return self
@@ -102,18 +103,34 @@ def _call(meta, kernel, widths, tr, rows, args, in_specs, out_shape, out_specs):
 
         kwargs["compiler_params"] = plgpu.CompilerParams(num_warps=meta.config.num_warps)
     body = functools.partial(kernel, widths, meta.precision, meta.config.max_chunk)
-    return pl.pallas_call(body, grid=(rows // tr,), in_specs=in_specs, out_specs=out_specs, out_shape=out_shape,
-                          interpret=meta.interpret, **kwargs)(*args)
+    return pl.pallas_call(
+        body,
+        grid=(rows // tr,),
+        in_specs=in_specs,
+        out_specs=out_specs,
+        out_shape=out_shape,
+        interpret=meta.interpret,
+        **kwargs,
+    )(*args)
 
 
 def _forward(meta, x, params, keep: bool):
     widths, tr, rows = _layout(meta, meta.config.block_rows)
     ops, kept = _operands(params, widths), widths[1:-1] if keep else ()
     xp = jnp.pad(x, ((0, rows - meta.rows), (0, widths[0] - x.shape[1])))
-    res = _call(meta, forward_kernel, widths, tr, rows, [xp, *ops], [_tiled(tr, widths[0])] + [_whole(p) for p in ops],
-                [_shape(rows, w) for w in (widths[-1], *kept)], [_tiled(tr, w) for w in (widths[-1], *kept)])
-    out = res[0][:meta.rows]
-    out = (out[:, None] if widths[-1] == HEAD_SCALAR else out[:, :meta.dims[-1]]) + params[1][1]
+    res = _call(
+        meta,
+        forward_kernel,
+        widths,
+        tr,
+        rows,
+        [xp, *ops],
+        [_tiled(tr, widths[0])] + [_whole(p) for p in ops],
+        [_shape(rows, w) for w in (widths[-1], *kept)],
+        [_tiled(tr, w) for w in (widths[-1], *kept)],
+    )
+    out = res[0][: meta.rows]
+    out = (out[:, None] if widths[-1] == HEAD_SCALAR else out[:, : meta.dims[-1]]) + params[1][1]
     return out, res[1:]
 
 
@@ -144,15 +161,15 @@ def _mlp_bwd(meta, residuals, g):
     in_specs = [_whole(p) for p in ops] + [_tiled(tr, w) for w in hidden] + [_tiled(tr, widths[-1])]
     dx, *outs = _call(meta, backward_kernel, widths, tr, rows, [*ops, *ys, gp], in_specs, out_shape, out_specs)
     depth = len(hidden)
-    dys, hs, parts = outs[:depth], outs[depth:2 * depth], outs[2 * depth:]
+    dys, hs, parts = outs[:depth], outs[depth : 2 * depth], outs[2 * depth :]
     einsum = functools.partial(jnp.einsum, precision=meta.precision)
     grads = []
     for k in range(depth):  # dW_l = h_{l-1}ᵀ dy_l; padded rows have dy = 0, so they add nothing
-        dw = einsum("rk,rn->kn", x, dys[0][:meta.rows]) if k == 0 else einsum("rk,rn->kn", hs[k - 1], dys[k])
-        grads.append((dw, *(p.sum(0) for p in parts[3 * k:3 * k + 3])))
+        dw = einsum("rk,rn->kn", x, dys[0][: meta.rows]) if k == 0 else einsum("rk,rn->kn", hs[k - 1], dys[k])
+        grads.append((dw, *(p.sum(0) for p in parts[3 * k : 3 * k + 3])))
     scalar = widths[-1] == HEAD_SCALAR
-    dw_o = einsum("rk,r->k", hs[-1], gp)[:, None] if scalar else einsum("rk,ro->ko", hs[-1], gp)[:, :meta.dims[-1]]
-    return dx[:meta.rows, :meta.dims[0]], (tuple(grads), (dw_o, g.sum(0)))
+    dw_o = einsum("rk,r->k", hs[-1], gp)[:, None] if scalar else einsum("rk,ro->ko", hs[-1], gp)[:, : meta.dims[-1]]
+    return dx[: meta.rows, : meta.dims[0]], (tuple(grads), (dw_o, g.sum(0)))
 
 
 _mlp.defvjp(_mlp_fwd, _mlp_bwd)
@@ -181,8 +198,10 @@ def fused_mlp(x, hidden: Sequence[tuple], head: tuple, config: KernelConfig | No
     dims = [x.shape[-1]]
     for k, (w, b, g, s) in enumerate(hidden):
         if w.ndim != 2 or w.shape[0] != dims[-1] or not b.shape == g.shape == s.shape == (w.shape[1],):
-            raise ValueError(f"hidden layer {k}: want W [{dims[-1]}, width] and b, scale, bias [width]; got "
-                             f"{w.shape}, {b.shape}, {g.shape}, {s.shape}")
+            raise ValueError(
+                f"hidden layer {k}: want W [{dims[-1]}, width] and b, scale, bias [width]; got "
+                f"{w.shape}, {b.shape}, {g.shape}, {s.shape}"
+            )
         if w.shape[1] % 16:
             raise ValueError(f"hidden layer {k}: width {w.shape[1]} is not a multiple of 16 (the kernel's chunks)")
         dims.append(w.shape[1])

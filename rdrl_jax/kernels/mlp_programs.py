@@ -55,8 +55,15 @@ def _linear(hs, w_ref, width, precision, cmax, bias_ref=None, trans=False):
     c_in, c_out = hs[0].shape[1], chunk(width, cmax)
     out = []
     for j in range(width // c_out):
-        parts = [_dot(h, w_ref[_cols(j, c_out), _cols(i, c_in)] if trans else w_ref[_cols(i, c_in), _cols(j, c_out)],
-                      precision, trans_b=trans) for i, h in enumerate(hs)]
+        parts = [
+            _dot(
+                h,
+                w_ref[_cols(j, c_out), _cols(i, c_in)] if trans else w_ref[_cols(i, c_in), _cols(j, c_out)],
+                precision,
+                trans_b=trans,
+            )
+            for i, h in enumerate(hs)
+        ]
         acc = _add(parts)
         out.append(acc if bias_ref is None else acc + bias_ref[_cols(j, c_out)][None, :])
     return out
@@ -84,10 +91,10 @@ def _store(ref, chunks):
 
 def forward_kernel(widths, precision, cmax, x_ref, *refs):
     depth = len(widths) - 2
-    params, out_ref, y_refs = refs[:4 * depth + 1], refs[4 * depth + 1], refs[4 * depth + 2:]
+    params, out_ref, y_refs = refs[: 4 * depth + 1], refs[4 * depth + 1], refs[4 * depth + 2 :]
     h = _load(x_ref, widths[0], cmax)
     for k in range(depth):
-        w, b, g, s = params[4 * k:4 * k + 4]
+        w, b, g, s = params[4 * k : 4 * k + 4]
         y = _linear(h, w, widths[k + 1], precision, cmax, bias_ref=b)
         if y_refs:  # differentiated: keep y_l, the one tensor per layer the backward cannot recompute cheaply
             _store(y_refs[k], y)
@@ -101,9 +108,9 @@ def forward_kernel(widths, precision, cmax, x_ref, *refs):
 
 def backward_kernel(widths, precision, cmax, *refs):
     depth = len(widths) - 2
-    params, y_refs, dout_ref = refs[:4 * depth + 1], refs[4 * depth + 1:5 * depth + 1], refs[5 * depth + 1]
-    dx_ref, outs = refs[5 * depth + 2], refs[5 * depth + 3:]
-    dy_refs, h_refs, part_refs = outs[:depth], outs[depth:2 * depth], outs[2 * depth:]
+    params, y_refs, dout_ref = refs[: 4 * depth + 1], refs[4 * depth + 1 : 5 * depth + 1], refs[5 * depth + 1]
+    dx_ref, outs = refs[5 * depth + 2], refs[5 * depth + 3 :]
+    dy_refs, h_refs, part_refs = outs[:depth], outs[depth : 2 * depth], outs[2 * depth :]
     w_o, c = params[-1], chunk(widths[-2], cmax)
     if widths[-1] == HEAD_SCALAR:
         dout = dout_ref[...]
@@ -111,7 +118,7 @@ def backward_kernel(widths, precision, cmax, *refs):
     else:
         delta = _linear(_load(dout_ref, widths[-1], cmax), w_o, widths[-2], precision, cmax, trans=True)
     for k in reversed(range(depth)):
-        w, _, g, s = params[4 * k:4 * k + 4]
+        w, _, g, s = params[4 * k : 4 * k + 4]
         width, c = widths[k + 1], chunk(widths[k + 1], cmax)
         x_hat, z, rstd = _norm(_load(y_refs[k], width, cmax), g, s)
         h, slope = zip(*[mish_and_slope(zj) for zj in z])
@@ -122,7 +129,7 @@ def backward_kernel(widths, precision, cmax, *refs):
         m2 = _add([jnp.sum(gx * xh, axis=1) for gx, xh in zip(g_x, x_hat)]) / width
         dy = [rstd[:, None] * (gx - m1[:, None] - xh * m2[:, None]) for gx, xh in zip(g_x, x_hat)]
         _store(dy_refs[k], dy)
-        db_ref, dg_ref, ds_ref = part_refs[3 * k:3 * k + 3]
+        db_ref, dg_ref, ds_ref = part_refs[3 * k : 3 * k + 3]
         for j in range(width // c):  # this tile's sums over rows; XLA adds the tiles
             db_ref[_cols(j, c)] = jnp.sum(dy[j], axis=0)
             dg_ref[_cols(j, c)] = jnp.sum(g_z[j] * x_hat[j], axis=0)

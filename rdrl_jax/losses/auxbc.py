@@ -32,8 +32,9 @@ def bc_lambda(q_off: chex.Array, bc_alpha: float = BC_ALPHA, form: str = "faithf
     return jax.lax.stop_gradient(bc_alpha / jnp.mean(q))
 
 
-def aux_bc_actor_loss(q_pi: chex.Array, log_prob: chex.Array, alpha, bc_pred: chex.Array, bc_target: chex.Array,
-                      lam) -> tuple[chex.Array, dict]:
+def aux_bc_actor_loss(
+    q_pi: chex.Array, log_prob: chex.Array, alpha, bc_pred: chex.Array, bc_target: chex.Array, lam
+) -> tuple[chex.Array, dict]:
     """L = lam * mean(-q_pi) + mean((bc_pred - bc_target)^2) + alpha * mean(log_prob).
 
     q_pi: [B] min-over-critics Q of the policy's actions on the RL batch; bc_pred/bc_target: [B_off, A].

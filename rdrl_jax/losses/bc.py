@@ -66,7 +66,7 @@ def tanh_gaussian_log_prob(mean, log_std, action, low, high, eps: float = 1e-6):
     u = jnp.arctanh(y)
     std = jnp.exp(log_std)
     gauss = -0.5 * (((u - mean) / std) ** 2 + 2.0 * log_std + jnp.log(2.0 * jnp.pi))
-    log_det = jnp.log1p(-(y ** 2))
+    log_det = jnp.log1p(-(y**2))
     return jnp.sum(gauss - log_det - jnp.log(0.5 * (high - low)), axis=-1)
 
 

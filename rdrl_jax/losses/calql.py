@@ -51,19 +51,35 @@ def calql_penalty(q_rand, q_pi, logp_pi, q_next_pi, logp_next_pi, q_data, mc_ret
     chex.assert_equal_shape([q_rand, q_pi, q_next_pi])
     chex.assert_equal_shape([logp_pi, logp_next_pi])
     below = 0.5 * (jnp.mean(q_pi < mc_return[None, None]) + jnp.mean(q_next_pi < mc_return[None, None]))
-    cat = jnp.concatenate([q_rand + log_volume,
-                           calibrate(q_pi, mc_return) - logp_pi[None],
-                           calibrate(q_next_pi, mc_return) - logp_next_pi[None]], axis=1)  # [N, 3n, M]
+    cat = jnp.concatenate(
+        [
+            q_rand + log_volume,
+            calibrate(q_pi, mc_return) - logp_pi[None],
+            calibrate(q_next_pi, mc_return) - logp_next_pi[None],
+        ],
+        axis=1,
+    )  # [N, 3n, M]
     lse = jax.nn.logsumexp(cat, axis=1) - jnp.log(float(cat.shape[1]))
     return jnp.mean(lse - q_data, axis=-1), lse, below
 
 
-def calql_critic_loss(critic_params, batch: Slices, key, *, nets, target_critic_params, actor_params,
-                      gamma: float, weight: float = CQL_WEIGHT, num_actions: int = CQL_NUM_ACTIONS):
+def calql_critic_loss(
+    critic_params,
+    batch: Slices,
+    key,
+    *,
+    nets,
+    target_critic_params,
+    actor_params,
+    gamma: float,
+    weight: float = CQL_WEIGHT,
+    num_actions: int = CQL_NUM_ACTIONS,
+):
     """TD regression (no entropy term) plus w times the Cal-QL penalty, summed over critics."""
     k_td, k_unif, k_pi, k_next = jax.random.split(key, 4)
-    targets = no_entropy_targets(batch, k_td, nets=nets, target_critic_params=target_critic_params,
-                                 actor_params=actor_params, gamma=gamma)
+    targets = no_entropy_targets(
+        batch, k_td, nets=nets, target_critic_params=target_critic_params, actor_params=actor_params, gamma=gamma
+    )
     q = slice_q(nets, critic_params, batch)
     td = critic_regression_loss(q, targets)
     obs, _, next_obs, mc = flat_positions(batch)
@@ -72,12 +88,25 @@ def calql_critic_loss(critic_params, batch: Slices, key, *, nets, target_critic_
     a_pi, logp_pi = policy_actions(nets, actor_params, obs, k_pi, num_actions)
     a_next, logp_next = policy_actions(nets, actor_params, next_obs, k_next, num_actions)
     penalty, pushed, below = calql_penalty(
-        q_at(nets, critic_params, obs, a_rand), q_at(nets, critic_params, obs, a_pi), logp_pi,
-        q_at(nets, critic_params, obs, a_next), logp_next, q_data, jax.lax.stop_gradient(mc),
-        log_box_volume(nets.low, nets.high))
+        q_at(nets, critic_params, obs, a_rand),
+        q_at(nets, critic_params, obs, a_pi),
+        logp_pi,
+        q_at(nets, critic_params, obs, a_next),
+        logp_next,
+        q_data,
+        jax.lax.stop_gradient(mc),
+        log_box_volume(nets.low, nets.high),
+    )
     loss = td + weight * jnp.sum(penalty)
-    return loss, {"critic_loss": loss, "td_loss": td, "cql_penalty": penalty.mean(), "cql_pushed_q": pushed.mean(),
-                  "calql_bound_rate": below, "q_mean": q.mean(), "target_mean": targets.mean()}
+    return loss, {
+        "critic_loss": loss,
+        "td_loss": td,
+        "cql_penalty": penalty.mean(),
+        "cql_pushed_q": pushed.mean(),
+        "calql_bound_rate": below,
+        "q_mean": q.mean(),
+        "target_mean": targets.mean(),
+    }
 
 
 __all__ = ["calibrate", "calql_penalty", "calql_critic_loss"]

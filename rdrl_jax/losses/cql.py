@@ -85,8 +85,7 @@ def no_entropy_bootstrap(target_critic_params, next_obs, key, *, nets, actor_par
 
 def no_entropy_targets(batch: Slices, key, *, nets, target_critic_params, actor_params, gamma: float):
     """[B, h] targets R[t] = r_t + gamma R[t+1], R[h-1] = r_{h-1} + gamma min_j Qbar_j(s_h, a'); gradient stopped."""
-    bootstrap = no_entropy_bootstrap(target_critic_params, batch.obs[:, -1], key, nets=nets,
-                                     actor_params=actor_params)
+    bootstrap = no_entropy_bootstrap(target_critic_params, batch.obs[:, -1], key, nets=nets, actor_params=actor_params)
     return jax.lax.stop_gradient(h_step_targets(batch.reward, bootstrap, gamma))
 
 
@@ -117,15 +116,26 @@ def cql_rho_penalty(q_pi, q_data):
 # --- the critic loss ------------------------------------------------------------------------------
 
 
-def cql_critic_loss(critic_params, batch: Slices, key, *, nets, target_critic_params, actor_params,
-                    gamma: float, variant: str = "h", weight: float = CQL_WEIGHT,
-                    num_actions: int = CQL_NUM_ACTIONS):
+def cql_critic_loss(
+    critic_params,
+    batch: Slices,
+    key,
+    *,
+    nets,
+    target_critic_params,
+    actor_params,
+    gamma: float,
+    variant: str = "h",
+    weight: float = CQL_WEIGHT,
+    num_actions: int = CQL_NUM_ACTIONS,
+):
     """L = sum_j [ mean_{b,t} (Q_j(s_t,a_t) - R_t)^2 + w P_j ]; ``variant`` is ``"h"`` or ``"rho"``."""
     if variant not in ("h", "rho"):
         raise ValueError(f"unknown CQL variant {variant!r}; valid: 'h', 'rho'")
     k_td, k_unif, k_pi = jax.random.split(key, 3)
-    targets = no_entropy_targets(batch, k_td, nets=nets, target_critic_params=target_critic_params,
-                                 actor_params=actor_params, gamma=gamma)
+    targets = no_entropy_targets(
+        batch, k_td, nets=nets, target_critic_params=target_critic_params, actor_params=actor_params, gamma=gamma
+    )
     q = slice_q(nets, critic_params, batch)  # [N, B, h]
     td = critic_regression_loss(q, targets)
     obs, _, _, _ = flat_positions(batch)
@@ -139,10 +149,27 @@ def cql_critic_loss(critic_params, batch: Slices, key, *, nets, target_critic_pa
     else:
         penalty, pushed = cql_rho_penalty(q_pi, q_data)
     loss = td + weight * jnp.sum(penalty)
-    return loss, {"critic_loss": loss, "td_loss": td, "cql_penalty": penalty.mean(), "cql_pushed_q": pushed.mean(),
-                  "q_mean": q.mean(), "target_mean": targets.mean()}
+    return loss, {
+        "critic_loss": loss,
+        "td_loss": td,
+        "cql_penalty": penalty.mean(),
+        "cql_pushed_q": pushed.mean(),
+        "q_mean": q.mean(),
+        "target_mean": targets.mean(),
+    }
 
 
-__all__ = ["CQL_WEIGHT", "CQL_NUM_ACTIONS", "flat_positions", "log_box_volume", "uniform_actions", "policy_actions",
-           "q_at", "no_entropy_bootstrap", "no_entropy_targets", "cql_h_penalty", "cql_rho_penalty",
-           "cql_critic_loss"]
+__all__ = [
+    "CQL_WEIGHT",
+    "CQL_NUM_ACTIONS",
+    "flat_positions",
+    "log_box_volume",
+    "uniform_actions",
+    "policy_actions",
+    "q_at",
+    "no_entropy_bootstrap",
+    "no_entropy_targets",
+    "cql_h_penalty",
+    "cql_rho_penalty",
+    "cql_critic_loss",
+]

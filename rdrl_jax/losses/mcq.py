@@ -24,18 +24,32 @@ from rdrl_jax.types import Slices
 MCQ_BOOTSTRAP_PROB = 0.1
 
 
-def mcq_critic_loss(critic_params, batch: Slices, key, *, nets, target_critic_params, actor_params,
-                    gamma: float, bootstrap_prob: float = MCQ_BOOTSTRAP_PROB):
+def mcq_critic_loss(
+    critic_params,
+    batch: Slices,
+    key,
+    *,
+    nets,
+    target_critic_params,
+    actor_params,
+    gamma: float,
+    bootstrap_prob: float = MCQ_BOOTSTRAP_PROB,
+):
     """Regression on G_t, or (with probability ``bootstrap_prob``) on the no-entropy TD target."""
     k_coin, k_td = jax.random.split(key)
-    td_targets = no_entropy_targets(batch, k_td, nets=nets, target_critic_params=target_critic_params,
-                                    actor_params=actor_params, gamma=gamma)
+    td_targets = no_entropy_targets(
+        batch, k_td, nets=nets, target_critic_params=target_critic_params, actor_params=actor_params, gamma=gamma
+    )
     use_td = jax.random.uniform(k_coin) < bootstrap_prob
     targets = jax.lax.stop_gradient(jnp.where(use_td, td_targets, batch.mc_return))
     q = slice_q(nets, critic_params, batch)
     loss = critic_regression_loss(q, targets)
-    return loss, {"critic_loss": loss, "q_mean": q.mean(), "target_mean": targets.mean(),
-                  "mcq_bootstrapped": use_td.astype(jnp.float32)}
+    return loss, {
+        "critic_loss": loss,
+        "q_mean": q.mean(),
+        "target_mean": targets.mean(),
+        "mcq_bootstrapped": use_td.astype(jnp.float32),
+    }
 
 
 __all__ = ["MCQ_BOOTSTRAP_PROB", "mcq_critic_loss"]

@@ -68,8 +68,17 @@ def h_step_critic_loss(nets: ActorCriticNets, critic_params, batch: Slices, boot
 
 
 def sac_critic_loss(
-    critic_params, batch: Slices, key, *, nets, target_critic_params, actor_params, log_alpha,
-    gamma: float, target_subset=None, critic_mask=None,
+    critic_params,
+    batch: Slices,
+    key,
+    *,
+    nets,
+    target_critic_params,
+    actor_params,
+    log_alpha,
+    gamma: float,
+    target_subset=None,
+    critic_mask=None,
 ):
     """Soft Bellman regression over all h positions and critics.
 
@@ -78,8 +87,13 @@ def sac_critic_loss(
     """
     chex.assert_rank(batch.obs, 3)
     bootstrap = sac_bootstrap(
-        target_critic_params, batch.obs[:, -1], key, nets=nets, actor_params=actor_params,
-        log_alpha=log_alpha, target_subset=target_subset,
+        target_critic_params,
+        batch.obs[:, -1],
+        key,
+        nets=nets,
+        actor_params=actor_params,
+        log_alpha=log_alpha,
+        target_subset=target_subset,
     )
     return h_step_critic_loss(nets, critic_params, batch, bootstrap, gamma, critic_mask)
 

@@ -36,34 +36,72 @@ def smoothed_action(action, key, *, low, high, noise: float = 0.1, noise_clip: f
     return jnp.clip(action + eps, low, high)
 
 
-def td3_target_action(target_actor_params, next_obs, key, *, nets, noise: float = 0.1, noise_clip: float = 0.5,
-                      noise_units: str = "absolute"):
+def td3_target_action(
+    target_actor_params,
+    next_obs,
+    key,
+    *,
+    nets,
+    noise: float = 0.1,
+    noise_clip: float = 0.5,
+    noise_units: str = "absolute",
+):
     """Target policy smoothing: a' = clip(mu_bar(s') + clip(eps, -c, c), low, high), eps ~ N(0, sigma^2).
 
     ``noise_units="absolute"`` (the reference's ``estimate_nstep_return``): sigma and c in action units;
     ``"half_width"``: fractions of the box half-width, so they mean the same on every robot.
     """
     mu = deterministic_action(nets, target_actor_params, next_obs)
-    return smoothed_action(mu, key, low=nets.low, high=nets.high, noise=noise, noise_clip=noise_clip,
-                           units=noise_units)
+    return smoothed_action(mu, key, low=nets.low, high=nets.high, noise=noise, noise_clip=noise_clip, units=noise_units)
 
 
-def td3_bootstrap(target_critic_params, next_obs, key, *, nets, target_actor_params, noise=0.1, noise_clip=0.5,
-                  target_subset=None, noise_units: str = "absolute"):
+def td3_bootstrap(
+    target_critic_params,
+    next_obs,
+    key,
+    *,
+    nets,
+    target_actor_params,
+    noise=0.1,
+    noise_clip=0.5,
+    target_subset=None,
+    noise_units: str = "absolute",
+):
     """Clipped double-Q value of s_h: min_j Qbar_j(s_h, a') with a smoothed target action."""
     k_noise, k_sub = jax.random.split(key)
-    next_action = td3_target_action(target_actor_params, next_obs, k_noise, nets=nets, noise=noise,
-                                    noise_clip=noise_clip, noise_units=noise_units)
+    next_action = td3_target_action(
+        target_actor_params, next_obs, k_noise, nets=nets, noise=noise, noise_clip=noise_clip, noise_units=noise_units
+    )
     return ensemble_min(nets.critic.apply(target_critic_params, next_obs, next_action), k_sub, target_subset)
 
 
-def td3_critic_loss(critic_params, batch: Slices, key, *, nets, target_critic_params, target_actor_params,
-                    gamma: float, noise=0.1, noise_clip=0.5, target_subset=None, critic_mask=None,
-                    noise_units: str = "absolute"):
+def td3_critic_loss(
+    critic_params,
+    batch: Slices,
+    key,
+    *,
+    nets,
+    target_critic_params,
+    target_actor_params,
+    gamma: float,
+    noise=0.1,
+    noise_clip=0.5,
+    target_subset=None,
+    critic_mask=None,
+    noise_units: str = "absolute",
+):
     """R[h-1] = r_{h-1} + gamma min_j Qbar_j(s_h, a'),  R[t] = r_t + gamma R[t+1];  L = sum_j MSE."""
-    bootstrap = td3_bootstrap(target_critic_params, batch.obs[:, -1], key, nets=nets,
-                              target_actor_params=target_actor_params, noise=noise, noise_clip=noise_clip,
-                              target_subset=target_subset, noise_units=noise_units)
+    bootstrap = td3_bootstrap(
+        target_critic_params,
+        batch.obs[:, -1],
+        key,
+        nets=nets,
+        target_actor_params=target_actor_params,
+        noise=noise,
+        noise_clip=noise_clip,
+        target_subset=target_subset,
+        noise_units=noise_units,
+    )
     return h_step_critic_loss(nets, critic_params, batch, bootstrap, gamma, critic_mask)
 
 
@@ -103,6 +141,17 @@ def exploration_action(action, key, *, low, high, noise: float = 0.1, units: str
     return jnp.clip(action + noise * scale * jax.random.normal(key, action.shape), low, high)
 
 
-__all__ = ["td3_target_action", "td3_bootstrap", "td3_critic_loss", "td3_actor_loss", "deterministic_action",
-           "exploration_action", "ensemble_min", "noise_scale", "smoothed_action", "reduce_q", "NOISE_UNITS",
-           "ACTOR_Q"]
+__all__ = [
+    "td3_target_action",
+    "td3_bootstrap",
+    "td3_critic_loss",
+    "td3_actor_loss",
+    "deterministic_action",
+    "exploration_action",
+    "ensemble_min",
+    "noise_scale",
+    "smoothed_action",
+    "reduce_q",
+    "NOISE_UNITS",
+    "ACTOR_Q",
+]

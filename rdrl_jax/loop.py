@@ -1,7 +1,7 @@
 """The online loop as pure functions: collect, update, evaluate; vmapped over seeds, jitted once.
 
 The programs are built here (``make_programs``); the one driver that runs them, evaluates and checkpoints is
-``rdrl_jax.run`` (``run.run``, and ``run.train`` for an in-process run without checkpoints).
+``rdrl_jax.driver`` (``driver.run``, and ``driver.train`` for an in-process run without checkpoints).
 
 Shape of one training iteration (the paper's reference schedule):
   E parallel envs take ``steps_per_iteration / E`` steps (64 transitions in all), then the agent takes
@@ -65,8 +65,9 @@ class TrainConfig:
         if self.warmup not in WARMUPS:
             raise ValueError(f"unknown warmup {self.warmup!r}; valid: {', '.join(WARMUPS)}")
         if self.steps_per_iteration % self.num_envs:
-            raise ValueError(f"steps_per_iteration ({self.steps_per_iteration}) must be a multiple of "
-                             f"num_envs ({self.num_envs})")
+            raise ValueError(
+                f"steps_per_iteration ({self.steps_per_iteration}) must be a multiple of num_envs ({self.num_envs})"
+            )
 
     @property
     def steps_per_env(self) -> int:
@@ -158,8 +159,16 @@ class Trainer:
         staging = replay.init_staging(cfg.num_envs, cfg.episode_length, self.obs_size, self.env.action_size)
         buffer = replay.init_buffer(cfg.buffer_capacity, cfg.episode_length, self.obs_size, self.env.action_size)
         # (Staging row 0 needs no initial write: ``stage_step`` writes obs[:, t] at every step, t = 0 included.)
-        return SeedState(agent=self.agent.init(k_agent), env_state=env_state, staging=staging, buffer=buffer,
-                         offline=offline, key=k_run, diverged=jnp.zeros((), bool), extras=self.init_extras(env_state))
+        return SeedState(
+            agent=self.agent.init(k_agent),
+            env_state=env_state,
+            staging=staging,
+            buffer=buffer,
+            offline=offline,
+            key=k_run,
+            diverged=jnp.zeros((), bool),
+            extras=self.init_extras(env_state),
+        )
 
     @property
     def obs_size(self) -> int:
@@ -260,8 +269,10 @@ class Trainer:
 
     def advance(self, clock: Clock) -> Clock:
         cfg = self.config
-        return Clock(env_step=clock.env_step + cfg.steps_per_iteration,
-                     episode_t=(clock.episode_t + cfg.steps_per_env) % cfg.episode_length)
+        return Clock(
+            env_step=clock.env_step + cfg.steps_per_iteration,
+            episode_t=(clock.episode_t + cfg.steps_per_env) % cfg.episode_length,
+        )
 
     # --- evaluation -----------------------------------------------------------------------
     def evaluate(self, seed: SeedState, key):
@@ -314,8 +325,11 @@ def make_programs(trainer: Trainer, *, top_level: bool = True):
     opts = compiler_options(trainer.env) if top_level else None
     init_opts = compiler_options(trainer.env, run_once=True) if top_level else None
     init = jax.jit(jax.vmap(trainer.init_seed), compiler_options=init_opts)
-    return (init, jax.jit(chunk, static_argnums=2, compiler_options=opts),
-            jax.jit(jax.vmap(trainer.evaluate), compiler_options=opts))
+    return (
+        init,
+        jax.jit(chunk, static_argnums=2, compiler_options=opts),
+        jax.jit(jax.vmap(trainer.evaluate), compiler_options=opts),
+    )
 
 
 @struct.dataclass

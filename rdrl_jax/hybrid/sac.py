@@ -25,7 +25,7 @@ The hybrid agent (:class:`HybridSAC`) adds to SAC the mixer-specific targets and
 [s, a_il] actor, zero-initialised output and actor/alpha burn-in) and aux-BC, through each mixer's learning hooks
 (``mixers.LEARNING``); the frozen control prior (a deterministic BC actor, the reference's ``BC_DET``) lives in its
 state. :class:`HybridTrainer` adds the mixed acting (``Trainer.act``), the mixer's per-env state
-(``SeedState.extras``: CHEQ's lambda) and the prefill/aux-BC batches, for HybridSAC and ``hybrid_td3.HybridTD3``.
+(``SeedState.extras``: CHEQ's lambda) and the prefill/aux-BC batches, for HybridSAC and ``hybrid.td3.HybridTD3``.
 """
 
 from __future__ import annotations
@@ -40,23 +40,13 @@ from flax import struct
 
 from rdrl_jax import defaults, mixers, replay
 from rdrl_jax.agents.sac import SAC, SACConfig, SACState, make_nets
-from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
+from rdrl_jax.driver import updates_between
+from rdrl_jax.hybrid.parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
+from rdrl_jax.loop import SeedState, Trainer
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import ensemble_min, flatten_positions
 from rdrl_jax.losses.sac import h_step_critic_loss, sample_action
 from rdrl_jax.networks import box_to_unit, deterministic_tanh_gaussian, sample_tanh_gaussian
-
-# The offline-data helpers live in rdrl_jax.offline_data; the names stay importable from here.
-from rdrl_jax.offline_data import (  # noqa: F401
-    OFFLINE_CAPACITY,
-    ROLLOUT_STEPS,
-    collect_rollouts,
-    demo_buffer,
-    stack_seeds,
-    train_bc_prior,
-)
-from rdrl_jax.run import updates_between
-from rdrl_jax.train import SeedState, Trainer
 from rdrl_jax.types import HybridBatch, Slices
 
 PREFILL_BATCH = defaults.PREFILL_BATCH
@@ -70,7 +60,7 @@ bc_lambda, aux_bc_actor_loss = auxbc_losses.bc_lambda, auxbc_losses.aux_bc_actor
 
 @dataclasses.dataclass(frozen=True)
 class HybridSACConfig(SACConfig, HybridOptions):
-    """SAC plus the strategy-A/C options of one variant (``hybrid_parts.HybridOptions``; static, hashable)."""
+    """SAC plus the strategy-A/C options of one variant (``hybrid.parts.HybridOptions``; static, hashable)."""
 
     def __post_init__(self):
         check_options(self)
@@ -92,23 +82,32 @@ class HybridSAC(HybridParts, SAC):
         nets = make_nets(config, action_size, low, high, zero_init_output=mixers.learning(config.mixer).residual)
         prior = prior_network(config, action_size)
         # Unit step sizes: the learning rates are data in state.hparams (``SAC.TRACED``).
-        return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0),
-                   prior_net=prior)
+        return cls(
+            config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), optax.adam(1.0), prior_net=prior
+        )
 
     def init(self, key) -> HybridSACState:
         actor_params, critic_params, prior_params = self.init_networks(key)
         log_alpha = jnp.asarray(jnp.log(self.config.init_alpha), jnp.float32)
         return HybridSACState(
-            actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
-            log_alpha=log_alpha, actor_opt=self.actor_tx.init(actor_params),
-            critic_opt=self.critic_tx.init(critic_params), alpha_opt=self.alpha_tx.init(log_alpha),
-            steps=jnp.zeros((), jnp.int32), hparams=self.init_hparams(), prior_params=prior_params)
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_critic_params=critic_params,
+            log_alpha=log_alpha,
+            actor_opt=self.actor_tx.init(actor_params),
+            critic_opt=self.critic_tx.init(critic_params),
+            alpha_opt=self.alpha_tx.init(log_alpha),
+            steps=jnp.zeros((), jnp.int32),
+            hparams=self.init_hparams(),
+            prior_params=prior_params,
+        )
 
     # --- policies ------------------------------------------------------------------------------
     def _residual_dist(self, actor_params, prior_params, obs):
         a_il = self.prior_action(prior_params, obs)
-        mean, log_std = self.nets.actor.apply(actor_params, mixers.residual_input(obs, a_il, self.nets.low,
-                                                                                  self.nets.high))
+        mean, log_std = self.nets.actor.apply(
+            actor_params, mixers.residual_input(obs, a_il, self.nets.low, self.nets.high)
+        )
         return a_il, mean, log_std
 
     def policy_action(self, actor_params, prior_params, obs, key):
@@ -121,6 +120,7 @@ class HybridSAC(HybridParts, SAC):
 
     def make_mixer(self) -> mixers.Mixer:
         """The mixer of this variant, from this agent's policy functions (single observations)."""
+
         def res_explore(p, o, k):
             mean, log_std = self.nets.actor.apply(p, o)
             return sample_tanh_gaussian(mean, log_std, k, -1.0, 1.0)[0]
@@ -129,8 +129,9 @@ class HybridSAC(HybridParts, SAC):
             return jnp.tanh(self.nets.actor.apply(p, o)[0])
 
         policies = mixers.Policies(self.explore_policy, self.eval_policy, res_explore, res_eval)
-        return self.learning.make(policies, self.prior_action, self.q_values, self.nets.low, self.nets.high,
-                                  self.config)
+        return self.learning.make(
+            policies, self.prior_action, self.q_values, self.nets.low, self.nets.high, self.config
+        )
 
     # --- objectives ------------------------------------------------------------------------------
     def critic_objective(self, critic_params, state: HybridSACState, batch: HybridBatch, key):
@@ -153,8 +154,9 @@ class HybridSAC(HybridParts, SAC):
         """(prediction, target) of aux-BC: (pi_det(s), a) or, for residual RL, (r_det([s, a_il]), a_raw - a_il_raw)."""
         if self.learning.residual:
             a_il, mean, _ = self._residual_dist(actor_params, prior_params, obs)
-            target = box_to_unit(action, self.nets.low, self.nets.high) - box_to_unit(a_il, self.nets.low,
-                                                                                      self.nets.high)
+            target = box_to_unit(action, self.nets.low, self.nets.high) - box_to_unit(
+                a_il, self.nets.low, self.nets.high
+            )
             return jnp.tanh(mean), target
         mean, _ = self.nets.actor.apply(actor_params, obs)
         return deterministic_tanh_gaussian(mean, self.nets.low, self.nets.high), action
@@ -178,16 +180,18 @@ class HybridSAC(HybridParts, SAC):
         return self.policy_action(actor_params, state.prior_params, flatten_positions(batch.rl), key)[1]
 
 
-def burn_in_updates(burn_in_env_steps: int, learning_starts: int, steps_per_iteration: int,
-                    updates_per_iteration: int) -> int:
+def burn_in_updates(
+    burn_in_env_steps: int, learning_starts: int, steps_per_iteration: int, updates_per_iteration: int
+) -> int:
     """Gradient steps taken while the env-step counter is below ``burn_in_env_steps``.
 
     The reference gates the actor on ``global_step < resrl_critic_burn_in_steps`` (env steps); update bursts
     happen after every ``steps_per_iteration`` env steps from ``learning_starts`` on, so the same gate in
     gradient steps is (bursts at env steps E, learning_starts <= E < burn_in) x updates per burst.
     """
-    return updates_between(steps_per_iteration, burn_in_env_steps - 1, learning_starts, steps_per_iteration,
-                           updates_per_iteration)
+    return updates_between(
+        steps_per_iteration, burn_in_env_steps - 1, learning_starts, steps_per_iteration, updates_per_iteration
+    )
 
 
 # --- the hybrid trainer ---------------------------------------------------------------------------

@@ -2,8 +2,8 @@
 
 The reference's ``IBRL_TD3``, ``CHEQ_TD3`` and ``RESRL_TD3`` (``agents/ibrl.py``, ``agents/cheq.py``,
 ``agents/residual_rl.py``) and TD3 with prefill / aux-BC (``ActorCriticAgent.update``, ``TD3Agent.update_actor``)
-as one agent, :class:`HybridTD3`, that :class:`rdrl_jax.strategies.HybridTrainer` runs exactly as it runs
-:class:`rdrl_jax.strategies.HybridSAC` (same config fields for the mixers and aux-BC, same state fields
+as one agent, :class:`HybridTD3`, that :class:`rdrl_jax.hybrid.sac.HybridTrainer` runs exactly as it runs
+:class:`rdrl_jax.hybrid.sac.HybridSAC` (same config fields for the mixers and aux-BC, same state fields
 ``actor_params`` / ``critic_params`` / ``prior_params`` / ``hparams``, same ``make_mixer``). Per mixer:
 
 * **none**: TD3 (``agents.td3``): targets min_j Qbar_j(s', clip(mu_bar(s') + clipped noise)).
@@ -36,7 +36,7 @@ from flax import struct
 from rdrl_jax import mixers
 from rdrl_jax.agents.sac import make_nets
 from rdrl_jax.agents.td3 import TD3, TD3Config, TD3State
-from rdrl_jax.hybrid_parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
+from rdrl_jax.hybrid.parts import HYBRID_TRACED, HybridOptions, HybridParts, check_options, prior_network
 from rdrl_jax.losses import auxbc as auxbc_losses
 from rdrl_jax.losses.common import flatten_positions
 from rdrl_jax.losses.sac import h_step_critic_loss
@@ -52,7 +52,7 @@ class HybridTD3State(TD3State):
 
 @dataclasses.dataclass(frozen=True)
 class HybridTD3Config(TD3Config, HybridOptions):
-    """TD3 plus the strategy-A/C options of one variant; the same fields as ``strategies.HybridSACConfig``."""
+    """TD3 plus the strategy-A/C options of one variant; the same fields as ``hybrid.sac.HybridSACConfig``."""
 
     def __post_init__(self):
         super().__post_init__()
@@ -67,23 +67,38 @@ class HybridTD3(HybridParts, TD3):
 
     @classmethod
     def build(cls, config: HybridTD3Config, obs_size: int, action_size: int, low, high) -> HybridTD3:
-        nets = make_nets(config, action_size, low, high, actor=DeterministicActor,
-                         zero_init_output=mixers.learning(config.mixer).residual)
+        nets = make_nets(
+            config,
+            action_size,
+            low,
+            high,
+            actor=DeterministicActor,
+            zero_init_output=mixers.learning(config.mixer).residual,
+        )
         prior = prior_network(config, action_size)
         return cls(config, nets, obs_size, action_size, optax.adam(1.0), optax.adam(1.0), prior_net=prior)
 
     def init(self, key) -> HybridTD3State:
         actor_params, critic_params, prior_params = self.init_networks(key)
-        return HybridTD3State(actor_params, critic_params, actor_params, critic_params,
-                              self.actor_tx.init(actor_params), self.critic_tx.init(critic_params),
-                              jnp.zeros((), jnp.int32), self.init_hparams(), prior_params=prior_params)
+        return HybridTD3State(
+            actor_params,
+            critic_params,
+            actor_params,
+            critic_params,
+            self.actor_tx.init(actor_params),
+            self.critic_tx.init(critic_params),
+            jnp.zeros((), jnp.int32),
+            self.init_hparams(),
+            prior_params=prior_params,
+        )
 
     # --- policies ------------------------------------------------------------------------------
     def _residual(self, actor_params, prior_params, obs):
         """(a_il, r): the prior's action and the residual actor's raw output in [-1, 1] at [s, a_il_raw]."""
         a_il = self.prior_action(prior_params, obs)
-        return a_il, self.nets.actor.apply(actor_params, mixers.residual_input(obs, a_il, self.nets.low,
-                                                                               self.nets.high))
+        return a_il, self.nets.actor.apply(
+            actor_params, mixers.residual_input(obs, a_il, self.nets.low, self.nets.high)
+        )
 
     def policy_action(self, actor_params, prior_params, obs):
         """The deterministic action the critic sees for a batch of (critic) observations; residual: a_il + r."""
@@ -97,20 +112,29 @@ class HybridTD3(HybridParts, TD3):
         c = self.config
         if self.learning.residual:
             a_il, r = self._residual(target_actor_params, prior_params, next_obs)
-            r = smoothed_action(r, key, low=-1.0, high=1.0, noise=c.target_noise, noise_clip=c.noise_clip,
-                                units=c.noise_units)
+            r = smoothed_action(
+                r, key, low=-1.0, high=1.0, noise=c.target_noise, noise_clip=c.noise_clip, units=c.noise_units
+            )
             return mixers.residual_compose(a_il, r, self.nets.low, self.nets.high)
         mu = deterministic_action(self.nets, target_actor_params, next_obs)
-        return smoothed_action(mu, key, low=self.nets.low, high=self.nets.high, noise=c.target_noise,
-                               noise_clip=c.noise_clip, units=c.noise_units)
+        return smoothed_action(
+            mu,
+            key,
+            low=self.nets.low,
+            high=self.nets.high,
+            noise=c.target_noise,
+            noise_clip=c.noise_clip,
+            units=c.noise_units,
+        )
 
     def make_mixer(self) -> mixers.Mixer:
         """The mixer of this variant, from this agent's policy functions (single observations)."""
         c = self.config
 
         def res_explore(p, o, k):
-            return exploration_action(self.nets.actor.apply(p, o), k, low=-1.0, high=1.0, noise=c.exploration_noise,
-                                      units=c.noise_units)
+            return exploration_action(
+                self.nets.actor.apply(p, o), k, low=-1.0, high=1.0, noise=c.exploration_noise, units=c.noise_units
+            )
 
         def res_eval(p, o, k):
             return self.nets.actor.apply(p, o)
@@ -140,8 +164,10 @@ class HybridTD3(HybridParts, TD3):
     def actor_objective(self, actor_params, state: HybridTD3State, batch: HybridBatch, key):
         del key
         obs = flatten_positions(batch.rl)
-        q_pi = reduce_q(self.q_values(state.critic_params, obs, self.policy_action(actor_params, state.prior_params,
-                                                                                   obs)), self.config.actor_q)
+        q_pi = reduce_q(
+            self.q_values(state.critic_params, obs, self.policy_action(actor_params, state.prior_params, obs)),
+            self.config.actor_q,
+        )
         plain = -jnp.mean(q_pi)
         if not self.config.auxbc:
             return plain, {"actor_loss": plain}

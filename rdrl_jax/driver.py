@@ -1,4 +1,4 @@
-"""The training driver: restartable and device-sharded, around ``rdrl_jax.train``'s programs.
+"""The training driver: restartable and device-sharded, around ``rdrl_jax.loop``'s programs.
 
 The one driver: :func:`run` is what the CLI calls; :func:`train` is the same loop for library
 callers and tests (no checkpoints, the final seeds returned). A run of a million env steps must survive being
@@ -32,7 +32,7 @@ import numpy as np
 
 from rdrl_jax import sharding
 from rdrl_jax.checkpoint import CheckpointDir, stored_abstract
-from rdrl_jax.train import Curves, Trainer
+from rdrl_jax.loop import Curves, Trainer
 
 
 class CheckpointError(ValueError):
@@ -48,7 +48,7 @@ class RunState:
     """
 
     seeds: Any  # SeedState stacked over seeds (and stacked variants)
-    clock: Any  # train.Clock
+    clock: Any  # loop.Clock
     evals: int  # evaluations recorded so far
     env_step: np.ndarray  # [K] int32
     success: np.ndarray  # [S, K] float32, success at the end of the rollout (the paper's metric)
@@ -58,8 +58,13 @@ class RunState:
     def curves(self) -> Curves:
         k = self.evals
         once = None if self.success_once is None else jnp.asarray(self.success_once[:, :k])
-        return Curves(jnp.asarray(self.env_step[:k]), jnp.asarray(self.success[:, :k]), jnp.asarray(self.ret[:, :k]),
-                      jnp.asarray(sharding.to_host(self.seeds.diverged)), once)
+        return Curves(
+            jnp.asarray(self.env_step[:k]),
+            jnp.asarray(self.success[:, :k]),
+            jnp.asarray(self.ret[:, :k]),
+            jnp.asarray(sharding.to_host(self.seeds.diverged)),
+            once,
+        )
 
 
 @dataclasses.dataclass
@@ -93,13 +98,14 @@ def schedule_of(config, total_steps: int) -> tuple[int, int, int]:
     return n, chunks, chunks * n * config.steps_per_iteration
 
 
-def updates_between(first_end: int, last_end: int, learning_starts: int, steps_per_iteration: int,
-                    updates_per_iteration: int) -> int:
+def updates_between(
+    first_end: int, last_end: int, learning_starts: int, steps_per_iteration: int, updates_per_iteration: int
+) -> int:
     """Gradient steps per seed of the iterations that end at env steps ``first_end``, ``first_end +
     steps_per_iteration``, ... up to ``last_end``: each one ending at E >= ``learning_starts`` runs its burst of
     ``updates_per_iteration`` (``Trainer.iteration``). The one count of updates: a run's (:func:`updates_until`,
     ``rdrl plan``'s estimates), a chunk's (:func:`updates_in_chunk`) and residual RL's burn-in
-    (``strategies.burn_in_updates``)."""
+    (``hybrid.sac.burn_in_updates``)."""
     if learning_starts > first_end:  # the first iteration that learns
         first_end += -(-(learning_starts - first_end) // steps_per_iteration) * steps_per_iteration
     return max(0, (last_end - first_end) // steps_per_iteration + 1) * updates_per_iteration
@@ -107,20 +113,31 @@ def updates_between(first_end: int, last_end: int, learning_starts: int, steps_p
 
 def updates_until(config, env_step: int) -> int:
     """Gradient steps per seed of a run (TrainConfig ``config``) whose iterations end at or before ``env_step``."""
-    return updates_between(config.steps_per_iteration, env_step, config.learning_starts, config.steps_per_iteration,
-                           config.updates_per_iteration)
+    return updates_between(
+        config.steps_per_iteration,
+        env_step,
+        config.learning_starts,
+        config.steps_per_iteration,
+        config.updates_per_iteration,
+    )
 
 
-def updates_in_chunk(end_step: int, iterations: int, steps_per_iteration: int, learning_starts: int,
-                     updates_per_iteration: int) -> int:
+def updates_in_chunk(
+    end_step: int, iterations: int, steps_per_iteration: int, learning_starts: int, updates_per_iteration: int
+) -> int:
     """Gradient steps per seed in a chunk of ``iterations`` that ends at env step ``end_step``.
 
     An iteration ending at env step E runs its update burst iff E >= ``learning_starts`` (``Trainer.iteration``),
     so a chunk before learning starts updates nothing and its metrics are the NaN placeholders of
     ``Trainer.skip_learning``: the driver reports them as None (nothing to log, no 0/0 scalars).
     """
-    return updates_between(end_step - (iterations - 1) * steps_per_iteration, end_step, learning_starts,
-                           steps_per_iteration, updates_per_iteration)
+    return updates_between(
+        end_step - (iterations - 1) * steps_per_iteration,
+        end_step,
+        learning_starts,
+        steps_per_iteration,
+        updates_per_iteration,
+    )
 
 
 # --- checkpoint pytree <-> RunState ------------------------------------------------------------------
@@ -140,9 +157,15 @@ def _abstract_unkeyed(abstract_seeds):
 
 
 def _to_tree(state: RunState) -> dict:
-    return {"seeds": _unkey(state.seeds), "clock": state.clock, "evals": np.int32(state.evals),
-            "env_step": state.env_step, "success": state.success, "ret": state.ret,
-            "success_once": state.success_once}
+    return {
+        "seeds": _unkey(state.seeds),
+        "clock": state.clock,
+        "evals": np.int32(state.evals),
+        "env_step": state.env_step,
+        "success": state.success,
+        "ret": state.ret,
+        "success_once": state.success_once,
+    }
 
 
 def abstract_seeds(trainer: Trainer, seed_keys, offline=None):
@@ -164,11 +187,15 @@ def restore(root, trainer: Trainer, abstract, total_steps: int, key_impl=None) -
         raise CheckpointError(f"no checkpoint in {ckpt.root} (nothing to resume)")
     _, k, _ = schedule(trainer, total_steps)
     s = int(jax.tree.leaves(abstract)[0].shape[0])
-    target = {"seeds": _abstract_unkeyed(abstract), "clock": jax.eval_shape(trainer.init_clock),
-              "evals": jax.ShapeDtypeStruct((), jnp.int32), "env_step": jax.ShapeDtypeStruct((k + 1,), jnp.int32),
-              "success": jax.ShapeDtypeStruct((s, k + 1), jnp.float32),
-              "ret": jax.ShapeDtypeStruct((s, k + 1), jnp.float32),
-              "success_once": jax.ShapeDtypeStruct((s, k + 1), jnp.float32)}
+    target = {
+        "seeds": _abstract_unkeyed(abstract),
+        "clock": jax.eval_shape(trainer.init_clock),
+        "evals": jax.ShapeDtypeStruct((), jnp.int32),
+        "env_step": jax.ShapeDtypeStruct((k + 1,), jnp.int32),
+        "success": jax.ShapeDtypeStruct((s, k + 1), jnp.float32),
+        "ret": jax.ShapeDtypeStruct((s, k + 1), jnp.float32),
+        "success_once": jax.ShapeDtypeStruct((s, k + 1), jnp.float32),
+    }
     problems = []
     want = _signature(stored_abstract(target))  # as saved: zero-size leaves as their placeholder
     for name in names:
@@ -176,19 +203,30 @@ def restore(root, trainer: Trainer, abstract, total_steps: int, key_impl=None) -
             have = _signature(_saved_shapes(ckpt.path(name)))
             if have != want:
                 diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))[0]
-                raise CheckpointError(f"made by a different run ({diff}: {have.get(diff)} saved, "
-                                      f"{want.get(diff)} expected)")
+                raise CheckpointError(
+                    f"made by a different run ({diff}: {have.get(diff)} saved, {want.get(diff)} expected)"
+                )
             tree = ckpt.restore(name, target)
         except Exception as e:  # any failure means "not this one"; the next is tried
             problems.append(f"{name}: {str(e).splitlines()[0][:200] if str(e) else type(e).__name__}")
-            warnings.warn(f"checkpoint {name} in {ckpt.root} does not restore ({problems[-1]}); trying an older one",
-                          stacklevel=2)
+            warnings.warn(
+                f"checkpoint {name} in {ckpt.root} does not restore ({problems[-1]}); trying an older one", stacklevel=2
+            )
             continue
-        seeds = jax.tree.map(lambda r, t: jax.random.wrap_key_data(r, impl=key_impl) if _is_key_dtype(t.dtype)
-                             else np.asarray(r), tree["seeds"], abstract)
-        state = RunState(seeds=seeds, clock=jax.tree.map(jnp.asarray, tree["clock"]), evals=int(tree["evals"]),
-                         env_step=np.asarray(tree["env_step"]), success=np.asarray(tree["success"]),
-                         ret=np.asarray(tree["ret"]), success_once=np.asarray(tree["success_once"]))
+        seeds = jax.tree.map(
+            lambda r, t: jax.random.wrap_key_data(r, impl=key_impl) if _is_key_dtype(t.dtype) else np.asarray(r),
+            tree["seeds"],
+            abstract,
+        )
+        state = RunState(
+            seeds=seeds,
+            clock=jax.tree.map(jnp.asarray, tree["clock"]),
+            evals=int(tree["evals"]),
+            env_step=np.asarray(tree["env_step"]),
+            success=np.asarray(tree["success"]),
+            ret=np.asarray(tree["ret"]),
+            success_once=np.asarray(tree["success_once"]),
+        )
         return state, name
     raise CheckpointError(f"no checkpoint in {ckpt.root} restores for this run ({'; '.join(problems)})")
 
@@ -221,16 +259,29 @@ def _signature(tree) -> dict:
     """{leaf path: (shape, dtype)}: orbax reads a target of another shape without complaint, so we compare."""
     from rdrl_jax.checkpoint import _key_name
 
-    return {"/".join(_key_name(k) for k in path): (tuple(x.shape), str(np.dtype(x.dtype)))
-            for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]}
+    return {
+        "/".join(_key_name(k) for k in path): (tuple(x.shape), str(np.dtype(x.dtype)))
+        for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]
+    }
 
 
 # --- the driver ---------------------------------------------------------------------------------
 
 
-def run(trainer: Trainer, seed_keys, total_steps: int, *, initial=None, offline=None, resume: RunState | None = None,
-        mesh=None, checkpoints=None, checkpoint_every: int = 1, checkpoint_meta: dict | None = None,
-        on_eval: Callable[[EvalRecord], None] | None = None) -> tuple[RunState, Curves]:
+def run(
+    trainer: Trainer,
+    seed_keys,
+    total_steps: int,
+    *,
+    initial=None,
+    offline=None,
+    resume: RunState | None = None,
+    mesh=None,
+    checkpoints=None,
+    checkpoint_every: int = 1,
+    checkpoint_meta: dict | None = None,
+    on_eval: Callable[[EvalRecord], None] | None = None,
+) -> tuple[RunState, Curves]:
     """Runs (or continues) every seed to ``total_steps``, evaluating and checkpointing on the way.
 
     Args:
@@ -258,25 +309,41 @@ def run(trainer: Trainer, seed_keys, total_steps: int, *, initial=None, offline=
         k = state.evals - 1
         ok = ~np.asarray(sharding.to_host(state.seeds.diverged))
         metric = float(np.mean(state.success[ok, k])) if ok.any() else float("-inf")
-        ckpt.save(int(state.env_step[k]), _to_tree(state), metric=metric,
-                  meta={"evals": state.evals, **(checkpoint_meta or {})})
+        ckpt.save(
+            int(state.env_step[k]),
+            _to_tree(state),
+            metric=metric,
+            meta={"evals": state.evals, **(checkpoint_meta or {})},
+        )
         return True
 
     def evaluate(state: RunState, metrics, seconds, steps_in_chunk) -> EvalRecord:
         k = state.evals
         end = int(state.clock.env_step)
-        updates = (updates_in_chunk(end, n, cfg.steps_per_iteration, cfg.learning_starts, cfg.updates_per_iteration)
-                   if steps_in_chunk else 0)
+        updates = (
+            updates_in_chunk(end, n, cfg.steps_per_iteration, cfg.learning_starts, cfg.updates_per_iteration)
+            if steps_in_chunk
+            else 0
+        )
         if end < cfg.learning_starts:  # the chunk's last iteration did not update: its metrics are placeholders
             metrics = None
         succ, ret, once = sharding.to_host(progs.evaluate(state.seeds, k))
         state.env_step[k] = int(state.clock.env_step)
         state.success[:, k], state.ret[:, k], state.success_once[:, k] = succ, ret, once
         state.evals = k + 1
-        return EvalRecord(index=k, env_step=int(state.clock.env_step), total_steps=scheduled, success=succ, ret=ret,
-                          diverged=np.asarray(sharding.to_host(state.seeds.diverged)),
-                          metrics=None if metrics is None else sharding.to_host(metrics), seconds=seconds,
-                          env_steps_in_chunk=steps_in_chunk, updates_in_chunk=updates, success_once=once)
+        return EvalRecord(
+            index=k,
+            env_step=int(state.clock.env_step),
+            total_steps=scheduled,
+            success=succ,
+            ret=ret,
+            diverged=np.asarray(sharding.to_host(state.seeds.diverged)),
+            metrics=None if metrics is None else sharding.to_host(metrics),
+            seconds=seconds,
+            env_steps_in_chunk=steps_in_chunk,
+            updates_in_chunk=updates,
+            success_once=once,
+        )
 
     def emit(record, state):
         record.checkpointed = save(state)
@@ -286,8 +353,10 @@ def run(trainer: Trainer, seed_keys, total_steps: int, *, initial=None, offline=
     if resume is not None:
         state = resume
         if state.success.shape != (num_seeds, chunks + 1):
-            raise CheckpointError(f"checkpoint holds {state.success.shape[0]} seeds x {state.success.shape[1]} "
-                                  f"evaluations, this run has {num_seeds} x {chunks + 1}")
+            raise CheckpointError(
+                f"checkpoint holds {state.success.shape[0]} seeds x {state.success.shape[1]} "
+                f"evaluations, this run has {num_seeds} x {chunks + 1}"
+            )
         state.seeds = sharding.shard_seeds(state.seeds, mesh)
         state.clock = sharding.replicate(state.clock, mesh)
     else:
@@ -296,11 +365,15 @@ def run(trainer: Trainer, seed_keys, total_steps: int, *, initial=None, offline=
             seeds = sharding.shard_seeds(initial, mesh)
         else:
             seeds = progs.init(keys) if offline is None else progs.init(keys, sharding.shard_seeds(offline, mesh))
-        state = RunState(seeds=seeds, clock=sharding.replicate(trainer.init_clock(), mesh), evals=0,
-                         env_step=np.zeros((chunks + 1,), np.int32),
-                         success=np.full((num_seeds, chunks + 1), np.nan, np.float32),
-                         ret=np.full((num_seeds, chunks + 1), np.nan, np.float32),
-                         success_once=np.full((num_seeds, chunks + 1), np.nan, np.float32))
+        state = RunState(
+            seeds=seeds,
+            clock=sharding.replicate(trainer.init_clock(), mesh),
+            evals=0,
+            env_step=np.zeros((chunks + 1,), np.int32),
+            success=np.full((num_seeds, chunks + 1), np.nan, np.float32),
+            ret=np.full((num_seeds, chunks + 1), np.nan, np.float32),
+            success_once=np.full((num_seeds, chunks + 1), np.nan, np.float32),
+        )
         emit(evaluate(state, None, 0.0, 0), state)
 
     while state.evals < chunks + 1:
@@ -325,10 +398,18 @@ def train(trainer: Trainer, seed_keys, total_steps: int, offline=None, progress=
     The schedule rounds ``total_steps`` up to a whole number of evaluation intervals.
     """
     on_eval = None if progress is None else (lambda r: progress(r.env_step, r.total_steps, r.success))
-    state, curves = run(trainer, seed_keys, total_steps, initial=initial, offline=offline, mesh=mesh,
-                        on_eval=on_eval)
+    state, curves = run(trainer, seed_keys, total_steps, initial=initial, offline=offline, mesh=mesh, on_eval=on_eval)
     return state.seeds, state.clock, curves
 
 
-__all__ = ["RunState", "EvalRecord", "CheckpointError", "schedule", "updates_in_chunk", "abstract_seeds", "restore",
-           "run", "train"]
+__all__ = [
+    "RunState",
+    "EvalRecord",
+    "CheckpointError",
+    "schedule",
+    "updates_in_chunk",
+    "abstract_seeds",
+    "restore",
+    "run",
+    "train",
+]

@@ -1,8 +1,8 @@
 """What the hybrid SAC and hybrid TD3 agents share: the strategy-A/C options of a variant and the agent-side pieces
 that do not depend on the online algorithm.
 
-* :class:`HybridOptions`: the mixer, aux-BC and prior fields of ``strategies.HybridSACConfig`` and
-  ``hybrid_td3.HybridTD3Config`` (the same names and defaults on both, so a variant maps onto either).
+* :class:`HybridOptions`: the mixer, aux-BC and prior fields of ``hybrid.sac.HybridSACConfig`` and
+  ``hybrid.td3.HybridTD3Config`` (the same names and defaults on both, so a variant maps onto either).
 * :class:`HybridParts`: a mixin for the agents: input sizes (CHEQ appends lambda; the residual actor also sees
   a_il), the frozen prior's action, the mixer's bootstrap at s_h (``mixers.Learning.bootstrap``), aux-BC's
   offline terms and the residual burn-in of the actor step. The algorithm-specific parts (policies, targets,
@@ -50,8 +50,9 @@ def check_options(config: HybridOptions) -> None:
     if config.mixer not in mixers.MIXERS:
         raise ValueError(f"unknown mixer {config.mixer!r}; valid: {', '.join(mixers.MIXERS)}")
     if config.bc_lambda not in auxbc_losses.BC_LAMBDA_FORMS:
-        raise ValueError(f"unknown aux-BC lambda form {config.bc_lambda!r}; "
-                         f"valid: {', '.join(auxbc_losses.BC_LAMBDA_FORMS)}")
+        raise ValueError(
+            f"unknown aux-BC lambda form {config.bc_lambda!r}; valid: {', '.join(auxbc_losses.BC_LAMBDA_FORMS)}"
+        )
 
 
 def prior_network(config: HybridOptions, action_size: int) -> DeterministicActor:
@@ -90,10 +91,10 @@ class HybridParts:
         """(actor, critic, prior) parameters at the hybrid input sizes; prior None without a mixer."""
         k_a, k_c, k_p = jax.random.split(key, 3)
         actor_params = self.nets.actor.init(k_a, jnp.zeros((1, self.actor_obs_size)))
-        critic_params = self.nets.critic.init(k_c, jnp.zeros((1, self.critic_obs_size)),
-                                              jnp.zeros((1, self.action_size)))
-        prior_params = (self.prior_net.init(k_p, jnp.zeros((1, self.obs_size))) if self.learning.mixes
-                        else None)
+        critic_params = self.nets.critic.init(
+            k_c, jnp.zeros((1, self.critic_obs_size)), jnp.zeros((1, self.action_size))
+        )
+        prior_params = self.prior_net.init(k_p, jnp.zeros((1, self.obs_size))) if self.learning.mixes else None
         return actor_params, critic_params, prior_params
 
     def prior_action(self, prior_params, obs):
@@ -107,6 +108,7 @@ class HybridParts:
     def mixer_bootstrap(self, state, q_next, next_obs, keys):
         """(value at s_h [B], per-critic loss weights or None): the mixer's bootstrap of the target critics'
         values ``q_next`` [N, B] (IBRL also values the prior's action at s_h, computed only if it asks)."""
+
         def q_prior():
             return self.q_values(state.target_critic_params, next_obs, self.prior_action(state.prior_params, next_obs))
 
@@ -118,8 +120,9 @@ class HybridParts:
         h = off.action.shape[1]
         obs_off = off.obs[:, :h].reshape(-1, off.obs.shape[-1])
         act_off = off.action.reshape(-1, off.action.shape[-1])
-        lam = auxbc_losses.bc_lambda(self.q_values(state.critic_params, obs_off, act_off), state.hparams["bc_alpha"],
-                                     self.config.bc_lambda)
+        lam = auxbc_losses.bc_lambda(
+            self.q_values(state.critic_params, obs_off, act_off), state.hparams["bc_alpha"], self.config.bc_lambda
+        )
         w = state.hparams["bc_weight"]
         # Weight 0: lambda is zeroed first, so an inf/NaN lambda cannot reach the gradient as 0 * inf.
         lam = jnp.where(w > 0, lam, 0.0)

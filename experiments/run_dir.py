@@ -1,0 +1,93 @@
+"""A run's directory: the files a run writes there, the check before anything is written (fresh or a matching
+``--resume``), clearing it for ``--overwrite``, and the curves table (``curves.csv``)."""
+
+from __future__ import annotations
+
+import csv
+import pathlib
+
+from experiments.errors import CliError
+
+
+def write_curves(
+    path: pathlib.Path, curves, variant: str, task: str, robot: str, first_seed: int = 0, mode: str = "w"
+) -> int:
+    """Writes the tidy result table the report reads; returns the number of rows."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = 0
+    new = mode == "w" or not path.exists()
+    with open(path, mode, newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(["variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged"])
+        for s in range(curves.success.shape[0]):
+            for k, step in enumerate(curves.env_step):
+                w.writerow(
+                    [
+                        variant,
+                        task,
+                        robot,
+                        first_seed + s,
+                        int(step),
+                        float(curves.success[s, k]),
+                        float(curves.ret[s, k]),
+                        bool(curves.diverged[s]),
+                    ]
+                )
+                rows += 1
+    return rows
+
+
+RUN_FILE = "run.json"
+
+
+CKPT_DIR = "checkpoints"
+
+
+RUN_OUTPUTS = (RUN_FILE, CKPT_DIR, "tb", "curves.csv", "summary.json", "buffer.h5", "buffer.json")
+
+
+def clear_run(out: pathlib.Path) -> None:
+    """Removes a previous run's files from ``out`` (``--overwrite``; called only after every check passed)."""
+    import shutil
+
+    for name in RUN_OUTPUTS:
+        p = out / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
+def short_repr(v, n=80) -> str:
+    s = repr(v)
+    return s if len(s) <= n else s[:n] + "..."
+
+
+def check_run_dir(out: pathlib.Path, fingerprint: dict, resume: bool, overwrite: bool = False) -> None:
+    """Before anything is written: a fresh run needs a directory without a run; ``--resume`` needs a matching one."""
+    import json
+
+    has_run = (out / RUN_FILE).is_file() or (out / CKPT_DIR / "index.json").is_file()
+    if not resume:
+        if has_run and not overwrite:
+            raise CliError(
+                f"{out} already holds a run; pass --resume to continue it, --overwrite to replace it, "
+                "or choose another --out"
+            )
+        if out.exists() and not out.is_dir():
+            raise CliError(f"--out {out} exists and is not a directory")
+        return
+    if not (out / CKPT_DIR / "index.json").is_file():
+        raise CliError(f"--resume: no checkpoint in {out / CKPT_DIR}")
+    try:
+        saved = json.loads((out / RUN_FILE).read_text())
+    except (OSError, ValueError) as e:
+        raise CliError(f"--resume: {out / RUN_FILE} is missing or unreadable ({e.__class__.__name__})") from None
+    diff = [k for k in sorted(set(saved) | set(fingerprint)) if saved.get(k) != fingerprint.get(k)]
+    if diff:
+        k = diff[0]
+        raise CliError(
+            f"--resume: the checkpoint in {out} is from a different run ({k}: "
+            f"{short_repr(saved.get(k))} there, {short_repr(fingerprint.get(k))} now)"
+        )
