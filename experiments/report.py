@@ -40,7 +40,7 @@ from experiments.report_figures import COMBOS, curves_plot, impact_box, impact_d
 from experiments.report_render import Figure, Section, md_table, render_html, render_md
 from experiments.study import is_part_table
 from rdrl_jax import metrics as M
-from rdrl_jax.variant_names import SAC, all_variants
+from rdrl_jax.variants.names import SAC, all_variants
 
 
 class ReportError(Exception):

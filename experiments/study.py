@@ -72,7 +72,7 @@ class Arm:
     @property
     def uses_demos(self) -> bool:
         """Every variant but plain SAC reads the demos (prefill, aux-BC, pretraining, the mixers' BC prior)."""
-        from rdrl_jax.variant_names import SAC
+        from rdrl_jax.variants.names import SAC
 
         return self.variant != SAC and self.demos is not None
 
@@ -154,7 +154,7 @@ def sha256(path: pathlib.Path | str, chunk: int = 1 << 20) -> str:
 def load_study(path: str | pathlib.Path) -> Study:
     """Reads and checks a study file; a name without ``/`` or ``.toml`` is looked up in experiments/studies."""
     from experiments.sweep import parse_setting
-    from rdrl_jax.variant_names import parse
+    from rdrl_jax.variants.names import parse
 
     p = pathlib.Path(path)
     if not p.suffix and not p.exists():

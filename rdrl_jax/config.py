@@ -99,7 +99,7 @@ class RunConfig:
     @property
     def needs_demos(self) -> bool:
         """Every variant but plain SAC reads the demonstrations (prefill, aux-BC, pretraining, the BC prior)."""
-        from rdrl_jax.variant_names import SAC
+        from rdrl_jax.variants.names import SAC
 
         return any(v != SAC for v in self.variants)
 

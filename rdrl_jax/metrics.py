@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from rdrl_jax.variant_names import MIXERS, PRETRAINS, SAC, Variant, parse
+from rdrl_jax.variants.names import MIXERS, PRETRAINS, SAC, Variant, parse
 
 COLUMNS = ("variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged")
 SETTING = ["task", "robot"]

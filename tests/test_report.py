@@ -9,7 +9,7 @@ import pytest
 
 from experiments import report as R
 from experiments import report_figures as F
-from rdrl_jax.variant_names import SAC, all_variants
+from rdrl_jax.variants.names import SAC, all_variants
 
 FILES = [
     "sei_single.png",

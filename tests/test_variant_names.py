@@ -4,8 +4,8 @@ import collections
 
 import pytest
 
-from rdrl_jax import variant_names as vn
-from rdrl_jax.variant_names import Variant, all_variants, parse
+from rdrl_jax.variants import names as vn
+from rdrl_jax.variants.names import Variant, all_variants, parse
 
 
 def test_exactly_the_papers_119_variants():

@@ -8,7 +8,7 @@ import pytest
 import envs
 from experiments import variants as cli
 from rdrl_jax import replay, variants
-from rdrl_jax.variant_names import SAC
+from rdrl_jax.variants.names import SAC
 
 SEEDS = 2
 STEPS = 256
