@@ -210,35 +210,20 @@ def mp_options(args) -> dict:
     return o
 
 
+def _planner_flags(o, number) -> list[str]:
+    """The planning options as flags, floats written by ``number``; the worker reads the same ones."""
+    flags = []
+    for k in ("task", "robot", "episodes", "seed", "max_tries", "max_steps", "planner_vel", "planner_acc"):
+        v = o[k]
+        flags += [f"--{k.replace('_', '-')}", number(v) if isinstance(v, float) else str(v)]
+    return flags
+
+
 def mp_command(o, out) -> str:
     """The command with every option spelled out: it regenerates the file."""
     import shlex
 
-    return shlex.join(
-        [
-            "rdrl",
-            "demos",
-            "--motion-planning",
-            "--task",
-            o["task"],
-            "--robot",
-            o["robot"],
-            "--episodes",
-            str(o["episodes"]),
-            "--seed",
-            str(o["seed"]),
-            "--max-tries",
-            str(o["max_tries"]),
-            "--max-steps",
-            str(o["max_steps"]),
-            "--planner-vel",
-            f"{o['planner_vel']:g}",
-            "--planner-acc",
-            f"{o['planner_acc']:g}",
-            "--out",
-            str(out),
-        ]
-    )
+    return shlex.join(["rdrl", "demos", "--motion-planning", *_planner_flags(o, lambda x: f"{x:g}"), "--out", str(out)])
 
 
 def run_worker(py: str, o: dict, raw: str) -> None:
@@ -246,28 +231,7 @@ def run_worker(py: str, o: dict, raw: str) -> None:
     import subprocess
     import sys
 
-    cmd = [
-        py,
-        str(WORKER),
-        "--task",
-        o["task"],
-        "--robot",
-        o["robot"],
-        "--episodes",
-        str(o["episodes"]),
-        "--seed",
-        str(o["seed"]),
-        "--max-tries",
-        str(o["max_tries"]),
-        "--max-steps",
-        str(o["max_steps"]),
-        "--planner-vel",
-        repr(o["planner_vel"]),
-        "--planner-acc",
-        repr(o["planner_acc"]),
-        "--out",
-        raw,
-    ]
+    cmd = [py, str(WORKER), *_planner_flags(o, repr), "--out", raw]  # repr: the floats exactly
     print(
         f"rdrl demos: planning {o['episodes']} {o['task']}-{o['robot']} episodes with ManiSkill ({py})",
         file=sys.stderr,

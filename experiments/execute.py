@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import pathlib
 import time
 
 from experiments.errors import CliError, RunStopped
-from experiments.run_dir import CKPT_DIR, RUN_FILE, check_run_dir, clear_run
+from experiments.run_dir import CKPT_DIR, RUN_FILE, check_run_dir, clear_run, write_lanes
 from experiments.run_log import RunLogger, aggregate
 
 
@@ -224,54 +223,6 @@ def stop_at_time_limit(on_eval, t0: float, limit_s: float, total: int):
             )
 
     return call
-
-
-def write_lanes(path: pathlib.Path, curves, job) -> int:
-    """The tidy table; lane i is entry ``i // seeds`` (variant + hyperparameter point), seed ``i % seeds`` (plus
-    the job's ``seed_offset``: a one-seed part of a run keeps its seed's number).
-
-    ``hparams`` is the entry's ``--hparams`` point ("critic_lr=0.001,gamma=0.9"), empty at the defaults.
-    ``eval_success`` is the success at the end of the rollout (the paper's metric and the report's);
-    ``eval_success_once`` the success at any step of it (the reference logs both).
-    """
-    import csv
-
-    rows = 0
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(
-            [
-                "variant",
-                "task",
-                "robot",
-                "seed",
-                "env_step",
-                "eval_success",
-                "eval_return",
-                "diverged",
-                "hparams",
-                "eval_success_once",
-            ]
-        )
-        for lane in range(curves.success.shape[0]):
-            i, s = lane // job.seeds, lane % job.seeds + job.seed_offset
-            for k, step in enumerate(curves.env_step):
-                w.writerow(
-                    [
-                        job.variants[i],
-                        job.task,
-                        job.robot,
-                        s,
-                        int(step),
-                        float(curves.success[lane, k]),
-                        float(curves.ret[lane, k]),
-                        bool(curves.diverged[lane]),
-                        job.points[i],
-                        float(curves.success_once[lane, k]),
-                    ]
-                )
-                rows += 1
-    return rows
 
 
 def print_table(curves, labels=None) -> None:

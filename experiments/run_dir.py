@@ -8,36 +8,6 @@ import pathlib
 
 from experiments.errors import CliError
 
-
-def write_curves(
-    path: pathlib.Path, curves, variant: str, task: str, robot: str, first_seed: int = 0, mode: str = "w"
-) -> int:
-    """Writes the tidy result table the report reads; returns the number of rows."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rows = 0
-    new = mode == "w" or not path.exists()
-    with open(path, mode, newline="") as f:
-        w = csv.writer(f)
-        if new:
-            w.writerow(["variant", "task", "robot", "seed", "env_step", "eval_success", "eval_return", "diverged"])
-        for s in range(curves.success.shape[0]):
-            for k, step in enumerate(curves.env_step):
-                w.writerow(
-                    [
-                        variant,
-                        task,
-                        robot,
-                        first_seed + s,
-                        int(step),
-                        float(curves.success[s, k]),
-                        float(curves.ret[s, k]),
-                        bool(curves.diverged[s]),
-                    ]
-                )
-                rows += 1
-    return rows
-
-
 RUN_FILE = "run.json"
 
 
@@ -91,3 +61,50 @@ def check_run_dir(out: pathlib.Path, fingerprint: dict, resume: bool, overwrite:
             f"--resume: the checkpoint in {out} is from a different run ({k}: "
             f"{short_repr(saved.get(k))} there, {short_repr(fingerprint.get(k))} now)"
         )
+
+
+def write_lanes(path: pathlib.Path, curves, job) -> int:
+    """The tidy table; lane i is entry ``i // seeds`` (variant + hyperparameter point), seed ``i % seeds`` (plus
+    the job's ``seed_offset``: a one-seed part of a run keeps its seed's number).
+
+    ``hparams`` is the entry's ``--hparams`` point ("critic_lr=0.001,gamma=0.9"), empty at the defaults.
+    ``eval_success`` is the success at the end of the rollout (the paper's metric and the report's);
+    ``eval_success_once`` the success at any step of it (the reference logs both).
+    """
+
+    rows = 0
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "variant",
+                "task",
+                "robot",
+                "seed",
+                "env_step",
+                "eval_success",
+                "eval_return",
+                "diverged",
+                "hparams",
+                "eval_success_once",
+            ]
+        )
+        for lane in range(curves.success.shape[0]):
+            i, s = lane // job.seeds, lane % job.seeds + job.seed_offset
+            for k, step in enumerate(curves.env_step):
+                w.writerow(
+                    [
+                        job.variants[i],
+                        job.task,
+                        job.robot,
+                        s,
+                        int(step),
+                        float(curves.success[lane, k]),
+                        float(curves.ret[lane, k]),
+                        bool(curves.diverged[lane]),
+                        job.points[i],
+                        float(curves.success_once[lane, k]),
+                    ]
+                )
+                rows += 1
+    return rows

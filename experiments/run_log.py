@@ -1,41 +1,10 @@
-"""What a run shows while it runs: the progress bar, the logger (TensorBoard / W&B / the console) and the
+"""What a run shows while it runs: the logger (its progress bar, TensorBoard, W&B) and the
 aggregate over seeds that the summary keeps."""
 
 from __future__ import annotations
 
-import contextlib
 import pathlib
 import sys
-import time
-
-
-@contextlib.contextmanager
-def progress_bar(total: int, description: str):
-    """A rich progress bar; yields ``update(env_step, total, success_per_seed)``."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    columns = [
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed:>9,.0f}/{task.total:,.0f}"),
-        TextColumn("{task.fields[rate]}"),
-        TextColumn("best seed {task.fields[best]}"),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-    ]
-    start = time.time()
-    with Progress(*columns, transient=False) as progress:
-        task = progress.add_task(description, total=total, rate="", best="-")
-
-        def update(env_step, _total, success):
-            elapsed = max(time.time() - start, 1e-9)
-            best = float(max(success)) if len(success) else float("nan")
-            progress.update(
-                task, completed=min(env_step, total), rate=f"{env_step / elapsed:,.0f} steps/s", best=f"{best:.2f}"
-            )
-
-        yield update
 
 
 class RunLogger:

@@ -14,7 +14,7 @@ from experiments.errors import CliError, RunStopped
 from experiments.execute import device_mesh
 from rdrl_jax import data
 from rdrl_jax.sharding import usable_devices
-from tests.test_study import SAC, write_study
+from tests.test_study import SAC, TOY_ARGS, write_study
 from tests.test_variants import expert_dataset
 
 BC = "none-none-bc-none"
@@ -46,26 +46,7 @@ def test_group_runs_stops_resumes_and_files_each_arm(tmp_path, demo_file, capsys
         tmp_path,
         variants=[SAC, "none-none-none-ibrl", BC],
         demos=str(demo_file),
-        train_args=[
-            "--no-tensorboard",
-            "--eval-every",
-            "500",
-            "--learning-starts",
-            "250",
-            "--eval-envs",
-            "2",
-            "--eval-steps",
-            "10",
-            "--hidden",
-            "16",
-            "16",
-            "--batch-size",
-            "16",
-            "--pretrain-steps",
-            "20",
-            "--prior-steps",
-            "20",
-        ],
+        train_args=[*TOY_ARGS, "--pretrain-steps", "20", "--prior-steps", "20"],
     )
     s = study.load_study(path)
     runs, ledger = tmp_path / "runs", tmp_path / "results"

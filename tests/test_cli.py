@@ -262,57 +262,31 @@ def test_sweep_stacks_same_program_variants(pipeline, tmp_path):
     args = tiny()
     args[args.index("--seeds") + 1] = "1"  # 2 variants x 1 seed = the 2 lanes of the train test's program
     out = tmp_path / "sweep"
-    assert (
-        main(
-            [
-                "sweep",
-                *args,
-                "--variants",
-                "demos-prefill-bc-none",
-                "demos-prefill-none-none",
-                "--settings",
-                "PointReach",
-                "--demos",
-                demos,
-                "--pretrain-steps",
-                "100",
-                "--prior-steps",
-                "100",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    sweep_argv = [
+        "sweep",
+        *args,
+        "--variants",
+        "demos-prefill-bc-none",
+        "demos-prefill-none-none",
+        "--settings",
+        "PointReach",
+        "--demos",
+        demos,
+        "--pretrain-steps",
+        "100",
+        "--prior-steps",
+        "100",
+        "--out",
+        str(out),
+    ]
+    assert main(sweep_argv) == 0
     sweep = json.loads((out / "sweep.json").read_text())
     assert len(sweep["groups"]) == 1 and sweep["groups"][0]["lanes"] == 2
     rows = read(out / "results.csv")
     assert {r["variant"] for r in rows} == {"demos-prefill-bc-none", "demos-prefill-none-none"}
     assert len(rows) == 2 * 3
     # --resume of a finished sweep skips its groups
-    assert (
-        main(
-            [
-                "sweep",
-                *args,
-                "--variants",
-                "demos-prefill-bc-none",
-                "demos-prefill-none-none",
-                "--settings",
-                "PointReach",
-                "--demos",
-                demos,
-                "--pretrain-steps",
-                "100",
-                "--prior-steps",
-                "100",
-                "--out",
-                str(out),
-                "--resume",
-            ]
-        )
-        == 0
-    )
+    assert main([*sweep_argv, "--resume"]) == 0
 
 
 # --- bad input ---------------------------------------------------------------------------------------
